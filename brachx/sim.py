@@ -1,0 +1,62 @@
+"""Stepping MuJoCo (C) and MJX with the same controllers.
+
+A controller is a pure function ``policy(model, data) -> ctrl (nu,)``; a
+recorder is ``record(model, data) -> pytree``.  :func:`mjx_rollout` runs one
+environment for a static number of steps in a ``lax.scan`` and returns the
+final data and the recorded pytree stacked over time; ``jax.vmap`` it for
+batches.  :func:`c_rollout` runs the same functions with MuJoCo C for
+reference, converting arrays at the boundary only.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from mujoco import mjx
+
+Policy = Callable[[Any, Any], jax.Array]
+Recorder = Callable[[Any, Any], Any]
+
+
+def mjx_rollout(
+    mx: mjx.Model, d: mjx.Data, n_steps: int, policy: Policy, record: Recorder
+) -> tuple[mjx.Data, Any]:
+    """``n_steps`` MJX steps of one environment; returns (final data, records (T, ...))."""
+
+    def body(d: mjx.Data, _):
+        d = d.replace(ctrl=policy(mx, d))
+        d = mjx.step(mx, d)
+        return d, record(mx, d)
+
+    return jax.lax.scan(body, d, None, length=n_steps)
+
+
+def c_rollout(
+    m: mujoco.MjModel, d: mujoco.MjData, n_steps: int, policy: Policy, record: Recorder
+) -> Any:
+    """The same loop in MuJoCo C (mutates ``d``); records stacked over time as numpy."""
+    out = []
+    for _ in range(n_steps):
+        d.ctrl[:] = np.asarray(policy(m, d))
+        mujoco.mj_step(m, d)
+        out.append(record(m, d))
+    return jax.tree.map(lambda *xs: np.stack(xs), *out)
+
+
+def make_data(mx: mjx.Model, qpos: np.ndarray, qvel: np.ndarray | None = None) -> mjx.Data:
+    """MJX data at (qpos, qvel), with kinematics computed."""
+    d = mjx.make_data(mx)
+    d = d.replace(qpos=jnp.asarray(qpos, d.qpos.dtype))
+    if qvel is not None:
+        d = d.replace(qvel=jnp.asarray(qvel, d.qvel.dtype))
+    return mjx.forward(mx, d)
+
+
+def is_finite(d: mjx.Data) -> jax.Array:
+    """True when qpos and qvel hold no NaN or Inf (a diverged simulation)."""
+    return jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel))

@@ -1,0 +1,142 @@
+"""The reduced swing model, derived in code from the full MJCF, and its parameters.
+
+:func:`derive_swing_model` edits the full model's ``MjSpec``:
+
+* the planar root joints are deleted, so hand A is fixed upright on its bar
+  with its grasp point on the bar axis; the passive wrist ``wrist_a`` is then
+  exactly a hinge pinning the robot to the bar (the paper's shoulder, q1);
+* every finger joint and ``wrist_b`` are deleted, which leaves both hands
+  rigid in the stated posture: all finger joints at 0 (open, straight) and
+  hand B at wrist angle 0 (half-way between its release and catch
+  orientations); the compiler then fuses the rigid bodies into their links;
+* contacts are disabled and only the elbow motor remains.
+
+Masses, inertias, joint damping and armature are those of the full model,
+never typed twice.  :func:`acrobot_params` reads the simplified model's
+:class:`~brachx.dynamics.AcrobotParams` from the compiled swing model.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+from brachx import hand, model
+from brachx.config import RobotConfig, default_robot
+from brachx.dynamics import AcrobotParams
+
+SWING_JOINTS = ("wrist_a", "elbow")
+
+
+def derive_swing_spec(full_xml: str) -> mujoco.MjSpec:
+    """MjSpec of the 2-DOF swing model derived from the full model's MJCF text."""
+    spec = mujoco.MjSpec.from_string(full_xml)
+    removed = set(model.ROOT_JOINTS) | {"wrist_b"}
+    for prefix in model.HANDS:
+        removed |= set(hand.finger_joint_names(prefix))
+    for act in list(spec.actuators):
+        if act.target in removed or act.name == "wrist_a":
+            spec.delete(act)
+    for name in sorted(removed):
+        spec.delete(spec.joint(name))
+    for key in list(spec.keys):
+        spec.delete(key)
+    spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
+    spec.modelname = "brachx_swing"
+    cfg_q = _start_from_xml(spec)
+    spec.add_key(name="start", qpos=list(cfg_q))
+    return spec
+
+
+def _start_from_xml(spec: mujoco.MjSpec) -> tuple[float, float]:
+    # The full model's keyframe is gone by now; recompute the posture from the
+    # geometry of the compiled arm so that it holds for any link lengths.
+    m = spec.compile()
+    d = mujoco.MjData(m)
+    mujoco.mj_kinematics(m, d)
+    l1 = float(np.linalg.norm(d.joint("elbow").xanchor - d.joint("wrist_a").xanchor))
+    l2 = float(np.linalg.norm(d.site("grasp_b").xpos - d.joint("elbow").xanchor))
+    bars = [m.geom(i) for i in range(m.ngeom) if m.geom(i).name.startswith("bar")]
+    xs = sorted(float(b.pos[0]) for b in bars)
+    spacing = xs[1] - xs[0]
+    q1, q2 = model.target_posture(
+        RobotConfig(link_length1=l1, link_length2=l2, bar_spacing=spacing)
+    )
+    return (-q1, -q2)
+
+
+def build_swing_model(cfg: RobotConfig | None = None) -> mujoco.MjModel:
+    """Compiled swing model (nq = 2: q1 = wrist_a, q2 = elbow; one actuator)."""
+    return derive_swing_spec(model.mjcf_xml(cfg or default_robot())).compile()
+
+
+def _rigid_groups(m: mujoco.MjModel) -> tuple[list[int], list[int]]:
+    """Bodies that move with q1 only (link 1) and with q2 (link 2 and hand B)."""
+    j1, j2 = (m.joint(n).id for n in SWING_JOINTS)
+    b1, b2 = int(m.jnt_bodyid[j1]), int(m.jnt_bodyid[j2])
+
+    def in_subtree(b: int, root: int) -> bool:
+        while b > 0:
+            if b == root:
+                return True
+            b = int(m.body_parentid[b])
+        return False
+
+    group2 = [b for b in range(m.nbody) if in_subtree(b, b2)]
+    group1 = [b for b in range(m.nbody) if in_subtree(b, b1) and b not in group2]
+    return group1, group2
+
+
+def _composite(
+    m: mujoco.MjModel, d: mujoco.MjData, bodies: list[int]
+) -> tuple[float, np.ndarray, float]:
+    """Mass [kg], world centre of mass (3,) [m] and inertia about y through it [kg m^2]."""
+    masses = m.body_mass[bodies]
+    mass = float(masses.sum())
+    com = (masses[:, None] * d.xipos[bodies]).sum(0) / mass
+    iyy = 0.0
+    for b in bodies:
+        r = d.ximat[b].reshape(3, 3)
+        inertia_world = r @ np.diag(m.body_inertia[b]) @ r.T
+        dx, _, dz = d.xipos[b] - com
+        iyy += inertia_world[1, 1] + m.body_mass[b] * (dx * dx + dz * dz)
+    return mass, com, iyy
+
+
+def acrobot_params(m: mujoco.MjModel, dtype=np.float64) -> AcrobotParams:
+    """Simplified-model parameters read from the compiled swing model ``m``.
+
+    Evaluated at q = 0, where both links hang straight down, so the link
+    frame's "along" axis is world -z and its "across" axis is world +x.
+    """
+    d = mujoco.MjData(m)
+    d.qpos[:] = 0
+    mujoco.mj_kinematics(m, d)
+    mujoco.mj_comPos(m, d)
+    pivot = d.joint("wrist_a").xanchor.copy()
+    elbow = d.joint("elbow").xanchor.copy()
+    grasp = d.site("grasp_b").xpos.copy()
+    g1, g2 = _rigid_groups(m)
+    m1, c1, i1 = _composite(m, d, g1)
+    m2, c2, i2 = _composite(m, d, g2)
+
+    def local(c: np.ndarray, origin: np.ndarray) -> list[float]:
+        return [origin[2] - c[2], c[0] - origin[0]]  # (along, across)
+
+    dofs = [int(m.jnt_dofadr[m.joint(n).id]) for n in SWING_JOINTS]
+    arr = lambda v: np.asarray(v, dtype=dtype)  # noqa: E731
+    return AcrobotParams(
+        length1=arr(np.linalg.norm(elbow - pivot)),
+        length2=arr(np.linalg.norm(grasp - elbow)),
+        mass=arr([m1, m2]),
+        com=arr([local(c1, pivot), local(c2, elbow)]),
+        inertia=arr([i1, i2]),
+        armature=arr(m.dof_armature[dofs]),
+        damping=arr(m.dof_damping[dofs]),
+        gravity=arr(-m.opt.gravity[2]),
+    )
+
+
+def params_for(cfg: RobotConfig | None = None, dtype=np.float64) -> AcrobotParams:
+    """Build the swing model for ``cfg`` and read its parameters."""
+    return acrobot_params(build_swing_model(cfg), dtype=dtype)
