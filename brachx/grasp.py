@@ -32,18 +32,22 @@ KD = 0.05  # [N m s / rad]
 def pd_torques(
     q: jax.Array, dq: jax.Array, target: jax.Array, limit: float | jax.Array
 ) -> jax.Array:
-    """Saturated PD torques (16,) [N m] towards ``target`` (16,) [rad]."""
-    return jnp.clip(KP * (target - q) - KD * dq, -limit, limit)
+    """Saturated PD torques (16,) [N m] towards ``target`` (16,) [rad].
+
+    NumPy in, NumPy out (for MuJoCo C loops); JAX arrays or tracers otherwise.
+    """
+    xp = jnp if isinstance(q, jax.Array) else np
+    return xp.clip(KP * (xp.asarray(target) - q) - KD * dq, -limit, limit)
 
 
 def close_torques(q: jax.Array, dq: jax.Array, limit: float | jax.Array) -> jax.Array:
     """Teacher torques (16,) [N m] of the hook grasp for hand joint state q, dq (16,)."""
-    return pd_torques(q, dq, jnp.asarray(HOOK_TARGET, q.dtype), limit)
+    return pd_torques(q, dq, HOOK_TARGET.astype(q.dtype), limit)
 
 
 def open_torques(q: jax.Array, dq: jax.Array, limit: float | jax.Array) -> jax.Array:
     """Torques (16,) [N m] that open the hand."""
-    return pd_torques(q, dq, jnp.asarray(OPEN_TARGET, q.dtype), limit)
+    return pd_torques(q, dq, OPEN_TARGET.astype(q.dtype), limit)
 
 
 def hand_indices(m: mujoco.MjModel, prefix: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -53,10 +57,6 @@ def hand_indices(m: mujoco.MjModel, prefix: str) -> tuple[np.ndarray, np.ndarray
     dadr = np.array([model.joint_dof_index(m, n) for n in names])
     act = np.array([m.actuator(n).id for n in names])
     return qadr, dadr, act
-
-
-def _np_pd(q: np.ndarray, dq: np.ndarray, target: np.ndarray, limit: float) -> np.ndarray:
-    return np.clip(KP * (target - q) - KD * dq, -limit, limit)
 
 
 def closed_start_qpos(cfg: RobotConfig | None = None, close_time: float = 0.8) -> np.ndarray:
@@ -84,8 +84,8 @@ def closed_start_qpos(cfg: RobotConfig | None = None, close_time: float = 0.8) -
     arm_d = [model.joint_dof_index(fixed, n) for n in model.ARM_JOINTS]
     arm0 = d.qpos[arm].copy()
     for _ in range(int(round(close_time / fixed.opt.timestep))):
-        d.ctrl[aa] = _np_pd(d.qpos[qa], d.qvel[da], HOOK_TARGET, cfg.finger_torque_limit)
-        d.ctrl[ab] = _np_pd(d.qpos[qb], d.qvel[db], OPEN_TARGET, cfg.finger_torque_limit)
+        d.ctrl[aa] = close_torques(d.qpos[qa], d.qvel[da], cfg.finger_torque_limit)
+        d.ctrl[ab] = open_torques(d.qpos[qb], d.qvel[db], cfg.finger_torque_limit)
         mujoco.mj_step(fixed, d)
         d.qpos[arm] = arm0  # keep the arm in the start posture while the hand closes
         d.qvel[arm_d] = 0.0
@@ -101,16 +101,20 @@ def hold_policy(m: mujoco.MjModel, holding: str = "a_", limit: float | None = No
     and with MJX data (see :mod:`brachx.sim`).
     """
     other = "b_" if holding == "a_" else "a_"
-    qh, dh, ah = (jnp.asarray(i) for i in hand_indices(m, holding))
-    qo, do, ao = (jnp.asarray(i) for i in hand_indices(m, other))
+    qh, dh, ah = hand_indices(m, holding)
+    qo, do, ao = hand_indices(m, other)
     lim = float(m.actuator_ctrlrange[int(ah[0]), 1]) if limit is None else limit
     nu = m.nu
 
-    def policy(_, d) -> jax.Array:
-        qpos, qvel = jnp.asarray(d.qpos), jnp.asarray(d.qvel)
-        ctrl = jnp.zeros(nu, qpos.dtype)
-        ctrl = ctrl.at[ah].set(close_torques(qpos[qh], qvel[dh], lim))
-        return ctrl.at[ao].set(open_torques(qpos[qo], qvel[do], lim))
+    def policy(_, d):
+        if isinstance(d, mujoco.MjData):  # MuJoCo C: plain NumPy, no dispatch cost
+            ctrl = np.zeros(nu)
+            ctrl[ah] = close_torques(d.qpos[qh], d.qvel[dh], lim)
+            ctrl[ao] = open_torques(d.qpos[qo], d.qvel[do], lim)
+            return ctrl
+        ctrl = jnp.zeros(nu, d.qpos.dtype)
+        ctrl = ctrl.at[ah].set(close_torques(d.qpos[qh], d.qvel[dh], lim))
+        return ctrl.at[ao].set(open_torques(d.qpos[qo], d.qvel[do], lim))
 
     return policy
 
@@ -125,9 +129,11 @@ def grasp_record(m: mujoco.MjModel, holding: str = "a_"):
     body = m.body("hand_" + holding[0]).id
 
     def record(_, d):
-        xmat = jnp.asarray(d.xmat)[body].reshape(3, 3)  # C stores (9,), MJX (3, 3)
+        if isinstance(d, mujoco.MjData):
+            xmat = d.xmat[body].reshape(3, 3)
+            return {"grasp": d.site_xpos[site].copy(), "roll": np.arctan2(xmat[0, 2], xmat[2, 2])}
+        xmat = d.xmat[body]
         # Rotation about -y takes the body z axis (0, 0, 1) to (sin a, 0, cos a).
-        roll = jnp.arctan2(xmat[0, 2], xmat[2, 2])
-        return {"grasp": jnp.asarray(d.site_xpos)[site], "roll": roll}
+        return {"grasp": d.site_xpos[site], "roll": jnp.arctan2(xmat[0, 2], xmat[2, 2])}
 
     return record
