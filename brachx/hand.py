@@ -147,10 +147,10 @@ def _finger(p: str, f: str, pos, rot_deg: float) -> str:
     return "\n".join(xml)
 
 
-def _thumb(p: str) -> str:
+def _thumb(p: str, base_pos) -> str:
     """Thumb: j0 about -x at the base, j1 about z, j2 and j3 about y."""
     names = [s.name for s in _THUMB_SEGMENTS]
-    positions = (_fmt(_THUMB_BASE_POS), _fmt(_THUMB_J1_POS)) + tuple(
+    positions = (_fmt(base_pos), _fmt(_THUMB_J1_POS)) + tuple(
         f"0 0 {o:.6g}" for o in _THUMB_OFFSETS
     )
     axes = ("-1 0 0", "0 0 1", "0 1 0", "0 1 0")
@@ -192,16 +192,15 @@ def hand_children_xml(prefix: str, bar_radius: float) -> str:
     """
     g = grasp_point_palm(bar_radius)
     seg = _Segment("palm", _PALM_HALF, _PALM_MASS)
-    # <inertial> must be a direct child of the body, so it is shifted by hand;
-    # everything else goes in a frame at the palm origin.
+    shift = lambda p: tuple(np.asarray(p) - g)  # noqa: E731  palm frame -> hand body frame
+    # Offsets are applied explicitly rather than with an MJCF <frame>: the
+    # compiler's fusestatic (used by the swing model) misplaces bodies in frames.
     body = [
-        _inertial(seg, tuple(np.asarray(_PALM_POS) - g)),
-        f'<frame pos="{_fmt(-g)}">',
+        _inertial(seg, shift(_PALM_POS)),
         f'<geom name="{prefix}palm" class="hand_contact" type="box" size="{_fmt(_PALM_HALF)}"'
-        f' pos="{_fmt(_PALM_POS)}"/>',
+        f' pos="{_fmt(shift(_PALM_POS))}"/>',
     ]
     for f, pos, rot in _FINGER_BASES:
-        body.append(_finger(prefix, f, pos, rot))
-    body.append(_thumb(prefix))
-    body.append("</frame>")
+        body.append(_finger(prefix, f, shift(pos), rot))
+    body.append(_thumb(prefix, shift(_THUMB_BASE_POS)))
     return "\n".join(body)

@@ -28,8 +28,11 @@ from brachx.dynamics import AcrobotParams
 SWING_JOINTS = ("wrist_a", "elbow")
 
 
-def derive_swing_spec(full_xml: str) -> mujoco.MjSpec:
-    """MjSpec of the 2-DOF swing model derived from the full model's MJCF text."""
+def derive_swing_spec(full_xml: str, fuse: bool = True) -> mujoco.MjSpec:
+    """MjSpec of the 2-DOF swing model derived from the full model's MJCF text.
+
+    ``fuse=False`` keeps the unfused 37-body tree (the same dynamics, slower).
+    """
     spec = mujoco.MjSpec.from_string(full_xml)
     removed = set(model.ROOT_JOINTS) | {"wrist_b"}
     for prefix in model.HANDS:
@@ -45,7 +48,104 @@ def derive_swing_spec(full_xml: str) -> mujoco.MjSpec:
     spec.modelname = "brachx_swing"
     cfg_q = _start_from_xml(spec)
     spec.add_key(name="start", qpos=list(cfg_q))
+    if fuse:
+        _fuse_rigid_bodies(spec)
     return spec
+
+
+def _fuse_rigid_bodies(spec: mujoco.MjSpec) -> None:
+    """Merge every joint-less leaf chain into its nearest moving (or root) ancestor.
+
+    The compiler's own ``fusestatic`` misplaces the centre of mass of bodies
+    below a rotated parent (hand B is mounted turned by 180 deg) in MuJoCo
+    3.3.7, so the merge is done here: composite mass, centre of mass and
+    principal inertia from the unfused compiled model at q = 0, and every
+    geom and site re-attached to the absorbing body with its pose there.
+    MJX then walks 4 bodies instead of 37.
+    """
+    m = spec.compile()
+    d = mujoco.MjData(m)
+    mujoco.mj_kinematics(m, d)
+    has_joint = np.zeros(m.nbody, bool)
+    has_joint[m.jnt_bodyid] = True
+    keep = np.zeros(m.nbody, bool)
+    keep[0] = True
+    for b in range(m.nbody):  # bodies with joints and all their ancestors are kept
+        if has_joint[b]:
+            a = b
+            while a > 0 and not keep[a]:
+                keep[a] = True
+                a = int(m.body_parentid[a])
+    keep[[int(m.body_parentid[b]) for b in range(1, m.nbody) if keep[b]]] = True
+
+    def owner(b: int) -> int:
+        while not keep[b]:
+            b = int(m.body_parentid[b])
+        return b
+
+    groups: dict[int, list[int]] = {}
+    for b in range(1, m.nbody):
+        groups.setdefault(owner(b), []).append(b)
+    geoms = [(g, owner(int(m.geom_bodyid[g]))) for g in range(m.ngeom)]
+    sites = [(s, owner(int(m.site_bodyid[s]))) for s in range(m.nsite)]
+    for b in range(1, m.nbody):  # delete the topmost absorbed bodies (whole subtrees)
+        if not keep[b] and keep[int(m.body_parentid[b])]:
+            spec.delete(spec.body(m.body(b).name))
+
+    def local(kept: int, pos: np.ndarray, mat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        r = d.xmat[kept].reshape(3, 3)
+        quat = np.empty(4)
+        mujoco.mju_mat2Quat(quat, (r.T @ mat.reshape(3, 3)).ravel())
+        return r.T @ (pos - d.xpos[kept]), quat
+
+    for kept, members in groups.items():
+        if kept == 0 or len(members) == 1 and members[0] == kept:
+            continue
+        mass, com, inertia = _composite_full(m, d, members)
+        r = d.xmat[kept].reshape(3, 3)
+        evals, evecs = np.linalg.eigh(r.T @ inertia @ r)
+        if np.linalg.det(evecs) < 0:
+            evecs[:, 0] *= -1
+        body = spec.body(m.body(kept).name)
+        body.mass = mass
+        body.ipos, body.iquat = local(kept, com, r @ evecs)
+        body.inertia = evals
+        body.explicitinertial = True
+    for g, kept in geoms:
+        if int(m.geom_bodyid[g]) == kept:
+            continue
+        pos, quat = local(kept, d.geom_xpos[g], d.geom_xmat[g])
+        parent = spec.worldbody if kept == 0 else spec.body(m.body(kept).name)
+        parent.add_geom(
+            name=m.geom(g).name,
+            type=mujoco.mjtGeom(int(m.geom_type[g])),
+            size=m.geom_size[g],
+            pos=pos,
+            quat=quat,
+            rgba=m.geom_rgba[g],
+            contype=0,
+            conaffinity=0,
+        )
+    for s, kept in sites:
+        if int(m.site_bodyid[s]) == kept:
+            continue
+        pos, quat = local(kept, d.site_xpos[s], d.site_xmat[s])
+        parent = spec.worldbody if kept == 0 else spec.body(m.body(kept).name)
+        parent.add_site(name=m.site(s).name, pos=pos, quat=quat, size=m.site_size[s])
+
+
+def _composite_full(m: mujoco.MjModel, d: mujoco.MjData, bodies: list[int]):
+    """Mass [kg], world centre of mass (3,) and world inertia (3, 3) about it."""
+    masses = m.body_mass[bodies]
+    mass = float(masses.sum())
+    com = (masses[:, None] * d.xipos[bodies]).sum(0) / mass
+    inertia = np.zeros((3, 3))
+    for b in bodies:
+        r = d.ximat[b].reshape(3, 3)
+        off = d.xipos[b] - com
+        inertia += r @ np.diag(m.body_inertia[b]) @ r.T
+        inertia += m.body_mass[b] * (off @ off * np.eye(3) - np.outer(off, off))
+    return mass, com, inertia
 
 
 def _start_from_xml(spec: mujoco.MjSpec) -> tuple[float, float]:
