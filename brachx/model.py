@@ -45,7 +45,7 @@ ARM_ACTUATORS = ("elbow", "wrist_a", "wrist_b")
 
 
 def _f(x: float) -> str:
-    return f"{x:.8g}"
+    return f"{x:.12g}"
 
 
 def bar_positions(cfg: RobotConfig) -> np.ndarray:

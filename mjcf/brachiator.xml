@@ -39,25 +39,24 @@
   </default>
   <worldbody>
     <light name="sun" pos="0 -2 4" dir="0 0.5 -1" directional="true"/>
-    <geom name="floor" type="plane" size="4.1213203 1 0.05" pos="0.6363961 0 0"
+    <geom name="floor" type="plane" size="4.12132034356 1 0.05" pos="0.636396103068 0 0"
           contype="0" conaffinity="0" rgba="0.8 0.8 0.8 1"/>
-    <camera name="side" pos="0.6363961 -3.621 1.25"
+    <camera name="side" pos="0.636396103068 -3.621 1.25"
             xyaxes="1 0 0 0 0 1" fovy="45"/>
-    <geom name="bar0" class="bar" fromto="-0.42426407 -0.12 1.6 -0.42426407 0.12 1.6"/>
+    <geom name="bar0" class="bar" fromto="-0.424264068712 -0.12 1.6 -0.424264068712 0.12 1.6"/>
 <geom name="bar1" class="bar" fromto="0 -0.12 1.6 0 0.12 1.6"/>
-<geom name="bar2" class="bar" fromto="0.42426407 -0.12 1.6 0.42426407 0.12 1.6"/>
-<geom name="bar3" class="bar" fromto="0.84852814 -0.12 1.6 0.84852814 0.12 1.6"/>
-<geom name="bar4" class="bar" fromto="1.2727922 -0.12 1.6 1.2727922 0.12 1.6"/>
-<geom name="bar5" class="bar" fromto="1.6970563 -0.12 1.6 1.6970563 0.12 1.6"/>
+<geom name="bar2" class="bar" fromto="0.424264068712 -0.12 1.6 0.424264068712 0.12 1.6"/>
+<geom name="bar3" class="bar" fromto="0.848528137424 -0.12 1.6 0.848528137424 0.12 1.6"/>
+<geom name="bar4" class="bar" fromto="1.27279220614 -0.12 1.6 1.27279220614 0.12 1.6"/>
+<geom name="bar5" class="bar" fromto="1.69705627485 -0.12 1.6 1.69705627485 0.12 1.6"/>
     <body name="hand_a" pos="0 0 1.6">
       <joint name="root_x" type="slide" axis="1 0 0"/>
       <joint name="root_z" type="slide" axis="0 0 1"/>
       <joint name="root_rot" type="hinge" axis="0 -1 0"/>
       <site name="grasp_a" size="0.006" rgba="1 0 0 1"/>
       <inertial pos="-0.0414 0 -0.0375" mass="0.3514" diaginertia="0.000638201 0.000313028 0.000422665"/>
-<frame pos="-0.0321 -0 0.01">
-<geom name="a_palm" class="hand_contact" type="box" size="0.0204 0.0565 0.0475" pos="-0.0093 0 -0.0475"/>
-<body name="a_ff_base" pos="0 0.0435 -0.001542" quat="0.999048 -0.0436194 0 0"><joint name="a_ff_j0" class="finger" axis="0 0 1" range="-0.47 0.47"/>
+<geom name="a_palm" class="hand_contact" type="box" size="0.0204 0.0565 0.0475" pos="-0.0414 0 -0.0375"/>
+<body name="a_ff_base" pos="-0.0321 0.0435 0.008458" quat="0.999048 -0.0436194 0 0"><joint name="a_ff_j0" class="finger" axis="0 0 1" range="-0.47 0.47"/>
 <inertial pos="0 0 0.0082" mass="0.0072" diaginertia="6.15126e-07 3.91872e-07 6.84246e-07"/>
 <geom name="a_ff_base" class="hand_visual" type="box" size="0.0098 0.01375 0.0082" pos="0 0 0.0082"/>
 <body name="a_ff_proximal" pos="0 0 0.0164"><joint name="a_ff_j1" class="finger" axis="0 1 0" range="-0.196 1.61"/>
@@ -72,7 +71,7 @@
 <geom name="a_ff_distal_tip" class="hand_contact" type="capsule" size="0.012 0.01" pos="0 0 0.019"/>
 <site name="a_ff_tip" pos="0 0 0.0267" size="0.004"/>
 </body></body></body></body>
-<body name="a_mf_base" pos="0 0 0.0007" quat="1 0 0 0"><joint name="a_mf_j0" class="finger" axis="0 0 1" range="-0.47 0.47"/>
+<body name="a_mf_base" pos="-0.0321 0 0.0107" quat="1 0 0 0"><joint name="a_mf_j0" class="finger" axis="0 0 1" range="-0.47 0.47"/>
 <inertial pos="0 0 0.0082" mass="0.0072" diaginertia="6.15126e-07 3.91872e-07 6.84246e-07"/>
 <geom name="a_mf_base" class="hand_visual" type="box" size="0.0098 0.01375 0.0082" pos="0 0 0.0082"/>
 <body name="a_mf_proximal" pos="0 0 0.0164"><joint name="a_mf_j1" class="finger" axis="0 1 0" range="-0.196 1.61"/>
@@ -87,7 +86,7 @@
 <geom name="a_mf_distal_tip" class="hand_contact" type="capsule" size="0.012 0.01" pos="0 0 0.019"/>
 <site name="a_mf_tip" pos="0 0 0.0267" size="0.004"/>
 </body></body></body></body>
-<body name="a_rf_base" pos="0 -0.0435 -0.001542" quat="0.999048 0.0436194 0 0"><joint name="a_rf_j0" class="finger" axis="0 0 1" range="-0.47 0.47"/>
+<body name="a_rf_base" pos="-0.0321 -0.0435 0.008458" quat="0.999048 0.0436194 0 0"><joint name="a_rf_j0" class="finger" axis="0 0 1" range="-0.47 0.47"/>
 <inertial pos="0 0 0.0082" mass="0.0072" diaginertia="6.15126e-07 3.91872e-07 6.84246e-07"/>
 <geom name="a_rf_base" class="hand_visual" type="box" size="0.0098 0.01375 0.0082" pos="0 0 0.0082"/>
 <body name="a_rf_proximal" pos="0 0 0.0164"><joint name="a_rf_j1" class="finger" axis="0 1 0" range="-0.196 1.61"/>
@@ -102,7 +101,7 @@
 <geom name="a_rf_distal_tip" class="hand_contact" type="capsule" size="0.012 0.01" pos="0 0 0.019"/>
 <site name="a_rf_tip" pos="0 0 0.0267" size="0.004"/>
 </body></body></body></body>
-<body name="a_th_base" pos="-0.0182 0.019333 -0.045987" quat="0.477714 -0.521334 -0.521334 -0.477714"><joint name="a_th_j0" class="finger" axis="-1 0 0" range="0.263 1.396"/>
+<body name="a_th_base" pos="-0.0503 0.019333 -0.035987" quat="0.477714 -0.521334 -0.521334 -0.477714"><joint name="a_th_j0" class="finger" axis="-1 0 0" range="0.263 1.396"/>
 <inertial pos="-0.0135 0.0025 0.01995" mass="0.0383" diaginertia="1.02971e-05 1.06981e-05 7.78013e-06"/>
 <geom name="a_th_base" class="hand_visual" type="box" size="0.0179 0.017 0.02275" pos="-0.0135 0.0025 0.01995"/>
 <body name="a_th_proximal" pos="-0.027 0.005 0.0399"><joint name="a_th_j1" class="finger" axis="0 0 1" range="-0.105 1.163"/>
@@ -117,7 +116,6 @@
 <geom name="a_th_distal_tip" class="hand_contact" type="capsule" size="0.012 0.01" pos="0 0 0.035"/>
 <site name="a_th_tip" pos="0 0 0.0423" size="0.004"/>
 </body></body></body></body>
-</frame>
       <body name="link1">
         <joint name="wrist_a" class="wrist"/>
         <inertial pos="0 0 -0.15" mass="0.4555"
@@ -126,7 +124,7 @@
               fromto="0 0 -0.11 0 0 -0.3"/>
         <body name="link2" pos="0 0 -0.3">
           <joint name="elbow" type="hinge" axis="0 -1 0" damping="0.01"
-                 range="-2.7925268 2.7925268"/>
+                 range="-2.79252680319 2.79252680319"/>
           <inertial pos="0 0 -0.15" mass="0.4555"
                     diaginertia="0.0034618 0.0034618 9.11e-05"/>
           <geom name="link2" class="link_visual" size="0.02"
@@ -135,9 +133,8 @@
             <joint name="wrist_b" class="wrist"/>
             <site name="grasp_b" size="0.006" rgba="0 0 1 1"/>
             <inertial pos="-0.0414 0 -0.0375" mass="0.3514" diaginertia="0.000638201 0.000313028 0.000422665"/>
-<frame pos="-0.0321 -0 0.01">
-<geom name="b_palm" class="hand_contact" type="box" size="0.0204 0.0565 0.0475" pos="-0.0093 0 -0.0475"/>
-<body name="b_ff_base" pos="0 0.0435 -0.001542" quat="0.999048 -0.0436194 0 0"><joint name="b_ff_j0" class="finger" axis="0 0 1" range="-0.47 0.47"/>
+<geom name="b_palm" class="hand_contact" type="box" size="0.0204 0.0565 0.0475" pos="-0.0414 0 -0.0375"/>
+<body name="b_ff_base" pos="-0.0321 0.0435 0.008458" quat="0.999048 -0.0436194 0 0"><joint name="b_ff_j0" class="finger" axis="0 0 1" range="-0.47 0.47"/>
 <inertial pos="0 0 0.0082" mass="0.0072" diaginertia="6.15126e-07 3.91872e-07 6.84246e-07"/>
 <geom name="b_ff_base" class="hand_visual" type="box" size="0.0098 0.01375 0.0082" pos="0 0 0.0082"/>
 <body name="b_ff_proximal" pos="0 0 0.0164"><joint name="b_ff_j1" class="finger" axis="0 1 0" range="-0.196 1.61"/>
@@ -152,7 +149,7 @@
 <geom name="b_ff_distal_tip" class="hand_contact" type="capsule" size="0.012 0.01" pos="0 0 0.019"/>
 <site name="b_ff_tip" pos="0 0 0.0267" size="0.004"/>
 </body></body></body></body>
-<body name="b_mf_base" pos="0 0 0.0007" quat="1 0 0 0"><joint name="b_mf_j0" class="finger" axis="0 0 1" range="-0.47 0.47"/>
+<body name="b_mf_base" pos="-0.0321 0 0.0107" quat="1 0 0 0"><joint name="b_mf_j0" class="finger" axis="0 0 1" range="-0.47 0.47"/>
 <inertial pos="0 0 0.0082" mass="0.0072" diaginertia="6.15126e-07 3.91872e-07 6.84246e-07"/>
 <geom name="b_mf_base" class="hand_visual" type="box" size="0.0098 0.01375 0.0082" pos="0 0 0.0082"/>
 <body name="b_mf_proximal" pos="0 0 0.0164"><joint name="b_mf_j1" class="finger" axis="0 1 0" range="-0.196 1.61"/>
@@ -167,7 +164,7 @@
 <geom name="b_mf_distal_tip" class="hand_contact" type="capsule" size="0.012 0.01" pos="0 0 0.019"/>
 <site name="b_mf_tip" pos="0 0 0.0267" size="0.004"/>
 </body></body></body></body>
-<body name="b_rf_base" pos="0 -0.0435 -0.001542" quat="0.999048 0.0436194 0 0"><joint name="b_rf_j0" class="finger" axis="0 0 1" range="-0.47 0.47"/>
+<body name="b_rf_base" pos="-0.0321 -0.0435 0.008458" quat="0.999048 0.0436194 0 0"><joint name="b_rf_j0" class="finger" axis="0 0 1" range="-0.47 0.47"/>
 <inertial pos="0 0 0.0082" mass="0.0072" diaginertia="6.15126e-07 3.91872e-07 6.84246e-07"/>
 <geom name="b_rf_base" class="hand_visual" type="box" size="0.0098 0.01375 0.0082" pos="0 0 0.0082"/>
 <body name="b_rf_proximal" pos="0 0 0.0164"><joint name="b_rf_j1" class="finger" axis="0 1 0" range="-0.196 1.61"/>
@@ -182,7 +179,7 @@
 <geom name="b_rf_distal_tip" class="hand_contact" type="capsule" size="0.012 0.01" pos="0 0 0.019"/>
 <site name="b_rf_tip" pos="0 0 0.0267" size="0.004"/>
 </body></body></body></body>
-<body name="b_th_base" pos="-0.0182 0.019333 -0.045987" quat="0.477714 -0.521334 -0.521334 -0.477714"><joint name="b_th_j0" class="finger" axis="-1 0 0" range="0.263 1.396"/>
+<body name="b_th_base" pos="-0.0503 0.019333 -0.035987" quat="0.477714 -0.521334 -0.521334 -0.477714"><joint name="b_th_j0" class="finger" axis="-1 0 0" range="0.263 1.396"/>
 <inertial pos="-0.0135 0.0025 0.01995" mass="0.0383" diaginertia="1.02971e-05 1.06981e-05 7.78013e-06"/>
 <geom name="b_th_base" class="hand_visual" type="box" size="0.0179 0.017 0.02275" pos="-0.0135 0.0025 0.01995"/>
 <body name="b_th_proximal" pos="-0.027 0.005 0.0399"><joint name="b_th_j1" class="finger" axis="0 0 1" range="-0.105 1.163"/>
@@ -197,7 +194,6 @@
 <geom name="b_th_distal_tip" class="hand_contact" type="capsule" size="0.012 0.01" pos="0 0 0.035"/>
 <site name="b_th_tip" pos="0 0 0.0423" size="0.004"/>
 </body></body></body></body>
-</frame>
           </body>
         </body>
       </body>
@@ -241,6 +237,6 @@
 <motor name="b_th_j3" joint="b_th_j3" ctrlrange="-1.2 1.2" forcerange="-1.2 1.2"/>
   </actuator>
   <keyframe>
-    <key name="start" qpos="0 0 0 0 0 0 0 0 0 0 0 0 0 0 0 0 0 0 0 -0.78539816 -1.5707963 -0.78539816 0 0 0 0 0 0 0 0 0 0 0 0 0 0 0 0"/>
+    <key name="start" qpos="0 0 0 0 0 0 0 0 0 0 0 0 0 0 0 0 0 0 0 -0.785398163397 -1.57079632679 -0.785398163397 0 0 0 0 0 0 0 0 0 0 0 0 0 0 0 0"/>
   </keyframe>
 </mujoco>

@@ -23,12 +23,11 @@ import numpy as np
 from mujoco import mjx, rollout
 
 from brachx import grasp, model, swing_model
-from brachx.config import default_robot
+from brachx.config import RobotConfig, default_robot
 
 
-def _workload(name: str) -> tuple[mujoco.MjModel, np.ndarray, np.ndarray]:
+def _workload(name: str, cfg: RobotConfig) -> tuple[mujoco.MjModel, np.ndarray, np.ndarray]:
     """(model, qpos0, constant ctrl) of benchmark ``name``."""
-    cfg = default_robot()
     if name == "full":
         m = model.build_full_model(cfg)
         qpos = grasp.closed_start_qpos(cfg)
@@ -101,13 +100,32 @@ def main(argv: list[str]) -> int:
         default=40_000,
         help="env-steps per MJX measurement (split over the batch)",
     )
+    ap.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="override a RobotConfig field, e.g. --set max_geom_pairs=8 (repeatable)",
+    )
     args = ap.parse_args(argv)
+    cfg = default_robot()
+    for item in args.set:
+        field, _, value = item.partition("=")
+        kind = type(getattr(cfg, field, None))
+        if field not in RobotConfig.__dataclass_fields__:
+            ap.error(f"--set: unknown RobotConfig field {field!r}")
+        try:
+            cfg = cfg.replace(**{field: kind(value)})
+        except ValueError as e:
+            ap.error(f"--set {item}: {e}")
+    if args.set:
+        print("robot overrides:", ", ".join(args.set))
     batches = [int(b) for b in args.batches.split(",")]
     print(f"jax {jax.__version__}, mujoco {mujoco.__version__}, device {jax.devices()[0]}")
     print("| model | nq | simulator | batch | steps | compile [s] | steps/s | MJX/C |")
     print("|---|---|---|---|---|---|---|---|")
     for name in args.models.split(","):
-        m, qpos, ctrl = _workload(name)
+        m, qpos, ctrl = _workload(name, cfg)
         c_rate = c_steps_per_second(m, qpos, ctrl, 4000)
         print(f"| {name} | {m.nq} | MuJoCo C | 1 | 4000 | - | {c_rate:,.0f} | 1 |", flush=True)
         for b in batches:

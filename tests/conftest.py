@@ -1,0 +1,28 @@
+"""Shared fixtures: models are built once per session (they are pure functions of the config)."""
+
+from __future__ import annotations
+
+import pytest
+
+from brachx import grasp, model, swing_model
+from brachx.config import default_robot
+
+
+@pytest.fixture(scope="session")
+def cfg():
+    return default_robot()
+
+
+@pytest.fixture(scope="session")
+def full_model(cfg):
+    return model.build_full_model(cfg)
+
+
+@pytest.fixture(scope="session")
+def swing(cfg):
+    return swing_model.build_swing_model(cfg)
+
+
+@pytest.fixture(scope="session")
+def closed_qpos(cfg):
+    return grasp.closed_start_qpos(cfg)

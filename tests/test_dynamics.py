@@ -1,0 +1,121 @@
+"""The simplified model (paper Eq. 1) against MuJoCo's swing model, in float64."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+from jax.experimental import enable_x64
+
+from brachx import dynamics, swing_model
+from brachx.config import default_robot
+
+PERTURBED = [
+    dict(link_mass1=0.4555 * 1.2, link_mass2=0.4555 * 0.8, link_length1=0.33, link_length2=0.27),
+    dict(link_mass1=0.4555 * 0.8, link_mass2=0.4555 * 1.2, link_length1=0.27, link_length2=0.33),
+    dict(link_mass1=0.5, link_length2=0.31, elbow_damping=0.05, wrist_damping=0.02),
+]
+
+
+def _states(m: mujoco.MjModel, n: int, seed: int):
+    rng = np.random.default_rng(seed)
+    lim = m.jnt_range[m.joint("elbow").id, 1]
+    for _ in range(n):
+        q = np.array([rng.uniform(-np.pi, np.pi), rng.uniform(-0.95 * lim, 0.95 * lim)])
+        yield q, rng.uniform(-6, 6, 2), rng.uniform(-12, 12)
+
+
+def _compare(m: mujoco.MjModel, n: int = 100, seed: int = 0) -> tuple[float, float, float]:
+    """Max abs errors of M, bias and qacc over ``n`` random states."""
+    p = swing_model.acrobot_params(m)
+    d = mujoco.MjData(m)
+    mass_fn = jax.jit(dynamics.mass_matrix)
+    bias_fn = jax.jit(dynamics.bias_torque)
+    fd_fn = jax.jit(dynamics.forward_dynamics)
+    em = eb = ea = 0.0
+    for q, dq, u in _states(m, n, seed):
+        d.qpos[:], d.qvel[:], d.ctrl[:] = q, dq, u
+        mujoco.mj_forward(m, d)
+        full_m = np.zeros((2, 2))
+        mujoco.mj_fullM(m, full_m, d.qM)
+        em = max(em, np.abs(full_m - mass_fn(p, jnp.asarray(q))).max())
+        eb = max(eb, np.abs(d.qfrc_bias - bias_fn(p, jnp.asarray(q), jnp.asarray(dq))).max())
+        x = jnp.concatenate([jnp.asarray(q), jnp.asarray(dq)])
+        ea = max(ea, np.abs(d.qacc - fd_fn(p, x, jnp.array([u]))[2:]).max())
+    return em, eb, ea
+
+
+def test_mass_bias_and_qacc_match_mujoco(swing):
+    with enable_x64():
+        em, eb, ea = _compare(swing)
+    assert em < 1e-8 and eb < 1e-8, (em, eb)
+    assert ea < 1e-8, ea
+
+
+@pytest.mark.parametrize("changes", PERTURBED)
+def test_perturbed_robot_rebuilt_from_mjcf_matches(changes):
+    m = swing_model.build_swing_model(default_robot().replace(**changes))
+    with enable_x64():
+        p = swing_model.acrobot_params(m)
+        em, eb, ea = _compare(m, n=25, seed=1)
+    assert np.isclose(float(p.length1), changes.get("link_length1", 0.30))
+    assert np.isclose(float(p.length2), changes.get("link_length2", 0.30))
+    assert max(em, eb, ea) < 1e-8, (em, eb, ea)
+
+
+def test_fused_swing_model_equals_unfused_derivation(cfg):
+    from brachx import model
+
+    fused = swing_model.build_swing_model(cfg)
+    unfused = swing_model.derive_swing_spec(model.mjcf_xml(cfg), fuse=False).compile()
+    assert fused.nbody < unfused.nbody
+    df, du = mujoco.MjData(fused), mujoco.MjData(unfused)
+    for q, dq, u in _states(fused, 30, 2):
+        for m, d in ((fused, df), (unfused, du)):
+            d.qpos[:], d.qvel[:], d.ctrl[:] = q, dq, u
+            mujoco.mj_forward(m, d)
+        np.testing.assert_allclose(df.qacc, du.qacc, atol=1e-9)
+        np.testing.assert_allclose(df.site("grasp_b").xpos, du.site("grasp_b").xpos, atol=1e-12)
+
+
+def test_hand_position_matches_mujoco_site(swing):
+    with enable_x64():
+        p = swing_model.acrobot_params(swing)
+        d = mujoco.MjData(swing)
+        pivot = None
+        for q, _, _ in _states(swing, 20, 3):
+            d.qpos[:] = q
+            mujoco.mj_kinematics(swing, d)
+            pivot = d.joint("wrist_a").xanchor[[0, 2]] if pivot is None else pivot
+            got = np.asarray(dynamics.hand_position(p, jnp.asarray(q)))
+            np.testing.assert_allclose(got, d.site("grasp_b").xpos[[0, 2]] - pivot, atol=1e-12)
+
+
+def test_params_vmap_over_perturbed_batch():
+    ps = [swing_model.params_for(default_robot().replace(**c), dtype=np.float32) for c in PERTURBED]
+    batch = jax.tree.map(lambda *xs: jnp.stack(xs), *ps)
+    x = jnp.array([-0.7, -1.5, 0.1, 0.0])
+    out = jax.vmap(dynamics.forward_dynamics, in_axes=(0, None, None))(batch, x, jnp.array([1.0]))
+    assert out.shape == (len(PERTURBED), 4) and bool(jnp.all(jnp.isfinite(out)))
+    assert not np.allclose(out[0], out[1])
+
+
+def test_energy_is_conserved_without_damping_or_torque(swing):
+    """Integrating the model with a fine RK4 keeps kinetic + potential energy constant."""
+    with enable_x64():
+        p = swing_model.acrobot_params(swing)._replace(damping=jnp.zeros(2))
+
+        def rk4(x, _):
+            h, u = 1e-4, jnp.zeros(1)
+            k1 = dynamics.forward_dynamics(p, x, u)
+            k2 = dynamics.forward_dynamics(p, x + h / 2 * k1, u)
+            k3 = dynamics.forward_dynamics(p, x + h / 2 * k2, u)
+            k4 = dynamics.forward_dynamics(p, x + h * k3, u)
+            return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4), None
+
+        x0 = jnp.array([-0.8, -1.2, 0.0, 0.5])
+        x1, _ = jax.lax.scan(rk4, x0, None, length=5000)
+        e0, e1 = dynamics.total_energy(p, x0), dynamics.total_energy(p, x1)
+    assert abs(float(e1 - e0)) < 1e-8 * max(1.0, abs(float(e0)))
