@@ -38,6 +38,7 @@ class RobotConfig:
     finger_damping: float = 0.05  # finger joint damping [N m s/rad]
     finger_armature: float = 2e-4  # reflected rotor inertia per finger joint [kg m^2]
     hand_friction: float = 1.2  # sliding friction, hand geoms on bars [-]
+    grasp_radius: float = 0.02  # bar radius the hand's grasp point is designed for [m]
     # --- bars ----------------------------------------------------------------
     bar_radius: float = 0.02  # [m]
     bar_spacing: float = 0.0  # centre to centre [m]; 0 = sqrt(l1^2 + l2^2)
@@ -79,6 +80,7 @@ _POSITIVE = (
     "finger_torque_limit",
     "finger_armature",
     "hand_friction",
+    "grasp_radius",
     "bar_radius",
     "bar_height",
     "bar_half_length",
@@ -115,6 +117,10 @@ def validate(cfg: RobotConfig) -> RobotConfig:
         )
     if cfg.elbow_range_deg >= 180:
         raise ConfigError(f"RobotConfig.elbow_range_deg must be < 180, got {cfg.elbow_range_deg}")
+    if cfg.grasp_radius > 0.035:
+        raise ConfigError(
+            f"RobotConfig.grasp_radius={cfg.grasp_radius} m is too thick (max 0.035 m)"
+        )
     if cfg.bar_radius > 0.035:
         raise ConfigError(
             f"RobotConfig.bar_radius={cfg.bar_radius} m is too thick for the hand to wrap"

@@ -15,7 +15,9 @@ convention).  The wrist axes pass through the grasp points, i.e. through the
 bar when a hand holds one, so the holding wrist is the paper's passive
 shoulder and the hand's grip carries forces only, not the swing's torque.
 Hand B is mounted turned by 180 deg about y so that the robot is symmetric
-under exchanging the hands.  Keyframe ``start`` is the paper's initial
+under exchanging the hands.  A bar whose radius differs from ``grasp_radius`` is met with the grasp point
+shifted along x so that the palm still just clears the bar.  Keyframe
+``start`` is the paper's initial
 posture (q1, q2) = (-45 deg, -90 deg) with hand A on bar ``first_bar`` and
 hand B on the bar before it.
 
@@ -160,12 +162,12 @@ def mjcf_xml(cfg: RobotConfig | None = None) -> str:
     <camera name="side" pos="{_f(centre_x)} {-(span + 1.5):.4g} {_f(cfg.bar_height - 0.35)}"
             xyaxes="1 0 0 0 0 1" fovy="45"/>
     {bar_geoms}
-    <body name="hand_a" pos="0 0 {_f(cfg.bar_height)}">
+    <body name="hand_a" pos="{_f(cfg.grasp_radius - cfg.bar_radius)} 0 {_f(cfg.bar_height)}">
       <joint name="root_x" type="slide" axis="1 0 0"/>
       <joint name="root_z" type="slide" axis="0 0 1"/>
       <joint name="root_rot" type="hinge" axis="0 -1 0"/>
       <site name="grasp_a" size="0.006" rgba="1 0 0 1"/>
-      {hand.hand_children_xml("a_", cfg.bar_radius)}
+      {hand.hand_children_xml("a_", cfg.grasp_radius)}
       <body name="link1">
         <joint name="wrist_a" class="wrist"/>
         <inertial pos="0 0 {_f(-l1 / 2)}" mass="{_f(cfg.link_mass1)}"
@@ -182,7 +184,7 @@ def mjcf_xml(cfg: RobotConfig | None = None) -> str:
           <body name="hand_b" pos="0 0 {_f(-l2)}" quat="0 0 1 0">
             <joint name="wrist_b" class="wrist"/>
             <site name="grasp_b" size="0.006" rgba="0 0 1 1"/>
-            {hand.hand_children_xml("b_", cfg.bar_radius)}
+            {hand.hand_children_xml("b_", cfg.grasp_radius)}
           </body>
         </body>
       </body>
