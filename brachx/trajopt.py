@@ -64,12 +64,19 @@ default tolerances follow the dtype (float32 reaches max|defect| ~ 1e-5 only).
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
+import functools
+import math
+import sys
+import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from brachx import dynamics as acrobot
 from brachx.dynamics import AcrobotParams
@@ -140,19 +147,23 @@ class SolverOptions:
     """
 
     num_nodes: int = 41  # N collocation nodes [-]
-    max_iterations: int = 300  # Newton steps + multiplier updates, all together [-]
-    max_inner: int = 12  # Newton steps before a forced multiplier update [-]
-    penalty_init: float = 10.0  # rho_0 [-]
+    max_iterations: int = 150  # Newton steps, all outer iterations together [-]
+    max_inner: int = 20  # Newton steps before a forced multiplier update [-]
+    penalty_init: float = 1000.0  # rho_0 [-]
     penalty_growth: float = 10.0  # rho <- growth * rho when the violation stalls [-]
-    penalty_max: float = 1e10  # cap on rho [-]
-    violation_decrease: float = 0.25  # keep rho if max|c| fell by this factor [-]
-    inner_tol_init: float = 1e-1  # inner |grad L_A|_inf target at rho_0 [-]
-    damping_init: float = 1e-6  # Levenberg damping, added to the Hessian's diagonal [-]
-    damping_min: float = 1e-12  # [-]
-    damping_max: float = 1e12  # [-]
-    tol_constraint: float | None = None  # max |c| and max bound violation [rad, rad/s, N m]
-    tol_stationarity: float | None = None  # |grad L_A|_inf [-]
-    verbose: bool = False  # print every iteration (jax.debug.print; for debugging only)
+    penalty_max: float = 1e8  # cap on rho [-]
+    violation_decrease: float = 0.25  # keep rho if the violation fell by this factor [-]
+    inner_tol_init: float = 1e-1  # first inner tolerance on |grad M|_inf [-]
+    inner_tol_decrease: float = 0.1  # inner tolerance factor per multiplier update [-]
+    damping_init: float = 1e-8  # Levenberg damping on the Hessian's diagonal [-]
+    damping_min: float = 1e-10  # [-]
+    damping_max: float = 1e10  # [-]
+    max_damping_tries: int = 16  # factorisations per step, damping x8 each [-]
+    line_search_steps: int = 5  # trial step lengths 1, 1/2, ..., 2^-(n-1) [-]
+    velocity_guess: bool = True  # warm start with dq = (qF - q0) / T inside the interval
+    tol_constraint: float | None = None  # max |c| and bound violation [rad, rad/s, N m]
+    tol_stationarity: float | None = None  # |grad of the Lagrangian|_inf [-]
+    verbose: bool = False  # print every iteration (jax.debug.print; debugging only)
 
     def tolerances(self, dtype: jnp.dtype) -> tuple[float, float]:
         """(tol_constraint, tol_stationarity) for ``dtype``."""
@@ -172,11 +183,11 @@ class Solution(NamedTuple):
     max_defect: jax.Array  # () max |x_{k+1} - x_k - dt/2 (f_k + f_{k+1})| [rad, rad/s]
     max_boundary: jax.Array  # () max |x_1 - x0|, |x_N - xF| [rad, rad/s]
     max_bound_violation: jax.Array  # () max(0, u - u_max, u_min - u) [N m]
-    stationarity: jax.Array  # () |grad L_A|_inf at the returned point [-]
+    stationarity: jax.Array  # () |grad_z Lagrangian|_inf with (lam, nu) at the last check [-]
     iterations: jax.Array  # () int: Newton steps and multiplier updates taken [-]
     outer_iterations: jax.Array  # () int: multiplier updates [-]
     converged: jax.Array  # () bool
-    lam: jax.Array  # (4N+4,) equality multipliers lam + rho c
+    lam: jax.Array  # (4N+4,) equality multipliers (the dual variable y)
     nu: jax.Array  # (2N,) bound multipliers max(0, nu + rho g) >= 0
     penalty: jax.Array  # () final rho [-]
 
@@ -249,30 +260,33 @@ def _node_dynamics(problem: Problem) -> Callable[[jax.Array], jax.Array]:
     return lambda w: dynamics(w[:STATE_DIM], w[STATE_DIM:], zero, problem.params)
 
 
-class _NodeDerivatives(NamedTuple):
-    f: jax.Array  # (N, 4) f(w_k)
-    jac: jax.Array  # (N, 4, 5) df/dw at w_k
-    hess: jax.Array  # (N, 4, 5, 5) d^2 f / dw^2 at w_k
-
-
-def _node_derivatives(w: jax.Array, problem: Problem) -> _NodeDerivatives:
-    """f, its Jacobian and its second derivatives at every node w (N, 5), forward mode.
-
-    One nested ``jacfwd`` yields all three (the lower orders as auxiliary
-    outputs), which keeps the compiled program small.
-    """
+def _node_jacobians(w: jax.Array, problem: Problem) -> tuple[jax.Array, jax.Array]:
+    """f (N, 4) and df/dw (N, 4, 5) at the nodes w (N, 5), forward mode in one pass."""
     f = _node_dynamics(problem)
 
     def with_value(v: jax.Array) -> tuple[jax.Array, jax.Array]:
         fv = f(v)
         return fv, fv
 
-    def jac_with_aux(v: jax.Array) -> tuple[jax.Array, tuple[jax.Array, jax.Array]]:
-        jac, fv = jax.jacfwd(with_value, has_aux=True)(v)
-        return jac, (jac, fv)
+    jac, fv = jax.vmap(jax.jacfwd(with_value, has_aux=True))(w)
+    return fv, jac
 
-    hess, (jac, fv) = jax.vmap(jax.jacfwd(jac_with_aux, has_aux=True))(w)
-    return _NodeDerivatives(f=fv, jac=jac, hess=hess)
+
+def node_weights(y: jax.Array, num_nodes: int) -> jax.Array:
+    """mu (N, 4): node k appears in defects k-1 and k, so mu_k = y_{k-1} + y_k."""
+    y_def = y[: 4 * (num_nodes - 1)].reshape(num_nodes - 1, STATE_DIM)
+    zero = jnp.zeros((1, STATE_DIM), y.dtype)
+    return jnp.concatenate([zero, y_def]) + jnp.concatenate([y_def, zero])
+
+
+def _node_curvature(w: jax.Array, mu: jax.Array, problem: Problem) -> jax.Array:
+    """Hess_w (mu_k . f)(w_k), shape (N, 5, 5): forward-over-reverse, one scalar per node.
+
+    Cheaper than the full second-derivative tensor of f (4 x 5 x 5) since only
+    its contraction with the multipliers enters the Hessian of L_A.
+    """
+    f = _node_dynamics(problem)
+    return jax.vmap(lambda wk, mk: jax.hessian(lambda v: mk @ f(v))(wk))(w, mu)
 
 
 def _constraints_from(w: jax.Array, fw: jax.Array, problem: Problem) -> jax.Array:
@@ -333,32 +347,26 @@ def _gradient(
 def _hessian_blocks(
     a: jax.Array,
     b: jax.Array,
-    hess: jax.Array,
+    curv: jax.Array,
     problem: Problem,
-    lam_t: jax.Array,
     active: jax.Array,
     rho: jax.Array,
 ) -> tuple[jax.Array, jax.Array]:
-    """Exact generalised Hessian of L_A as block-tridiagonal blocks.
+    """Generalised Hessian of L_A as block-tridiagonal blocks.
 
     Args:
       a, b: (N-1, 4, 5) defect Jacobians (:func:`_defect_jacobians`).
-      hess: (N, 4, 5, 5) second derivatives of f at the nodes.
-      lam_t: (4N+4,) first-order multiplier estimate lam + rho c.
+      curv: (N, 5, 5) Hess (mu_k . f)(w_k) with mu = :func:`node_weights` of the
+        equality multipliers (``lam + rho c`` gives the exact Hessian of L_A).
       active: (N,) number of active PHR bound terms at each node (0 or 1).
       rho: () penalty.
 
     Returns:
       diag (N, 5, 5) and upper (N-1, 5, 5), upper[k] = d^2 L_A / dw_k dw_{k+1}.
     """
-    n = hess.shape[0]
+    n = curv.shape[0]
     dt = problem.horizon / (n - 1)
-    dtype = hess.dtype
-    lam_def = lam_t[: 4 * (n - 1)].reshape(n - 1, STATE_DIM)
-    zero = jnp.zeros((1, STATE_DIM), dtype)
-    # Node k appears in defects k-1 and k, both times as -dt/2 f(w_k).
-    mu = jnp.concatenate([zero, lam_def]) + jnp.concatenate([lam_def, zero])
-    curv = -0.5 * dt * jnp.einsum("ki,kijl->kjl", mu, hess)
+    dtype = curv.dtype
     sel = jnp.eye(STATE_DIM, NODE_DIM, dtype=dtype)
     gn = jnp.zeros((n, NODE_DIM, NODE_DIM), dtype)
     gn = gn.at[:-1].add(jnp.einsum("kij,kil->kjl", a, a))
@@ -367,7 +375,8 @@ def _hessian_blocks(
     upper = rho * jnp.einsum("kij,kil->kjl", a, b)
     u_diag = 2.0 * trapezoid_weights(n, dtype) * dt + rho * active  # objective + PHR
     e_u = jnp.zeros((NODE_DIM, NODE_DIM), dtype).at[STATE_DIM, STATE_DIM].set(1.0)
-    diag = curv + rho * gn + u_diag[:, None, None] * e_u
+    # Each node enters its defects as -dt/2 f(w_k).
+    diag = -0.5 * dt * curv + rho * gn + u_diag[:, None, None] * e_u
     return diag, upper
 
 
@@ -420,32 +429,94 @@ def _block_tridiag_solve(
 # ---------------------------------------------------------------------------
 
 
+def _damped_newton_step(
+    diag: jax.Array,
+    upper: jax.Array,
+    grad: jax.Array,
+    damping: jax.Array,
+    options: SolverOptions,
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Newton step -(H + d I)^{-1} grad with the smallest d = damping * 8^j that is PD.
+
+    Returns the step (N, 5), whether a PD factorisation was found and the d used.
+    """
+
+    def cond(c):
+        _, ok, d, j = c
+        return ~ok & (j < options.max_damping_tries)
+
+    def body(c):
+        _, _, d, j = c
+        d = jnp.where(j == 0, d, jnp.minimum(d * 8.0, options.damping_max))
+        step, ok = _block_tridiag_solve(diag, upper, -grad, d)
+        return step, ok, d, j + 1
+
+    init = (jnp.zeros_like(grad), jnp.zeros((), bool), damping, jnp.zeros((), jnp.int32))
+    step, ok, d, _ = jax.lax.while_loop(cond, body, init)
+    return jnp.where(ok, step, 0.0), ok, d
+
+
 class _State(NamedTuple):
     w: jax.Array  # (N, 5) nodes (x_k, u_k)
+    y: jax.Array  # (4N+4,) equality multipliers (the dual variable of the inner problem)
     fw: jax.Array  # (N, 4) f at w (valid after the first iteration)
-    lam: jax.Array  # (4N+4,)
-    nu: jax.Array  # (2N,)
-    rho: jax.Array  # ()
+    lam: jax.Array  # (4N+4,) multiplier estimate lam_e of the outer iteration
+    nu: jax.Array  # (2N,) bound multiplier estimate
+    rho: jax.Array  # () penalty
     damping: jax.Array  # ()
     inner_tol: jax.Array  # ()
     inner_count: jax.Array  # () int
-    last_violation: jax.Array  # () max violation at the last multiplier update
+    last_violation: jax.Array  # () violation at the last multiplier update
+    kkt: jax.Array  # () |grad of the Lagrangian|_inf at the last check
     iterations: jax.Array  # () int
     outer: jax.Array  # () int
     done: jax.Array  # () bool
     failed: jax.Array  # () bool
 
 
-def initial_guess(problem: Problem, num_nodes: int) -> tuple[jax.Array, jax.Array]:
-    """Warm start: X linear from x0 to xF (N, 4), U = 0 (N, 1)."""
+def initial_guess(
+    problem: Problem, num_nodes: int, velocity: bool = True
+) -> tuple[jax.Array, jax.Array]:
+    """Warm start (X (N, 4), U (N, 1)): X linear from x0 to xF, U = 0.
+
+    With ``velocity`` the interior nodes get the joint velocity of the
+    straight line, (qF - q0) / T, added to the interpolated end velocities.
+    """
     s = jnp.linspace(0.0, 1.0, num_nodes, dtype=problem.x0.dtype)[:, None]
     x = (1.0 - s) * problem.x0 + s * problem.xf
+    if velocity:
+        dq = (problem.xf[:2] - problem.x0[:2]) / problem.horizon
+        x = x.at[1:-1, 2:].add(dq)
     return x, jnp.zeros((num_nodes, CONTROL_DIM), problem.x0.dtype)
+
+
+def _constraint_jvp(a: jax.Array, b: jax.Array, dw: jax.Array) -> jax.Array:
+    """Jc dw (4N+4,) for the defect Jacobians a, b (N-1, 4, 5) and dw (N, 5)."""
+    dd = jnp.einsum("kij,kj->ki", a, dw[:-1]) + jnp.einsum("kij,kj->ki", b, dw[1:])
+    return jnp.concatenate([dd.ravel(), dw[0, :STATE_DIM], dw[-1, :STATE_DIM]])
+
+
+def _merit(
+    w: jax.Array,
+    fw: jax.Array,
+    y: jax.Array,
+    problem: Problem,
+    lam: jax.Array,
+    nu: jax.Array,
+    rho: jax.Array,
+) -> jax.Array:
+    """Primal-dual augmented Lagrangian M(w, y) = L_A(w) + rho/2 |c + (lam - y)/rho|^2."""
+    c = _constraints_from(w, fw, problem)
+    r = c + (lam - y) / rho
+    return _lagrangian_from(w, fw, problem, lam, nu, rho) + 0.5 * rho * (r @ r)
+
+
+DEFAULT_OPTIONS = SolverOptions()
 
 
 def solve(
     problem: Problem,
-    options: SolverOptions = SolverOptions(),
+    options: SolverOptions = DEFAULT_OPTIONS,
     init: tuple[jax.Array, jax.Array] | None = None,
 ) -> Solution:
     """Solve one NLP (Eq. 6) by the augmented Lagrangian; ``jax.vmap`` it for batches.
@@ -462,69 +533,100 @@ def solve(
     dtype = problem.x0.dtype
     eps = jnp.finfo(dtype).eps
     tol_c, tol_s = options.tolerances(dtype)
-    x_init, u_init = initial_guess(problem, n) if init is None else init
-    w0 = jnp.concatenate([x_init, u_init], axis=1).astype(dtype)
+    if init is None:
+        init = initial_guess(problem, n, options.velocity_guess)
+    w0 = jnp.concatenate([init[0], init[1]], axis=1).astype(dtype)
     f_nodes = jax.vmap(_node_dynamics(problem))
 
     def body(s: _State) -> _State:
-        nd = _node_derivatives(s.w, problem)
-        a, b = _defect_jacobians(nd.jac, problem)
-        c = _constraints_from(s.w, nd.f, problem)
+        f_w, jac = _node_jacobians(s.w, problem)
+        a, b = _defect_jacobians(jac, problem)
+        c = _constraints_from(s.w, f_w, problem)
         g_b = bound_constraints(s.w[:, STATE_DIM:], problem)
-        lam_t = s.lam + s.rho * c
+        # KKT residual of the NLP with the multipliers (y, max(0, nu + rho g)).
         nu_t = jnp.maximum(0.0, s.nu + s.rho * g_b)
-        grad = _gradient(s.w, a, b, problem, lam_t, nu_t)
-        gnorm = jnp.max(jnp.abs(grad))
+        kkt = jnp.max(jnp.abs(_gradient(s.w, a, b, problem, s.y, nu_t)))
         viol = jnp.maximum(jnp.max(jnp.abs(c)), jnp.max(jnp.maximum(0.0, g_b)))
-        finite = jnp.all(jnp.isfinite(s.w)) & jnp.isfinite(gnorm) & jnp.isfinite(viol)
-        converged = (viol <= tol_c) & (gnorm <= tol_s) & finite
-        # Multiplier update once the inner problem is solved well enough.
-        update = ((gnorm <= s.inner_tol) | (s.inner_count >= options.max_inner)) & ~converged
-        stalled = viol > options.violation_decrease * s.last_violation
+        finite = jnp.all(jnp.isfinite(s.w)) & jnp.isfinite(kkt) & jnp.isfinite(viol)
+        converged = (viol <= tol_c) & (kkt <= tol_s) & finite
+        # Inner optimality of M: grad_w M = grad L_A + Jc^T (lam + rho c - y), grad_y M.
+        r_y = c + (s.lam - s.y) / s.rho
+        grad_m = _gradient(s.w, a, b, problem, 2 * s.lam - s.y + 2 * s.rho * c, nu_t)
+        inner = jnp.maximum(jnp.max(jnp.abs(grad_m)), s.rho * jnp.max(jnp.abs(r_y)))
+        # Outer update (method of multipliers) once the inner problem is solved.
+        solved = inner <= s.inner_tol
+        update = (solved | (s.inner_count >= options.max_inner)) & ~converged
+        # The penalty grows only when a solved inner problem left the violation high.
+        stalled = solved & (viol > options.violation_decrease * s.last_violation)
         rho_up = jnp.minimum(s.rho * options.penalty_growth, options.penalty_max)
         rho = jnp.where(update & stalled, rho_up, s.rho)
-        lam = jnp.where(update, lam_t, s.lam)
+        lam = jnp.where(update, s.lam + s.rho * c, s.lam)
+        y = jnp.where(update, lam, s.y)
         nu = jnp.where(update, nu_t, s.nu)
-        inner_tol = jnp.where(update, jnp.maximum(tol_s, 0.1 * s.inner_tol), s.inner_tol)
+        tol_next = jnp.maximum(tol_s, options.inner_tol_decrease * s.inner_tol)
+        inner_tol = jnp.where(update, tol_next, s.inner_tol)
         last_violation = jnp.where(update, viol, s.last_violation)
-        # One damped Newton step on L_A with the (possibly updated) multipliers.
-        lam_t = lam + rho * c
+        # Primal-dual Newton step on M: (H(y) + rho Jc^T Jc + d I) dw = -grad_w L_A,
+        # dy = rho (c + Jc dw) + lam - y.
         nu_t = jnp.maximum(0.0, nu + rho * g_b)
-        grad = _gradient(s.w, a, b, problem, lam_t, nu_t)
+        grad_la = _gradient(s.w, a, b, problem, lam + rho * c, nu_t)
         active = (nu + rho * g_b > 0).reshape(2, n).sum(0).astype(dtype)
-        diag, upper = _hessian_blocks(a, b, nd.hess, problem, lam_t, active, rho)
-        step, ok = _block_tridiag_solve(diag, upper, -grad, s.damping)
-        w_try = s.w + step
-        f_try = f_nodes(w_try)
-        f0 = _lagrangian_from(s.w, nd.f, problem, lam, nu, rho)
-        f1 = _lagrangian_from(w_try, f_try, problem, lam, nu, rho)
-        predicted = -0.5 * jnp.sum(grad * step)
-        # Accept a sufficient decrease, or a change at rounding level near a minimum.
-        accept = ok & jnp.isfinite(f1) & ~converged
-        accept &= f1 <= f0 - 1e-4 * predicted + 16 * eps * jnp.abs(f0)
+        # The constraint curvature is weighted by the dual variable y.  Exact Newton on
+        # M would weight it by 2 lam - y + 2 rho c, which equals y at the inner solution
+        # but is large and makes the Hessian badly indefinite far from feasibility.
+        curv = _node_curvature(s.w, node_weights(y, n), problem)
+        diag, upper = _hessian_blocks(a, b, curv, problem, active, rho)
+        dw, ok, damping = _damped_newton_step(diag, upper, grad_la, s.damping, options)
+        dy = rho * (c + _constraint_jvp(a, b, dw)) + lam - y
+        # Directional derivative of M along (dw, dy).
+        grad_mw = _gradient(s.w, a, b, problem, 2 * lam - y + 2 * rho * c, nu_t)
+        slope = jnp.sum(grad_mw * dw) - jnp.sum((c + (lam - y) / rho) * dy)
+        ok &= slope < 0
+        # Backtracking line search on M, all trial step lengths evaluated at once.
+        alphas = 0.5 ** jnp.arange(options.line_search_steps, dtype=dtype)
+        w_try = s.w[None] + alphas[:, None, None] * dw[None]
+        y_try = y[None] + alphas[:, None] * dy[None]
+        f_try = jax.vmap(f_nodes)(w_try)
+        m0 = _merit(s.w, f_w, y, problem, lam, nu, rho)
+        m1 = jax.vmap(lambda wt, ft, yt: _merit(wt, ft, yt, problem, lam, nu, rho))(
+            w_try, f_try, y_try
+        )
+        # Armijo, or a change at rounding level near a minimum.
+        good = m1 <= m0 + 1e-4 * alphas * slope + 16 * eps * jnp.abs(m0)
+        good &= jnp.isfinite(m1) & ok & ~converged
+        pick = jnp.argmax(good)  # the longest acceptable step
+        accept = good[pick]
         if options.verbose:
             jax.debug.print(
-                "it {i} upd {u} rho {r:.1e} viol {v:.2e} grad {g:.2e} L {f:.6e} acc {a} "
-                "damp {d:.1e} ok {o} J {j:.4f}",
+                "it {i} upd {u} rho {r:.1e} viol {v:.2e} kkt {g:.2e} inner {h:.2e} M {f:.6e} "
+                "alpha {al:.3f} damp {d:.1e} ok {o} J {j:.4f}",
                 i=s.iterations,
                 u=update,
                 r=rho,
                 v=viol,
-                g=gnorm,
-                f=f0,
-                a=accept,
-                d=s.damping,
+                g=kkt,
+                h=inner,
+                f=m0,
+                al=jnp.where(accept, alphas[pick], 0.0),
+                d=damping,
                 o=ok,
                 j=jnp.sum(s.w[:, 4] ** 2) * problem.horizon / (n - 1),
             )
+        # Full steps relax the damping; short or failed ones raise it.
         damping = jnp.where(
-            accept,
-            jnp.maximum(s.damping / 3.0, options.damping_min),
-            jnp.minimum(s.damping * 10.0, options.damping_max),
+            accept & (pick == 0),
+            jnp.maximum(damping / 4.0, options.damping_min),
+            jnp.where(
+                accept & (pick <= 2),
+                damping,
+                jnp.minimum(jnp.maximum(damping, 1e-4) * 8.0, options.damping_max),
+            ),
         )
+        keep = ~accept
         return _State(
-            w=jnp.where(accept, w_try, s.w),
-            fw=jnp.where(accept, f_try, nd.f),
+            w=jnp.where(keep, s.w, w_try[pick]),
+            y=jnp.where(keep, y, y_try[pick]),
+            fw=jnp.where(keep, f_w, f_try[pick]),
             lam=jnp.where(converged, s.lam, lam),
             nu=jnp.where(converged, s.nu, nu),
             rho=jnp.where(converged, s.rho, rho),
@@ -532,6 +634,7 @@ def solve(
             inner_tol=inner_tol,
             inner_count=jnp.where(update, 0, s.inner_count) + 1,
             last_violation=last_violation,
+            kkt=kkt,
             iterations=s.iterations + jnp.where(converged, 0, 1),
             outer=s.outer + update.astype(s.outer.dtype),
             done=converged,
@@ -543,6 +646,7 @@ def solve(
 
     state = _State(
         w=w0,
+        y=jnp.zeros((4 * n + 4,), dtype),
         fw=jnp.zeros((n, STATE_DIM), dtype),
         lam=jnp.zeros((4 * n + 4,), dtype),
         nu=jnp.zeros((2 * n,), dtype),
@@ -551,17 +655,17 @@ def solve(
         inner_tol=jnp.asarray(options.inner_tol_init, dtype),
         inner_count=jnp.zeros((), jnp.int32),
         last_violation=jnp.asarray(jnp.inf, dtype),
+        kkt=jnp.asarray(jnp.inf, dtype),
         iterations=jnp.zeros((), jnp.int32),
         outer=jnp.zeros((), jnp.int32),
         done=jnp.zeros((), bool),
         failed=jnp.zeros((), bool),
     )
-    s = jax.lax.while_loop(cond, body, state)
-    return _summarise(s, problem, n, tol_c)
+    return _summarise(jax.lax.while_loop(cond, body, state), problem, n, tol_c)
 
 
 def _summarise(s: _State, problem: Problem, n: int, tol_c: float) -> Solution:
-    """Solution from the final state; the stationarity is that of the last iteration."""
+    """Solution from the final state."""
     x, u = s.w[:, :STATE_DIM], s.w[:, STATE_DIM:]
     c = _constraints_from(s.w, s.fw, problem)
     g_b = bound_constraints(u, problem)
@@ -570,21 +674,341 @@ def _summarise(s: _State, problem: Problem, n: int, tol_c: float) -> Solution:
     viol = jnp.max(jnp.maximum(0.0, g_b))
     finite = jnp.all(jnp.isfinite(s.w)) & jnp.all(jnp.isfinite(s.fw))
     converged = s.done & finite & (max_def <= tol_c) & (max_bnd <= tol_c) & (viol <= tol_c)
-    lam_t = s.lam + s.rho * c
-    nu_t = jnp.maximum(0.0, s.nu + s.rho * g_b)
+    dt = problem.horizon / (n - 1)
     return Solution(
         t=node_times(problem.horizon, n),
         x=x,
         u=u,
-        objective=jnp.sum(trapezoid_weights(n, u.dtype) * u[:, 0] ** 2) * problem.horizon / (n - 1),
+        objective=jnp.sum(trapezoid_weights(n, u.dtype) * u[:, 0] ** 2) * dt,
         max_defect=max_def,
         max_boundary=max_bnd,
         max_bound_violation=viol,
-        stationarity=jnp.asarray(jnp.nan, u.dtype),
+        stationarity=s.kkt,
         iterations=s.iterations,
         outer_iterations=s.outer,
         converged=converged,
-        lam=lam_t,
-        nu=nu_t,
+        lam=s.y,
+        nu=jnp.maximum(0.0, s.nu + s.rho * g_b),
         penalty=s.rho,
     )
+
+
+# ---------------------------------------------------------------------------
+# Building problems, batches, checks and reports (Python side, not traced).
+# ---------------------------------------------------------------------------
+
+DEFAULT_HORIZON = 0.8  # T [s]; see docs/trajopt.md for the choice
+DEFAULT_NUM_NODES = 41  # N [-]
+
+
+def check_request(num_nodes: int, horizon: float, u_min: float, u_max: float) -> None:
+    """Raise :class:`TrajoptInputError` (message starts "did not converge") for a bad request."""
+    problems = []
+    if not isinstance(num_nodes, int) or num_nodes < 3:
+        problems.append(f"N = {num_nodes!r} must be an integer >= 3 (one interior node at least)")
+    if not (isinstance(horizon, (int, float)) and math.isfinite(horizon) and horizon > 0):
+        problems.append(f"T = {horizon!r} s must be a finite number > 0")
+    if not (math.isfinite(u_min) and math.isfinite(u_max) and u_min < u_max):
+        problems.append(f"torque bounds [{u_min}, {u_max}] N m must be finite with u_min < u_max")
+    elif not u_min <= 0.0 <= u_max:
+        problems.append(f"torque bounds [{u_min}, {u_max}] N m must contain 0 (rest is u = 0)")
+    if problems:
+        raise TrajoptInputError("did not converge: invalid request: " + "; ".join(problems))
+
+
+def make_problem(
+    params: AcrobotParams,
+    x0: np.ndarray,
+    xf: np.ndarray,
+    horizon: float,
+    u_max: float,
+    u_min: float | None = None,
+    dtype: jnp.dtype | None = None,
+) -> Problem:
+    """One :class:`Problem` from concrete values (checked; ``u_min`` defaults to -u_max)."""
+    u_min = -u_max if u_min is None else u_min
+    check_request(3, float(horizon), float(u_min), float(u_max))
+    x0, xf = np.asarray(x0, np.float64), np.asarray(xf, np.float64)
+    if x0.shape != (4,) or xf.shape != (4,) or not np.all(np.isfinite(np.r_[x0, xf])):
+        raise TrajoptInputError(f"did not converge: x0 and xF must be finite (4,), got {x0}, {xf}")
+    dtype = dtype or (jnp.float64 if jax.config.jax_enable_x64 else jnp.float32)
+    cast = lambda v: jnp.asarray(v, dtype)  # noqa: E731
+    return Problem(
+        params=jax.tree.map(cast, params),
+        x0=cast(x0),
+        xf=cast(xf),
+        u_min=cast(u_min),
+        u_max=cast(u_max),
+        horizon=cast(horizon),
+    )
+
+
+def rest_state(q: tuple[float, float]) -> np.ndarray:
+    """State (4,) at rest at joint angles q = (q1, q2) [rad]."""
+    return np.array([q[0], q[1], 0.0, 0.0])
+
+
+def default_problem(
+    cfg=None, horizon: float = DEFAULT_HORIZON, u_max: float | None = None, dtype=None
+) -> Problem:
+    """Rest at the start posture to rest at the target posture of ``cfg`` (paper Sec. 4.2).
+
+    For the default robot: (-45 deg, -90 deg) -> (+45 deg, +90 deg).  ``u_max``
+    defaults to ``cfg.elbow_torque_limit``; the parameters are read from the
+    compiled swing model of ``cfg``.
+    """
+    from brachx import model, swing_model  # noqa: PLC0415  (MuJoCo only when building)
+    from brachx.config import default_robot  # noqa: PLC0415
+
+    cfg = cfg or default_robot()
+    return make_problem(
+        swing_model.params_for(cfg),
+        rest_state(model.start_posture(cfg)),
+        rest_state(model.target_posture(cfg)),
+        horizon,
+        cfg.elbow_torque_limit if u_max is None else u_max,
+        dtype=dtype,
+    )
+
+
+def stack_problems(problems: list[Problem]) -> Problem:
+    """Batch (leading axis B) of single problems."""
+    return jax.tree.map(lambda *xs: jnp.stack(xs), *problems)
+
+
+@functools.lru_cache(maxsize=16)
+def batch_solver(options: SolverOptions) -> Callable[[Problem], Solution]:
+    """``jit(vmap(solve))`` for ``options`` (cached: one compile per options and batch shape)."""
+    return jax.jit(jax.vmap(functools.partial(solve, options=options)))
+
+
+@functools.lru_cache(maxsize=16)
+def single_solver(options: SolverOptions) -> Callable[[Problem], Solution]:
+    """``jit(solve)`` for ``options`` (cached)."""
+    return jax.jit(functools.partial(solve, options=options))
+
+
+def solve_checked(problem: Problem, options: SolverOptions = DEFAULT_OPTIONS) -> Solution:
+    """:func:`solve` after :func:`check_request` on the concrete problem (for scripts)."""
+    check_request(
+        options.num_nodes, float(problem.horizon), float(problem.u_min), float(problem.u_max)
+    )
+    return single_solver(options)(problem)
+
+
+def report(sol: Solution) -> str:
+    """One line for a single solution: converged, or "did not converge" with the violation."""
+    stats = (
+        f"J = {float(sol.objective):.6g} N^2 m^2 s, max|defect| = {float(sol.max_defect):.2e},"
+        f" max|boundary| = {float(sol.max_boundary):.2e},"
+        f" bound violation = {float(sol.max_bound_violation):.2e} N m,"
+        f" stationarity = {float(sol.stationarity):.2e}, iterations = {int(sol.iterations)}"
+    )
+    if bool(sol.converged):
+        return "converged: " + stats
+    return "did not converge: " + stats
+
+
+def cost_sensitivity(problem: Problem, sol: Solution) -> Problem:
+    """dJ*/d(problem) by the envelope theorem: d/dp of the Lagrangian at the solution.
+
+    J* = J(z*) and, with the multipliers (lam, nu) fixed at their optimal values,
+    dJ*/dp = d/dp [J + lam . c + nu . g](z*, p).  The result is a :class:`Problem`
+    pytree of gradients (params, x0, xf, u_min, u_max, horizon).
+    """
+
+    def lagrangian(pr: Problem) -> jax.Array:
+        return (
+            objective(sol.x, sol.u, pr)
+            + sol.lam @ equality_constraints(sol.x, sol.u, pr)
+            + sol.nu @ bound_constraints(sol.u, pr)
+        )
+
+    return jax.grad(lagrangian)(problem)
+
+
+def node_derivative(problem: Problem, sol: Solution) -> jax.Array:
+    """dx/dt (N, 4) of the simplified model at the solution's nodes (for interpolation)."""
+    return jax.vmap(_node_dynamics(problem))(jnp.concatenate([sol.x, sol.u], axis=1))
+
+
+# ---------------------------------------------------------------------------
+# Reference solver (scipy, dense) on the identical NLP.
+# ---------------------------------------------------------------------------
+
+
+def solve_reference(
+    problem: Problem,
+    num_nodes: int,
+    method: str = "SLSQP",
+    init: tuple[np.ndarray, np.ndarray] | None = None,
+    maxiter: int = 500,
+) -> dict:
+    """Solve Eq. (6) with scipy.optimize.minimize (SLSQP or trust-constr), float64.
+
+    Objective, constraints and their derivatives are the same JAX functions
+    (:func:`objective`, :func:`equality_constraints`); the bounds on U are
+    scipy bounds.  Returns a dict with x (N, 4), u (N, 1), objective,
+    max_defect, max_boundary, success, message, iterations, seconds.
+    """
+    import scipy.optimize  # noqa: PLC0415
+
+    n = num_nodes
+    pr = jax.tree.map(lambda v: jnp.asarray(v, jnp.float64), problem)
+
+    def split(z):
+        w = z.reshape(n, NODE_DIM)
+        return w[:, :STATE_DIM], w[:, STATE_DIM:]
+
+    obj = jax.jit(lambda z: objective(*split(z), pr))
+    grad = jax.jit(jax.grad(lambda z: objective(*split(z), pr)))
+    con = jax.jit(lambda z: equality_constraints(*split(z), pr))
+    jac = jax.jit(jax.jacfwd(lambda z: equality_constraints(*split(z), pr)))
+    x_init, u_init = initial_guess(pr, n) if init is None else init
+    z0 = np.asarray(np.concatenate([np.asarray(x_init), np.asarray(u_init)], 1).ravel())
+    lo, hi = float(pr.u_min), float(pr.u_max)
+    bounds = ([(None, None)] * STATE_DIM + [(lo, hi)]) * n
+    for f in (obj, grad, con, jac):  # compile outside the timed region
+        jax.block_until_ready(f(z0))
+    eq = {"type": "eq", "fun": lambda z: np.asarray(con(z)), "jac": lambda z: np.asarray(jac(z))}
+    t0 = time.perf_counter()
+    if method == "SLSQP":
+        res = scipy.optimize.minimize(
+            lambda z: float(obj(z)),
+            z0,
+            jac=lambda z: np.asarray(grad(z)),
+            constraints=[eq],
+            bounds=bounds,
+            method="SLSQP",
+            options={"maxiter": maxiter, "ftol": 1e-12},
+        )
+    else:
+        nlc = scipy.optimize.NonlinearConstraint(
+            lambda z: np.asarray(con(z)), 0.0, 0.0, jac=lambda z: np.asarray(jac(z))
+        )
+        res = scipy.optimize.minimize(
+            lambda z: float(obj(z)),
+            z0,
+            jac=lambda z: np.asarray(grad(z)),
+            constraints=[nlc],
+            bounds=scipy.optimize.Bounds(
+                [-np.inf if b[0] is None else b[0] for b in bounds],
+                [np.inf if b[1] is None else b[1] for b in bounds],
+            ),
+            method="trust-constr",
+            options={"maxiter": maxiter, "gtol": 1e-10, "xtol": 1e-12},
+        )
+    seconds = time.perf_counter() - t0
+    x, u = (np.asarray(a) for a in split(jnp.asarray(res.x)))
+    c = np.asarray(con(res.x))
+    return {
+        "x": x,
+        "u": u,
+        "objective": float(obj(res.x)),
+        "max_defect": float(np.abs(c[: 4 * (n - 1)]).max()),
+        "max_boundary": float(np.abs(c[4 * (n - 1) :]).max()),
+        "success": bool(res.success),
+        "message": str(res.message),
+        "iterations": int(getattr(res, "nit", -1)),
+        "seconds": seconds,
+    }
+
+
+# ---------------------------------------------------------------------------
+# Files.
+# ---------------------------------------------------------------------------
+
+
+def save_solution(path: str | Path, problem: Problem, sol: Solution) -> Path:
+    """Write one solution as .npz (schema in docs/trajopt.md).
+
+    Keys: t (N,) [s]; x (N, 4) [rad, rad/s]; u (N, 1) [N m]; x0, xF (4,);
+    T [s]; N; u_min, u_max [N m]; objective [N^2 m^2 s]; max_defect;
+    max_boundary; max_bound_violation [N m]; converged; iterations;
+    param_<name> for every AcrobotParams field and param_names / param_units
+    (SI units, see :data:`PARAM_UNITS`).
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    params = {f"param_{k}": np.asarray(v) for k, v in problem.params._asdict().items()}
+    np.savez(
+        path,
+        t=np.asarray(sol.t),
+        x=np.asarray(sol.x),
+        u=np.asarray(sol.u),
+        x0=np.asarray(problem.x0),
+        xF=np.asarray(problem.xf),
+        T=np.asarray(problem.horizon),
+        N=np.asarray(sol.t.shape[0]),
+        u_min=np.asarray(problem.u_min),
+        u_max=np.asarray(problem.u_max),
+        objective=np.asarray(sol.objective),
+        max_defect=np.asarray(sol.max_defect),
+        max_boundary=np.asarray(sol.max_boundary),
+        max_bound_violation=np.asarray(sol.max_bound_violation),
+        converged=np.asarray(sol.converged),
+        iterations=np.asarray(sol.iterations),
+        param_names=np.asarray(list(PARAM_UNITS)),
+        param_units=np.asarray([PARAM_UNITS[k] for k in PARAM_UNITS]),
+        **params,
+    )
+    return path
+
+
+def load_solution(path: str | Path) -> tuple[Problem, dict]:
+    """Read a :func:`save_solution` file: (Problem, dict of the arrays)."""
+    with np.load(path) as f:
+        data = {k: f[k] for k in f.files}
+    params = AcrobotParams(**{k: jnp.asarray(data[f"param_{k}"]) for k in PARAM_UNITS})
+    problem = Problem(
+        params=params,
+        x0=jnp.asarray(data["x0"]),
+        xf=jnp.asarray(data["xF"]),
+        u_min=jnp.asarray(data["u_min"]),
+        u_max=jnp.asarray(data["u_max"]),
+        horizon=jnp.asarray(data["T"]),
+    )
+    return problem, data
+
+
+# ---------------------------------------------------------------------------
+# Command line: python -m brachx.trajopt [--N 41] [--T 0.8] [--u_max 12] [--out FILE]
+# ---------------------------------------------------------------------------
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Solve the nominal problem (or a variant), print the report, write the npz."""
+    ap = argparse.ArgumentParser(prog="python -m brachx.trajopt", description=main.__doc__)
+    ap.add_argument("--N", type=int, default=DEFAULT_NUM_NODES, help="collocation nodes")
+    ap.add_argument("--T", type=float, default=DEFAULT_HORIZON, help="horizon [s]")
+    ap.add_argument("--u_max", type=float, default=None, help="torque bound [N m]")
+    ap.add_argument("--target_deg", type=float, nargs=2, default=None, help="(q1, q2) [deg]")
+    ap.add_argument("--out", type=str, default="", help="write the solution here (.npz)")
+    ap.add_argument("--float32", action="store_true", help="solve in float32")
+    args = ap.parse_args(argv)
+    if not args.float32:
+        enable_float64()
+    from brachx.config import default_robot  # noqa: PLC0415
+
+    cfg = default_robot()
+    try:
+        check_request(args.N, args.T, -(args.u_max or 1.0), args.u_max or 1.0)
+        problem = default_problem(cfg, horizon=args.T, u_max=args.u_max)
+        if args.target_deg is not None:
+            problem = problem._replace(
+                xf=jnp.asarray(rest_state(np.radians(args.target_deg)), problem.xf.dtype)
+            )
+        sol = solve_checked(problem, SolverOptions(num_nodes=args.N))
+    except (TrajoptInputError, ValueError) as err:
+        print(f"trajopt: {err}", file=sys.stderr)
+        return 1
+    print(f"trajopt: N = {args.N}, T = {args.T} s: {report(sol)}")
+    if args.out and bool(sol.converged):
+        print(f"trajopt: wrote {save_solution(args.out, problem, sol)}")
+    elif args.out:
+        print("trajopt: nothing written (did not converge)", file=sys.stderr)
+    return 0 if bool(sol.converged) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

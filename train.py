@@ -1,0 +1,36 @@
+"""Entry point: ``python train.py --config=configs/experts.py --workdir=DIR``."""
+
+import json
+import sys
+from pathlib import Path
+
+from absl import app, flags
+from ml_collections import config_flags
+
+_CONFIG = config_flags.DEFINE_config_file("config", None, "job config file", lock_config=True)
+_WORKDIR = flags.DEFINE_string("workdir", None, "output directory")
+flags.mark_flags_as_required(["config", "workdir"])
+
+
+def main(argv: list[str]) -> int:
+    del argv
+    config, workdir = _CONFIG.value, Path(_WORKDIR.value)
+    workdir.mkdir(parents=True, exist_ok=True)
+    resolved = config.to_dict()
+    (workdir / "config.json").write_text(json.dumps(resolved, indent=2, sort_keys=True))
+    if config.job != "experts":
+        print(f"train.py: unknown job {config.job!r} (known: 'experts')", file=sys.stderr)
+        return 2
+    from brachx import experts, trajopt
+
+    settings = {k: v for k, v in resolved.items() if k != "job"}
+    try:
+        experts.run(experts.ExpertSettings(**settings), workdir, resolved)
+    except (trajopt.TrajoptInputError, ValueError) as err:
+        print(f"train.py: {err}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    app.run(main)
