@@ -157,8 +157,17 @@ def batched_mjx_model(models: list[mujoco.MjModel]) -> tuple[mjx.Model, mjx.Mode
                 raise ValueError(f"static mjx.Model field {f.name} differs between robots")
             continue
         batched[f.name] = jnp.asarray(np.stack(vals), getattr(mx, f.name).dtype)
+    # mjStatistic (mean inertia scales the constraint solver's tolerance) is a
+    # nested struct: stack those of its fields that differ, like the arrays above.
+    stat_batched = {}
+    for f in dataclasses.fields(mx.stat):
+        vals = [np.asarray(getattr(m.stat, f.name)) for m in models]
+        if not all(np.array_equal(v, vals[0]) for v in vals[1:]):
+            stat_batched[f.name] = jnp.asarray(np.stack(vals), getattr(mx.stat, f.name).dtype)
     in_axes = jax.tree.map(lambda _: None, mx).replace(**{k: 0 for k in batched})
-    return mx.replace(**batched), in_axes
+    stat_axes = jax.tree.map(lambda _: None, mx.stat).replace(**{k: 0 for k in stat_batched})
+    in_axes = in_axes.replace(stat=stat_axes)
+    return mx.replace(stat=mx.stat.replace(**stat_batched), **batched), in_axes
 
 
 def model_slice(mx: mjx.Model, in_axes: mjx.Model, i: int) -> mjx.Model:
@@ -169,18 +178,28 @@ def model_slice(mx: mjx.Model, in_axes: mjx.Model, i: int) -> mjx.Model:
 def check_batched_model(
     mx: mjx.Model, in_axes: mjx.Model, models: list[mujoco.MjModel], indices: list[int]
 ) -> float:
-    """Largest difference between slices of the batch and ``mjx.put_model`` of each robot."""
+    """Largest difference between slices of the batch and ``mjx.put_model`` of each robot.
+
+    Every field is compared except :data:`UNUSED_STATIC_FIELDS`, which cannot
+    carry a batch axis and are not read when stepping without contacts.
+    """
     worst = 0.0
     for i in indices:
         own = mjx.put_model(models[i])
-        for a, b in zip(
-            jax.tree.leaves(model_slice(mx, in_axes, i)), jax.tree.leaves(own), strict=True
-        ):
-            a, b = np.asarray(a), np.asarray(b)
-            if a.shape != b.shape:
-                return math.inf
-            if a.size and np.issubdtype(a.dtype, np.number):
-                worst = max(worst, float(np.max(np.abs(a.astype(float) - b.astype(float)))))
+        mine = model_slice(mx, in_axes, i)
+        for f in dataclasses.fields(own):
+            if f.name in UNUSED_STATIC_FIELDS:
+                continue
+            for a, b in zip(
+                jax.tree.leaves(getattr(mine, f.name)),
+                jax.tree.leaves(getattr(own, f.name)),
+                strict=True,
+            ):
+                a, b = np.asarray(a), np.asarray(b)
+                if a.shape != b.shape:
+                    return math.inf
+                if a.size and np.issubdtype(a.dtype, np.number):
+                    worst = max(worst, float(np.max(np.abs(a.astype(float) - b.astype(float)))))
     return worst
 
 
