@@ -1,0 +1,230 @@
+"""Trapezoidal collocation NLP and its augmented-Lagrangian solver (float64)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+jax.config.update("jax_enable_x64", True)
+
+from brachx import experts, swing_model, trajopt  # noqa: E402
+from brachx.config import default_robot  # noqa: E402
+
+N = 21
+BATCH = 21  # every batched solve in this file uses this shape: one compile
+OPTS = trajopt.SolverOptions(num_nodes=N)
+
+
+def _nominal() -> trajopt.Problem:
+    return trajopt.default_problem(default_robot())
+
+
+def _solve(problems: list[trajopt.Problem], options=OPTS) -> trajopt.Solution:
+    """Solve up to BATCH problems in one fixed-shape batch (padded with the nominal)."""
+    padded = problems + [_nominal()] * (BATCH - len(problems))
+    sol = trajopt.batch_solver(options)(trajopt.stack_problems(padded))
+    return jax.tree.map(lambda a: a[: len(problems)], sol)
+
+
+def _perturbed(k: int, seed: int = 1) -> list[trajopt.Problem]:
+    s = experts.ExpertSettings()
+    pert = experts.sample_perturbations(jax.random.key(seed), k, s)
+    out = []
+    for i in range(k):
+        cfg = experts.perturbed_robot(default_robot(), pert, i)
+        x0, xf = experts.boundary_states(cfg, pert.angle_offset[i])
+        out.append(trajopt.make_problem(swing_model.params_for(cfg), x0, xf, s.horizon, 12.0))
+    return out
+
+
+def _random_point(n: int, seed: int = 0):
+    rng = np.random.default_rng(seed)
+    w = jnp.asarray(rng.normal(size=(n, 5)))
+    return w[:, :4], w[:, 4:], rng
+
+
+def test_objective_trapezoid_weights():
+    pr = _nominal()
+    n = 7
+    x = jnp.zeros((n, 4))
+    u = jnp.full((n, 1), 2.0)
+    assert float(trajopt.objective(x, u, pr)) == pytest.approx(4.0 * float(pr.horizon), rel=1e-14)
+    w = trajopt.trapezoid_weights(n, jnp.float64)
+    assert float(w[0]) == float(w[-1]) == 0.5 and float(w.sum()) == n - 1
+
+
+def test_nlp_gradients_match_finite_differences():
+    pr = _nominal()
+    n = 5
+    x, u, rng = _random_point(n)
+    z = jnp.concatenate([x, u], 1).ravel()
+    split = lambda z: (z.reshape(n, 5)[:, :4], z.reshape(n, 5)[:, 4:])  # noqa: E731
+    funcs = {
+        "objective": lambda z: trajopt.objective(*split(z), pr)[None],
+        "constraints": lambda z: trajopt.equality_constraints(*split(z), pr),
+    }
+    h = 1e-6
+    for name, f in funcs.items():
+        jac = jax.jacfwd(f)(z)
+        fd = np.stack(
+            [(f(z.at[i].add(h)) - f(z.at[i].add(-h))) / (2 * h) for i in range(z.size)], 1
+        )
+        np.testing.assert_allclose(jac, fd, rtol=1e-6, atol=1e-6, err_msg=name)
+
+
+def test_structured_gradient_hessian_and_solve_match_dense():
+    pr = _nominal()._replace(u_max=jnp.asarray(0.5), u_min=jnp.asarray(-0.5))
+    n = 5
+    x, u, rng = _random_point(n, seed=3)
+    w = jnp.concatenate([x, u], 1)
+    lam = jnp.asarray(rng.normal(size=4 * n + 4))
+    nu = jnp.abs(jnp.asarray(rng.normal(size=2 * n)))
+    rho = 3.0
+    la = lambda w: trajopt.augmented_lagrangian(w[:, :4], w[:, 4:], pr, lam, nu, rho)  # noqa: E731
+    f_w, jac = trajopt._node_jacobians(w, pr)
+    a, b = trajopt._defect_jacobians(jac, pr)
+    c = trajopt._constraints_from(w, f_w, pr)
+    g_b = trajopt.bound_constraints(w[:, 4:], pr)
+    lam_t, nu_t = lam + rho * c, jnp.maximum(0.0, nu + rho * g_b)
+    grad = trajopt._gradient(w, a, b, pr, lam_t, nu_t)
+    np.testing.assert_allclose(grad, jax.grad(la)(w), rtol=1e-11, atol=1e-10)
+    active = (nu + rho * g_b > 0).reshape(2, n).sum(0).astype(w.dtype)
+    curv = trajopt._node_curvature(w, trajopt.node_weights(lam_t, n), pr)
+    diag, upper = trajopt._hessian_blocks(a, b, curv, pr, active, rho)
+    dense = np.zeros((5 * n, 5 * n))
+    for k in range(n):
+        dense[5 * k : 5 * k + 5, 5 * k : 5 * k + 5] = diag[k]
+    for k in range(n - 1):
+        dense[5 * k : 5 * k + 5, 5 * k + 5 : 5 * k + 10] = upper[k]
+        dense[5 * k + 5 : 5 * k + 10, 5 * k : 5 * k + 5] = upper[k].T
+    exact = np.asarray(jax.hessian(la)(w)).reshape(5 * n, 5 * n)
+    np.testing.assert_allclose(dense, exact, rtol=1e-9, atol=1e-8 * np.abs(exact).max())
+    shift = 2.0 * np.abs(np.linalg.eigvalsh(dense)).max()
+    rhs = jnp.asarray(rng.normal(size=(n, 5)))
+    step, ok = trajopt._block_tridiag_solve(diag, upper, rhs, shift)
+    assert bool(ok)
+    ref = np.linalg.solve(dense + shift * np.eye(5 * n), np.asarray(rhs).ravel())
+    np.testing.assert_allclose(np.asarray(step).ravel(), ref, rtol=1e-10, atol=1e-12)
+    _, ok = trajopt._block_tridiag_solve(diag, upper, rhs, 0.0)
+    assert bool(ok) == bool(np.linalg.eigvalsh(dense).min() > 0)
+
+
+@pytest.mark.slow
+def test_matches_scipy_slsqp_on_default_and_20_perturbed():
+    problems = [_nominal()] + _perturbed(20)
+    sol = _solve(problems)
+    assert bool(sol.converged.all()), np.asarray(sol.converged)
+    assert float(sol.max_defect.max()) <= 1e-6
+    assert float(sol.max_boundary.max()) <= 1e-6
+    assert float(sol.max_bound_violation.max()) <= 1e-9
+    for i, pr in enumerate(problems):
+        ref = trajopt.solve_reference(pr, N, method="SLSQP")
+        assert ref["max_defect"] <= 1e-6, (i, ref["message"])
+        j, j_ref = float(sol.objective[i]), ref["objective"]
+        assert abs(j - j_ref) <= 5e-3 * abs(j_ref), (i, j, j_ref)
+
+
+def test_batch_is_per_problem_and_does_not_recompile():
+    nominal = _nominal()
+    weak = nominal._replace(u_max=jnp.asarray(0.05), u_min=jnp.asarray(-0.05))
+    far = nominal._replace(xf=jnp.asarray([np.pi, 0.0, 30.0, 0.0]))
+    solver = trajopt.batch_solver(OPTS)
+    sol = _solve([nominal, weak, far])
+    size = solver._cache_size()
+    _solve([nominal, weak, far])
+    assert solver._cache_size() == size
+    assert bool(sol.converged[0]) and not bool(sol.converged[1]) and not bool(sol.converged[2])
+    # A failure is reported with its violation, never as a usable trajectory.
+    for i in (1, 2):
+        one = jax.tree.map(lambda a, i=i: a[i], sol)
+        text = trajopt.report(one)
+        assert text.startswith("did not converge")
+        viol = max(float(one.max_defect), float(one.max_boundary), float(one.max_bound_violation))
+        assert viol > 1e-9
+    # The others in the batch are unaffected by the failures.
+    alone = _solve([nominal])
+    assert float(alone.objective[0]) == pytest.approx(float(sol.objective[0]), rel=1e-12)
+
+
+def test_bad_requests_end_with_a_clear_message():
+    for n, t in ((2, 0.8), (21, 0.0), (21, -1.0)):
+        with pytest.raises(trajopt.TrajoptInputError, match="did not converge"):
+            trajopt.check_request(n, t, -12.0, 12.0)
+    with pytest.raises(trajopt.TrajoptInputError, match="did not converge"):
+        trajopt.make_problem(_nominal().params, np.zeros(4), np.zeros(4), 0.8, -1.0)
+    out = subprocess.run(
+        [sys.executable, "-m", "brachx.trajopt", "--N", "2"], capture_output=True, text=True
+    )
+    assert out.returncode == 1
+    assert "did not converge" in out.stderr and "N = 2" in out.stderr
+    assert "Traceback" not in out.stderr
+
+
+def test_cost_sensitivity_matches_finite_differences():
+    nominal = _nominal()
+    h = 1e-5
+    cases = {
+        "mass[1]": lambda p, d: p._replace(
+            params=p.params._replace(mass=p.params.mass.at[1].add(d))
+        ),
+        "length1": lambda p, d: p._replace(params=p.params._replace(length1=p.params.length1 + d)),
+        "inertia[1]": lambda p, d: p._replace(
+            params=p.params._replace(inertia=p.params.inertia.at[1].add(d))
+        ),
+        "gravity": lambda p, d: p._replace(params=p.params._replace(gravity=p.params.gravity + d)),
+        "x0[0]": lambda p, d: p._replace(x0=p.x0.at[0].add(d)),
+    }
+    problems = [nominal] + [f(nominal, s * h) for f in cases.values() for s in (1, -1)]
+    sol = _solve(problems)
+    assert bool(sol.converged.all())
+    sens = trajopt.cost_sensitivity(nominal, jax.tree.map(lambda a: a[0], sol))
+    analytic = {
+        "mass[1]": sens.params.mass[1],
+        "length1": sens.params.length1,
+        "inertia[1]": sens.params.inertia[1],
+        "gravity": sens.params.gravity,
+        "x0[0]": sens.x0[0],
+    }
+    for i, name in enumerate(cases):
+        fd = (float(sol.objective[1 + 2 * i]) - float(sol.objective[2 + 2 * i])) / (2 * h)
+        assert float(analytic[name]) == pytest.approx(fd, rel=2e-3, abs=1e-4), name
+
+
+def _replay_error(sol: trajopt.Solution, steps_per_node: int = 200) -> float:
+    """Open-loop u* (linear in t) on the MuJoCo swing model (RK4, fine step); max |q - q*|."""
+    m = swing_model.build_swing_model(default_robot())
+    m.opt.integrator = mujoco.mjtIntegrator.mjINT_RK4
+    t, x, u = (np.asarray(a) for a in (sol.t, sol.x, sol.u))
+    h = (t[1] - t[0]) / steps_per_node
+    m.opt.timestep = h
+    d = mujoco.MjData(m)
+    d.qpos[:], d.qvel[:] = x[0, :2], x[0, 2:]
+    err = 0.0
+    for k in range(len(t) - 1):
+        for j in range(steps_per_node):
+            s = (j + 0.5) / steps_per_node  # torque at the middle of the step
+            d.ctrl[0] = u[k, 0] + s * (u[k + 1, 0] - u[k, 0])
+            mujoco.mj_step(m, d)
+        err = max(err, float(np.abs(d.qpos - x[k + 1, :2]).max()))
+    return err
+
+
+@pytest.mark.slow
+def test_open_loop_replay_error_shrinks_with_n():
+    errors = {}
+    for n in (11, 21, 41):
+        if n == N:
+            sol = jax.tree.map(lambda a: a[0], _solve([_nominal()]))
+        else:
+            sol = trajopt.single_solver(trajopt.SolverOptions(num_nodes=n))(_nominal())
+        assert bool(sol.converged)
+        errors[n] = _replay_error(sol)
+    print("open-loop replay max |q - q*| [rad]:", errors)
+    assert errors[41] < errors[21] < errors[11]
+    assert errors[41] < 0.05
