@@ -102,6 +102,7 @@ class ExpertSettings:
     kp: float = 60.0  # Eq. (7) proportional gain [N m / rad]
     kd: float = 3.0  # Eq. (7) derivative gain [N m s / rad]
     max_iterations: int = 150  # solver iterations [-]
+    warm_start: bool = True  # start every perturbed NLP from the nominal robot's solution
 
 
 def sample_perturbations(key: jax.Array, k: int, s: ExpertSettings) -> Perturbation:
@@ -267,8 +268,20 @@ def build_dataset(settings: ExpertSettings, base: RobotConfig | None = None) -> 
     options = trajopt.SolverOptions(
         num_nodes=settings.num_nodes, max_iterations=settings.max_iterations
     )
-    solver = trajopt.batch_solver(options)
-    sol = jax.block_until_ready(solver(problems))
+    if settings.warm_start:
+        nominal = trajopt.default_problem(
+            base, horizon=settings.horizon, u_max=settings.torque_limit or None
+        )
+        guess = trajopt.single_solver(options)(nominal)
+        if not bool(guess.converged):
+            raise trajopt.TrajoptInputError(
+                f"the nominal problem did not converge, so it cannot warm-start the batch:"
+                f" {trajopt.report(guess)}"
+            )
+        sol = trajopt.batch_solver_warm(options)(problems, guess.x, guess.u)
+    else:
+        sol = trajopt.batch_solver(options)(problems)
+    sol = jax.block_until_ready(sol)
     timings["solve (compile + run)"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()

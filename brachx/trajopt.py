@@ -782,6 +782,13 @@ def batch_solver(options: SolverOptions) -> Callable[[Problem], Solution]:
     return jax.jit(jax.vmap(functools.partial(solve, options=options)))
 
 
+def batch_solver_warm(
+    options: SolverOptions,
+) -> Callable[[Problem, jax.Array, jax.Array], Solution]:
+    """``jit(vmap(solve))`` with one warm start (X (N, 4), U (N, 1)) shared by the batch."""
+    return jax.jit(jax.vmap(lambda p, x, u: solve(p, options, (x, u)), in_axes=(0, None, None)))
+
+
 @functools.lru_cache(maxsize=16)
 def single_solver(options: SolverOptions) -> Callable[[Problem], Solution]:
     """``jit(solve)`` for ``options`` (cached)."""

@@ -18,4 +18,5 @@ def get_config() -> ml_collections.ConfigDict:
     c.kp = 60.0  # PD proportional gain of Eq. (7) [N m / rad]
     c.kd = 3.0  # PD derivative gain of Eq. (7) [N m s / rad]
     c.max_iterations = 150  # augmented-Lagrangian solver iterations [-]
+    c.warm_start = True  # start every perturbed NLP from the nominal solution (else a line)
     return c
