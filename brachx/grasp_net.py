@@ -108,7 +108,10 @@ class GraspNet:
 
     def raw(self, q: jax.Array, dq: jax.Array) -> jax.Array:
         """Unclipped torques (..., 16) [N m] for q, dq (..., 16)."""
-        x = (features(q, dq) - self.mean) / self.std
+        # float32 throughout, whatever jax_enable_x64 says, so that a restored
+        # checkpoint (stored in float32) reproduces the in-memory network exactly.
+        f32 = jnp.float32
+        x = (features(q, dq).astype(f32) - self.mean.astype(f32)) / self.std.astype(f32)
         y = GraspMLP(self.hidden).apply({"params": self.params}, x)
         return self.torque_limit * y
 
