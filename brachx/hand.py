@@ -21,16 +21,18 @@ from dataclasses import dataclass
 import numpy as np
 
 # Where a bar's axis sits in the palm frame when the hand hooks it, for a bar of
-# radius r: just in front of the proximal phalanges (front face x = 0.0098 m)
-# and level with their middle.  Tuned by the closing experiment in
-# tests/test_grasp_hold.py.
+# radius r: 1 mm in front of the palm's front face (x = -0.0093 + 0.0204 m) and just
+# below the knuckle line, so that the proximal phalanges close over the bar and the
+# medial and distal ones wrap its far side.  Found with the closing experiment that
+# tests/test_grasp_hold.py now checks (a higher bar, level with the proximal
+# phalanges, let the robot slide out of the hook by 6 cm).
 GRASP_Z_PALM = -0.010  # [m]
-FINGER_FRONT_X = 0.0098  # [m] half thickness of a phalanx box
+PALM_FRONT_X = 0.0111  # [m] front face of the palm box
 
 
 def grasp_point_palm(bar_radius: float) -> np.ndarray:
     """Grasp point (3,) [m] in the palm frame for a bar of ``bar_radius`` [m]."""
-    return np.array([0.0111 + bar_radius + 0.001, 0.0, GRASP_Z_PALM])
+    return np.array([PALM_FRONT_X + bar_radius + 0.001, 0.0, GRASP_Z_PALM])
 
 
 @dataclass(frozen=True)
