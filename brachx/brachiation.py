@@ -255,6 +255,16 @@ def _actuator_dofs(m: mujoco.MjModel) -> np.ndarray:
     return np.array([int(m.jnt_dofadr[m.actuator_trnid[i, 0]]) for i in range(m.nu)])
 
 
+def _sites_and_bars(m: mujoco.MjModel) -> tuple[np.ndarray, jax.Array]:
+    """Site ids of grasp_a, grasp_b (2,) and bar axes (x, z) (n_bars, 2) [m] in bar order."""
+    sites = np.array([m.site("grasp_a").id, m.site("grasp_b").id])
+    bars = sorted(
+        (m.geom(i) for i in range(m.ngeom) if m.geom(i).name.startswith("bar")),
+        key=lambda g: int(g.name[3:]),
+    )
+    return sites, jnp.asarray(np.array([[b.pos[0], b.pos[2]] for b in bars]), jnp.float32)
+
+
 def make_rollout(m: mujoco.MjModel, n_steps: int, grasp_fn):
     """``rollout(mx, ref, gains, qpos0, first_target) -> (final data, ctrl state, Episode)``.
 
@@ -264,12 +274,7 @@ def make_rollout(m: mujoco.MjModel, n_steps: int, grasp_fn):
     from mujoco import mjx
 
     lay = layout(m)
-    sites = np.array([m.site("grasp_a").id, m.site("grasp_b").id])
-    bars = sorted(
-        (m.geom(i) for i in range(m.ngeom) if m.geom(i).name.startswith("bar")),
-        key=lambda g: int(g.name[3:]),
-    )
-    bar_xz = jnp.asarray(np.array([[b.pos[0], b.pos[2]] for b in bars]), jnp.float32)
+    sites, bar_xz = _sites_and_bars(m)
     act_dof = jnp.asarray(_actuator_dofs(m))
     dt = float(m.opt.timestep)
 
@@ -316,12 +321,7 @@ def c_episode(
 ):
     """The same episode in MuJoCo C (the controller jitted once); returns (qpos (T, nq), phases)."""
     lay = layout(m)
-    sites = np.array([m.site("grasp_a").id, m.site("grasp_b").id])
-    bars = sorted(
-        (m.geom(i) for i in range(m.ngeom) if m.geom(i).name.startswith("bar")),
-        key=lambda g: int(g.name[3:]),
-    )
-    bar_xz = jnp.asarray(np.array([[b.pos[0], b.pos[2]] for b in bars]), jnp.float32)
+    sites, bar_xz = _sites_and_bars(m)
     dt = float(m.opt.timestep)
     step_ctrl = jax.jit(
         lambda cs, qpos, qvel, gp: control(

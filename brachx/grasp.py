@@ -68,12 +68,7 @@ def closed_start_qpos(cfg: RobotConfig | None = None, close_time: float = 0.8) -
     """
     cfg = cfg or default_robot()
     full = model.build_full_model(cfg)
-    spec = mujoco.MjSpec.from_string(model.mjcf_xml(cfg))
-    for name in model.ROOT_JOINTS:
-        spec.delete(spec.joint(name))
-    for key in list(spec.keys):
-        spec.delete(key)
-    fixed = spec.compile()
+    fixed = model.held_spec(cfg).compile()
     d_full = mujoco.MjData(full)
     mujoco.mj_resetDataKeyframe(full, d_full, full.key("start").id)
     d = mujoco.MjData(fixed)

@@ -200,11 +200,7 @@ def _indices(m: mujoco.MjModel) -> _Idx:
 def _models(cfg: RobotConfig, offset: np.ndarray) -> tuple[mujoco.MjModel, mujoco.MjModel]:
     """(held model without root joints and with hand A moved by -offset, full model)."""
     full = model.build_full_model(cfg)
-    spec = mujoco.MjSpec.from_string(model.mjcf_xml(cfg))
-    for name in model.ROOT_JOINTS:
-        spec.delete(spec.joint(name))
-    for key in list(spec.keys):
-        spec.delete(key)
+    spec = model.held_spec(cfg)
     body = spec.body("hand_a")
     body.pos = np.asarray(body.pos) - np.array([offset[0], 0.0, offset[1]])
     return spec.compile(), full

@@ -226,3 +226,13 @@ def joint_qpos_index(model: mujoco.MjModel, name: str) -> int:
 def joint_dof_index(model: mujoco.MjModel, name: str) -> int:
     """Address of joint ``name`` in qvel."""
     return int(model.jnt_dofadr[model.joint(name).id])
+
+
+def held_spec(cfg: RobotConfig | None = None) -> mujoco.MjSpec:
+    """MjSpec of the full model with the root joints and keyframes deleted (hand A fixed)."""
+    spec = mujoco.MjSpec.from_string(mjcf_xml(cfg))
+    for name in ROOT_JOINTS:
+        spec.delete(spec.joint(name))
+    for key in list(spec.keys):
+        spec.delete(key)
+    return spec
