@@ -60,6 +60,7 @@ class Gains(NamedTuple):
     trigger_radius: jax.Array  # () grasp trigger distance [m] (paper: 0.10)
     hold_time: jax.Array  # () [s]
     release_time: jax.Array  # () [s]
+    swing_time: jax.Array  # () earliest end of a swing (the reference's T) [s]
 
 
 class CtrlState(NamedTuple):
@@ -165,9 +166,28 @@ def initial_state(first_target_bar: int) -> CtrlState:
     )
 
 
+def observe(lay: Layout, cs: CtrlState, qpos: jax.Array, qvel: jax.Array) -> jax.Array:
+    """Swing-policy input (5,): [t since the swing began, q1, q2, dq1, dq2] (s, rad, rad/s).
+
+    Angles are in the holding frame, so one policy serves every swing.
+    """
+    q, dq, _, _ = holding_frame(lay, qpos, qvel, cs.holding)
+    return jnp.concatenate([cs.t_swing[None], q, dq])
+
+
+def pd_swing(ref: Reference, g: Gains):
+    """The PD swing policy of paper Eq. (7): ``obs (5,) -> elbow torque`` [N m] (holding frame)."""
+
+    def policy(obs: jax.Array, holding: jax.Array | None = None) -> jax.Array:
+        del holding  # one reference serves both hands (holding frame)
+        q_des, dq_des = reference_at(ref, obs[0])
+        return pd_elbow(obs[1:3], obs[3:5], q_des, dq_des, g)
+
+    return policy
+
+
 def control(
     lay: Layout,
-    ref: Reference,
     g: Gains,
     grasp_fn,
     cs: CtrlState,
@@ -176,9 +196,15 @@ def control(
     grasp_points: jax.Array,
     bar_xz: jax.Array,
     dt: float,
+    tau_swing: jax.Array,
 ) -> tuple[jax.Array, CtrlState]:
     """Actuator commands (nu,) and the next controller state.
 
+    ``tau_swing`` () is the swing policy's elbow torque in the holding frame
+    [N m], clipped to the safety limit.  The swing policy keeps the elbow
+    through HOLD and RELEASE too (its time input runs on past the swing; PD
+    then holds the plan's final pose, so the catching hand completes its
+    arrival while the fingers close).
     ``grasp_fn(q (16,), dq (16,)) -> tau (16,)`` is the grasp controller
     (the scripted teacher or the learned regressor); ``grasp_points`` (2, 3)
     are the sites ``grasp_a``/``grasp_b``; ``bar_xz`` (n_bars, 2) the bar axes.
@@ -186,8 +212,7 @@ def control(
     h = cs.holding
     s = 1 - h  # swinging hand
     q, dq, tilt, dtilt = holding_frame(lay, qpos, qvel, h)
-    q_des, dq_des = reference_at(ref, cs.t_swing)
-    tau_frame = pd_elbow(q, dq, q_des, dq_des, g)
+    tau_frame = jnp.clip(tau_swing, -g.elbow_limit, g.elbow_limit)
     tau_elbow = jnp.where(h == 1, -tau_frame, tau_frame)
 
     # Swinging wrist keeps its hand upright; the holding wrist is passive.
@@ -198,12 +223,12 @@ def control(
 
     fq = qpos[lay.finger_q]
     fd = qvel[lay.finger_d]
-    hold_tau = grasp_fn(fq[h], fd[h])
+    grip_h = grasp_fn(fq[h], fd[h])
     open_s = grasp.open_torques(fq[s], fd[s], g.finger_limit)
     close_s = grasp_fn(fq[s], fd[s])
     open_h = grasp.open_torques(fq[h], fd[h], g.finger_limit)
     releasing = cs.phase == RELEASE
-    tau_h = jnp.where(releasing, open_h, hold_tau)
+    tau_h = jnp.where(releasing, open_h, grip_h)
     tau_s = jnp.where(cs.triggered, close_s, open_s)
     tau_fingers = jnp.zeros((2, 16)).at[h].set(tau_h).at[s].set(tau_s)
     tau_fingers = jnp.clip(tau_fingers, -g.finger_limit, g.finger_limit)
@@ -218,7 +243,7 @@ def control(
     newly = (~cs.triggered) & (dist < g.trigger_radius) & (cs.phase == SWING)
     triggered = cs.triggered | newly
     t_trigger = jnp.where(newly, cs.t_swing, cs.t_trigger)
-    to_hold = (cs.phase == SWING) & triggered & (cs.t_swing >= ref.t[-1])
+    to_hold = (cs.phase == SWING) & triggered & (cs.t_swing >= g.swing_time)
     to_release = (cs.phase == HOLD) & (cs.t_phase >= g.hold_time)
     to_swing = (cs.phase == RELEASE) & (cs.t_phase >= g.release_time)
     phase = jnp.where(to_hold, HOLD, jnp.where(to_release, RELEASE, cs.phase))
@@ -237,25 +262,7 @@ def control(
     return ctrl, nxt
 
 
-class Episode(NamedTuple):
-    """Per-step records of an episode rollout (each with a leading time axis)."""
-
-    phase: jax.Array  # (T,) int32
-    swing: jax.Array  # (T,) int32
-    holding: jax.Array  # (T,) int32
-    grasp_points: jax.Array  # (T, 2, 3) grasp sites of hands A and B [m]
-    q: jax.Array  # (T, 2) holding-frame joint angles [rad]
-    power: jax.Array  # (T,) sum over actuators of |tau * dq| [W]
-    elbow_power: jax.Array  # (T,) |tau_elbow * dq_elbow| [W]
-    elbow_u2: jax.Array  # (T,) tau_elbow^2 [N^2 m^2]
-    finite: jax.Array  # (T,) bool
-
-
-def _actuator_dofs(m: mujoco.MjModel) -> np.ndarray:
-    return np.array([int(m.jnt_dofadr[m.actuator_trnid[i, 0]]) for i in range(m.nu)])
-
-
-def _sites_and_bars(m: mujoco.MjModel) -> tuple[np.ndarray, jax.Array]:
+def sites_and_bars(m: mujoco.MjModel) -> tuple[np.ndarray, jax.Array]:
     """Site ids of grasp_a, grasp_b (2,) and bar axes (x, z) (n_bars, 2) [m] in bar order."""
     sites = np.array([m.site("grasp_a").id, m.site("grasp_b").id])
     bars = sorted(
@@ -265,69 +272,29 @@ def _sites_and_bars(m: mujoco.MjModel) -> tuple[np.ndarray, jax.Array]:
     return sites, jnp.asarray(np.array([[b.pos[0], b.pos[2]] for b in bars]), jnp.float32)
 
 
-def make_rollout(m: mujoco.MjModel, n_steps: int, grasp_fn):
-    """``rollout(mx, ref, gains, qpos0, first_target) -> (final data, ctrl state, Episode)``.
-
-    One MJX episode of ``n_steps`` in a ``lax.scan``; ``jax.vmap`` it over
-    perturbed models, references, gains or start states.
-    """
-    from mujoco import mjx
-
-    lay = layout(m)
-    sites, bar_xz = _sites_and_bars(m)
-    act_dof = jnp.asarray(_actuator_dofs(m))
-    dt = float(m.opt.timestep)
-
-    def rollout(mx, ref: Reference, gains: Gains, qpos0: jax.Array, first_target: jax.Array):
-        d0 = mjx.forward(mx, mjx.make_data(mx).replace(qpos=qpos0))
-        cs0 = initial_state(0)._replace(target_bar=jnp.asarray(first_target, jnp.int32))
-
-        def body(carry, _):
-            d, cs = carry
-            ctrl, cs_next = control(
-                lay, ref, gains, grasp_fn, cs, d.qpos, d.qvel, d.site_xpos[sites], bar_xz, dt
-            )
-            d = mjx.step(mx, d.replace(ctrl=ctrl))
-            ok = jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel))
-            qd = d.qvel[act_dof]
-            q, _, _, _ = holding_frame(lay, d.qpos, d.qvel, cs.holding)
-            rec = Episode(
-                phase=cs.phase,
-                swing=cs.swing,
-                holding=cs.holding,
-                grasp_points=d.site_xpos[sites],
-                q=q,
-                power=jnp.sum(jnp.abs(ctrl * qd)),
-                elbow_power=jnp.abs(ctrl[lay.act_elbow] * qd[lay.act_elbow]),
-                elbow_u2=ctrl[lay.act_elbow] ** 2,
-                finite=ok,
-            )
-            return (d, cs_next), rec
-
-        (d, cs), ep = jax.lax.scan(body, (d0, cs0), None, length=n_steps)
-        return d, cs, ep
-
-    return rollout
-
-
 def c_episode(
     m: mujoco.MjModel,
-    ref: Reference,
+    swing_fn,
     gains: Gains,
     grasp_fn,
     qpos0,
     n_steps: int,
     first_target: int,
 ):
-    """The same episode in MuJoCo C (the controller jitted once); returns (qpos (T, nq), phases)."""
+    """An episode in MuJoCo C (the controller jitted once); returns (qpos (T, nq), phases).
+
+    ``swing_fn(obs (5,)) -> elbow torque`` is the swing policy (:func:`pd_swing`
+    or a learned one), see :func:`observe`.
+    """
     lay = layout(m)
-    sites, bar_xz = _sites_and_bars(m)
+    sites, bar_xz = sites_and_bars(m)
     dt = float(m.opt.timestep)
-    step_ctrl = jax.jit(
-        lambda cs, qpos, qvel, gp: control(
-            lay, ref, gains, grasp_fn, cs, qpos, qvel, gp, bar_xz, dt
-        )
-    )
+
+    def ctrl_step(cs, qpos, qvel, gp):
+        tau = swing_fn(observe(lay, cs, qpos, qvel))
+        return control(lay, gains, grasp_fn, cs, qpos, qvel, gp, bar_xz, dt, tau)
+
+    step_ctrl = jax.jit(ctrl_step)
     d = mujoco.MjData(m)
     d.qpos[:] = qpos0
     mujoco.mj_forward(m, d)
@@ -372,7 +339,9 @@ def load_reference(path: Path | str = NOMINAL_REFERENCE) -> Reference:
     )
 
 
-def default_gains(elbow_limit: float = 12.0, finger_limit: float = 1.2) -> Gains:
+def default_gains(
+    elbow_limit: float = 12.0, finger_limit: float = 1.2, swing_time: float = 0.8
+) -> Gains:
     """Gains used by the tests and the demo (PD tuned on the nominal robot)."""
     f = jnp.float32
     return Gains(
@@ -385,4 +354,5 @@ def default_gains(elbow_limit: float = 12.0, finger_limit: float = 1.2) -> Gains
         trigger_radius=f(0.10),
         hold_time=f(1.0),
         release_time=f(0.0),
+        swing_time=f(swing_time),
     )

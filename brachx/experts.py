@@ -133,13 +133,18 @@ def boundary_states(cfg: RobotConfig, angle_offset: np.ndarray) -> tuple[np.ndar
     return trajopt.rest_state(q0), trajopt.rest_state(model.target_posture(cfg))
 
 
-def batched_mjx_model(models: list[mujoco.MjModel]) -> tuple[mjx.Model, mjx.Model]:
+def batched_mjx_model(
+    models: list[mujoco.MjModel], always: tuple[str, ...] = ()
+) -> tuple[mjx.Model, mjx.Model]:
     """One mjx.Model whose differing arrays carry a leading K axis, and its vmap in_axes.
 
     Every array field of ``mjx.Model`` that also exists on ``MjModel`` is
     compared across the K models; the traced fields that differ anywhere are
     stacked (axis 0), all others are shared.  Static fields may differ only if
-    listed in :data:`UNUSED_STATIC_FIELDS`.  Model sizes must agree.
+    listed in :data:`UNUSED_STATIC_FIELDS`.  Model sizes must agree.  Fields
+    named in ``always`` (``stat.<name>`` for mjStatistic) are stacked even
+    where they agree, so batches of different perturbation sizes share one
+    ``in_axes`` (and one compiled rollout).
     """
     mx = mjx.put_model(models[0])
     batched: dict[str, jax.Array] = {}
@@ -150,7 +155,7 @@ def batched_mjx_model(models: list[mujoco.MjModel]) -> tuple[mjx.Model, mjx.Mode
         vals = [getattr(m, f.name) for m in models]
         if any(v.shape != ref.shape for v in vals):
             raise ValueError(f"models differ in the shape of {f.name}; cannot batch")
-        if all(np.array_equal(v, ref) for v in vals[1:]):
+        if f.name not in always and all(np.array_equal(v, ref) for v in vals[1:]):
             continue
         if not isinstance(getattr(mx, f.name), jax.Array):
             # Static (numpy) fields of mjx.Model cannot carry a batch axis.
@@ -163,7 +168,8 @@ def batched_mjx_model(models: list[mujoco.MjModel]) -> tuple[mjx.Model, mjx.Mode
     stat_batched = {}
     for f in dataclasses.fields(mx.stat):
         vals = [np.asarray(getattr(m.stat, f.name)) for m in models]
-        if not all(np.array_equal(v, vals[0]) for v in vals[1:]):
+        forced = f"stat.{f.name}" in always
+        if forced or not all(np.array_equal(v, vals[0]) for v in vals[1:]):
             stat_batched[f.name] = jnp.asarray(np.stack(vals), getattr(mx.stat, f.name).dtype)
     in_axes = jax.tree.map(lambda _: None, mx).replace(**{k: 0 for k in batched})
     stat_axes = jax.tree.map(lambda _: None, mx.stat).replace(**{k: 0 for k in stat_batched})

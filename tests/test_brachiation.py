@@ -22,7 +22,13 @@ def test_two_consecutive_swings_catch_their_bars():
     seconds = 2 * (float(ref.t[-1]) + 1.0) + 1.0
     n = int(seconds / m.opt.timestep)
     qs, phases = brachiation.c_episode(
-        m, ref, gains, teacher, grasp.closed_start_qpos(cfg), n, cfg.first_bar + 1
+        m,
+        brachiation.pd_swing(ref, gains),
+        gains,
+        teacher,
+        grasp.closed_start_qpos(cfg),
+        n,
+        cfg.first_bar + 1,
     )
     assert np.all(np.isfinite(qs))
     assert max(p[1] for p in phases) >= 2, "both swings should finish and a third begin"

@@ -1,0 +1,269 @@
+"""The ``eval`` job: controllers x perturbation grid on the full model, one compiled batch each.
+
+Controllers (``config.controllers``, comma-separated):
+
+* ``pd``          paper Eq. (7) tracking a plan re-optimised for every
+                  episode's robot and start (:func:`brachx.planning.plan_references`);
+* ``pd_nominal``  the same PD tracking the one nominal plan (what an offline
+                  plan gives a robot it was not made for);
+* ``gail``        the learned swing policy (``config.gail_checkpoint``).
+
+For every (controller, scale) cell, ``config.episodes`` robots and starts are
+drawn (the expert ranges times the scale; with ``angles_only`` only the start
+angles), every episode runs ``config.swings`` swings in one jit-compiled,
+vmapped MJX rollout (one compile per controller: every scale shares the
+same batch layout), and :func:`brachx.evaluate.summarize` gives rates with
+95% intervals.  Outputs in the workdir: ``metrics.json`` (schema in
+``docs/evaluation.md``), ``table.md`` and ``success.png``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from brachx import brachiation as br
+from brachx import env as E
+from brachx import evaluate as ev
+from brachx import planning
+
+CONTROLLERS = ("pd", "pd_nominal", "gail")
+
+
+def _floats(text: str, name: str) -> list[float]:
+    try:
+        vals = [float(v) for v in str(text).split(",") if v.strip()]
+    except ValueError:
+        raise ValueError(f"{name} = {text!r}: expected comma-separated numbers") from None
+    if not vals or any(not math.isfinite(v) or v < 0 for v in vals):
+        raise ValueError(f"{name} = {text!r}: expected finite numbers >= 0")
+    return vals
+
+
+def validate(config) -> dict[str, Any]:
+    """Checked settings of the job (one-line errors naming the field and value)."""
+    ctrls = [c.strip() for c in str(config.controllers).split(",") if c.strip()]
+    bad = [c for c in ctrls if c not in CONTROLLERS]
+    if not ctrls or bad:
+        raise ValueError(f"controllers = {config.controllers!r}: choose from {list(CONTROLLERS)}")
+    for name in ("episodes", "swings", "chunk"):
+        if int(getattr(config, name)) < 1:
+            raise ValueError(f"{name} = {getattr(config, name)!r} must be >= 1")
+    if config.grasp not in ("regressor", "teacher"):
+        raise ValueError(f"grasp = {config.grasp!r}: choose 'regressor' or 'teacher'")
+    if "gail" in ctrls and not Path(config.gail_checkpoint).exists():
+        raise ValueError(f"gail_checkpoint = {config.gail_checkpoint!r}: no such checkpoint")
+    if config.grasp == "regressor" and not Path(config.grasp_checkpoint).exists():
+        raise ValueError(f"grasp_checkpoint = {config.grasp_checkpoint!r}: no such checkpoint")
+    return {"controllers": ctrls, "scales": _floats(config.scales, "scales")}
+
+
+def _grasp_fn(config, finger_limit: float):
+    if config.grasp == "teacher":
+        from brachx import grasp
+
+        return lambda q, dq: grasp.close_torques(q, dq, finger_limit)
+    from brachx import grasp_net
+
+    return grasp_net.load_grasp_net(config.grasp_checkpoint)
+
+
+def swing_inference_seconds(policy, steps: int, repeats: int = 20) -> float:
+    """Wall time of the policy alone over one swing of ``steps`` control steps [s]."""
+    obs = jnp.zeros((steps, 5), jnp.float32).at[:, 0].set(jnp.arange(steps) * 0.002)
+    f = jax.jit(lambda o: jax.lax.map(lambda x: policy(x, jnp.int32(0)), o))
+    jax.block_until_ready(f(obs))
+    t0 = time.perf_counter()
+    for _ in range(repeats):
+        jax.block_until_ready(f(obs))
+    return (time.perf_counter() - t0) / repeats
+
+
+class Runner:
+    """Holds the environment and one compiled rollout per controller."""
+
+    def __init__(self, config) -> None:
+        from brachx.config import default_robot
+
+        self.config = config
+        swings = int(config.swings)
+        self.base = default_robot().replace(bar_count=max(int(config.bar_count), swings + 3))
+        self.spec = E.EnvSpec(
+            max_swings=swings + 1,
+            check_time=float(config.check_time),
+            fall_distance=float(config.fall_distance),
+            max_slip=float(config.max_slip),
+            max_slip_roll=float(config.max_slip_roll),
+        )
+        self.gains = br.default_gains(
+            elbow_limit=self.base.elbow_torque_limit,
+            finger_limit=self.base.finger_torque_limit,
+        )._replace(
+            kp=jnp.float32(config.kp),
+            kd=jnp.float32(config.kd),
+            hold_time=jnp.float32(config.hold_time),
+            trigger_radius=jnp.float32(config.trigger_radius),
+        )
+        self.always = ev.perturbed_fields(self.base)
+        self.grasp_fn = _grasp_fn(config, self.base.finger_torque_limit)
+        self.nominal_ref = br.load_reference()
+        self._env = None
+        self._gail = None
+
+    def env(self, m0) -> E.BrachiationEnv:
+        if self._env is None:
+            self._env = E.BrachiationEnv(m0, self.spec, self.grasp_fn, cfg=self.base)
+        return self._env
+
+    def gail(self):
+        if self._gail is None:
+            from brachx import gail
+
+            pol = gail.load_policy(self.config.gail_checkpoint)
+            self._gail = lambda pp, obs, h: pol(obs)
+        return self._gail
+
+    def cell(self, controller: str, scale: float, progress=None) -> dict[str, Any]:
+        """Evaluate one (controller, scale) cell; the summary plus timings."""
+        c = self.config
+        ranges = ev.Ranges(perturb_robot=not bool(c.angles_only))
+        cfgs, q0, _ = ev.sample_robots(int(c.episodes), scale, int(c.seed), self.base, ranges)
+        mx, axes, m0 = ev.robot_batch(cfgs, self.always)
+        env = self.env(m0)
+        info: dict[str, Any] = {}
+        n = len(cfgs)
+        if controller in ("pd", "pd_nominal"):
+            if controller == "pd":
+                refs, conv, tim = planning.plan_references(cfgs, q0)
+                info["plans_converged"] = int(conv.all(axis=1).sum())
+                info["compute_s_per_trajectory"] = tim["per_trajectory_ms"] / 1e3
+            else:
+                refs = planning.nominal_references(self.nominal_ref, n)
+                conv = np.ones((n, 2), bool)
+                info["compute_s_per_trajectory"] = float("nan")  # one offline solve for all
+            policy, pp, pp_axes = planning.pd_policy(self.gains), refs, 0
+        else:
+            policy, pp, pp_axes = self.gail(), None, None
+            conv = np.ones((n, 2), bool)
+        res, timings = ev.run(
+            env,
+            policy,
+            pp,
+            pp_axes,
+            self.gains,
+            mx,
+            axes,
+            q0,
+            int(c.swings),
+            int(c.chunk),
+            progress,
+        )
+        # An episode without a converged plan is a failure of its first swing ("no plan").
+        no_plan = ~conv.all(axis=1)
+        res["success"][no_plan] = False
+        summary = ev.summarize(res, int(c.swings))
+        summary["no_plan"] = int(no_plan.sum())
+        summary.update(info)
+        summary["timings"] = timings
+        return summary
+
+
+def _row(ctrl: str, scale: float, s: dict[str, Any]) -> str:
+    return (
+        f"| {ctrl} | {scale:g} | {ev.fmt_rate(s['swing_success'])} | "
+        f"{ev.fmt_rate(s['episode_success'])} | {ev.fmt_mean(s['energy_J'], 1)} | "
+        f"{ev.fmt_mean(s['energy_elbow_J'], 1)} | {ev.fmt_mean(s['u2_N2m2s'], 1)} | "
+        f"{ev.fmt_mean(s['cycle_time_s'], 3)} | {s['faults']} | "
+        + ", ".join(f"{k} {v}" for k, v in s["causes"].items() if v)
+        + " |"
+    )
+
+
+TABLE_HEAD = (
+    "| controller | scale | swing success [95% CI] | episode success | energy all [J] | "
+    "energy elbow [J] | int u^2 [N^2 m^2 s] | cycle [s] | faults | failures |\n"
+    "|---|---|---|---|---|---|---|---|---|---|"
+)
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def _plot(results: dict, path: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5.5, 3.6))
+    for ctrl, cells in results.items():
+        xs = sorted(cells, key=float)
+        p = np.array([cells[x]["swing_success"] for x in xs], float)
+        xv = [float(x) for x in xs]
+        ax.errorbar(
+            xv,
+            100 * p[:, 0],
+            yerr=[100 * (p[:, 0] - p[:, 1]), 100 * (p[:, 2] - p[:, 0])],
+            marker="o",
+            capsize=3,
+            label=ctrl,
+        )
+    ax.set_xlabel("perturbation size (x expert ranges)")
+    ax.set_ylabel("swing success [%]")
+    ax.set_ylim(-2, 102)
+    ax.set_title(title, fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    tmp = path.with_name(path.stem + ".tmp.png")
+    fig.savefig(tmp, dpi=120)
+    plt.close(fig)
+    os.replace(tmp, path)
+
+
+def run(config, workdir: str | Path) -> dict[str, Any]:
+    """The job; prints one table row per cell as it finishes."""
+    settings = validate(config)
+    workdir = Path(workdir)
+    runner = Runner(config)
+    kind = "start angles only" if config.angles_only else "robot and start angles"
+    print(
+        f"eval: {config.episodes} episodes x {config.swings} swings per cell; "
+        f"perturbed: {kind}; grasp: {config.grasp}"
+    )
+    print(TABLE_HEAD)
+    results: dict[str, dict[str, Any]] = {}
+    for ctrl in settings["controllers"]:
+        results[ctrl] = {}
+        for scale in settings["scales"]:
+            s = runner.cell(ctrl, scale)
+            results[ctrl][f"{scale:g}"] = s
+            print(_row(ctrl, scale, s), flush=True)
+            t = s["timings"]
+            print(
+                f"  ({t['episodes_per_s']:.2f} episodes/s, {t['steps_per_s']:.0f} env-steps/s, "
+                f"first chunk incl. compile {t['first_chunk_s']:.0f} s)",
+                flush=True,
+            )
+    meta = {"config": config.to_dict(), "kind": kind, "paper_table1": ev.PAPER_TABLE1}
+    doc = {"meta": meta, "results": results}
+    workdir.mkdir(parents=True, exist_ok=True)
+    _write_atomic(workdir / "metrics.json", json.dumps(doc, indent=2, default=float))
+    rows = [TABLE_HEAD] + [
+        _row(ctrl, float(sc), s) for ctrl, cells in results.items() for sc, s in cells.items()
+    ]
+    _write_atomic(workdir / "table.md", "\n".join(rows) + "\n")
+    _plot(results, workdir / "success.png", f"{config.swings}-swing episodes, {kind}")
+    print(f"eval: wrote {workdir / 'metrics.json'}, table.md, success.png")
+    return doc

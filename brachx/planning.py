@@ -1,0 +1,116 @@
+"""Per-episode swing plans for PD: one collocation solve per robot, start and hand parity.
+
+The paper's PD controller tracks a trajectory optimised offline.  Tracking
+one nominal plan on a perturbed robot is what :func:`nominal_references`
+gives; :func:`plan_references` re-plans for every perturbed robot from its
+own start state (the batched solver makes that a few ms per trajectory).
+Swings alternate hands, so a robot needs two plans: parity 0 hangs from hand
+A (links 1, 2 as built), parity 1 from hand B (the links swap roles).
+
+Plans are solved in float64 (``jax.experimental.enable_x64`` inside this
+module only) and returned as float32 :class:`brachx.brachiation.Reference`
+pytrees with a leading (n, 2) axis, indexed by the holding hand.
+"""
+
+from __future__ import annotations
+
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.experimental import enable_x64
+
+from brachx import brachiation as br
+from brachx import model, swing_model, trajopt
+from brachx.config import RobotConfig
+
+
+def swapped(cfg: RobotConfig) -> RobotConfig:
+    """The robot seen from hand B: link 2 becomes the first link (parity 1 plans)."""
+    return cfg.replace(
+        link_length1=cfg.link_length2,
+        link_length2=cfg.link_length1,
+        link_mass1=cfg.link_mass2,
+        link_mass2=cfg.link_mass1,
+    )
+
+
+def _as_reference(t, x, u) -> br.Reference:
+    f = jnp.float32
+    x = np.asarray(x)
+    return br.Reference(
+        t=jnp.asarray(t, f),
+        q=jnp.asarray(x[..., :2], f),
+        dq=jnp.asarray(x[..., 2:], f),
+        u=jnp.asarray(np.asarray(u)[..., 0], f),
+    )
+
+
+def nominal_references(ref: br.Reference, n: int) -> br.Reference:
+    """The one nominal plan for both parities of n episodes: leading axes (n, 2)."""
+    return jax.tree.map(lambda a: jnp.broadcast_to(a, (n, 2) + a.shape), ref)
+
+
+def plan_references(
+    cfgs: list[RobotConfig],
+    q0: np.ndarray,
+    horizon: float = trajopt.DEFAULT_HORIZON,
+    num_nodes: int = trajopt.DEFAULT_NUM_NODES,
+    u_max: float | None = None,
+    max_iterations: int = 150,
+) -> tuple[br.Reference, np.ndarray, dict[str, float]]:
+    """Plans (leading axes (n, 2)), converged flags (n, 2) and timings [s].
+
+    Parity 0 starts at rest at ``q0[i]`` (the episode's perturbed start);
+    parity 1 at rest in the start posture of the swapped robot.  Both end at
+    rest in the IK posture that puts the swinging hand on the next bar.
+    """
+    n = len(cfgs)
+    t0 = time.perf_counter()
+    with enable_x64():
+        problems = []
+        for i, c in enumerate(cfgs):
+            for parity, rc in enumerate((c, swapped(c))):
+                params = swing_model.acrobot_params(swing_model.build_swing_model(rc))
+                start = q0[i] if parity == 0 else np.asarray(model.start_posture(rc))
+                x0 = trajopt.rest_state(tuple(start))
+                xf = trajopt.rest_state(model.target_posture(rc))
+                limit = u_max or rc.elbow_torque_limit
+                problems.append(trajopt.make_problem(params, x0, xf, horizon, limit))
+        batch = trajopt.stack_problems(problems)
+        t_build = time.perf_counter() - t0
+        options = trajopt.SolverOptions(num_nodes=num_nodes, max_iterations=max_iterations)
+        base = cfgs[0]
+        nominal = trajopt.make_problem(
+            swing_model.acrobot_params(swing_model.build_swing_model(base)),
+            trajopt.rest_state(model.start_posture(base)),
+            trajopt.rest_state(model.target_posture(base)),
+            horizon,
+            u_max or base.elbow_torque_limit,
+        )
+        guess = trajopt.single_solver(options)(nominal)
+        t1 = time.perf_counter()
+        sol = jax.block_until_ready(trajopt.batch_solver_warm(options)(batch, guess.x, guess.u))
+        t_solve = time.perf_counter() - t1
+        conv = np.asarray(sol.converged).reshape(n, 2)
+        t = np.asarray(sol.t)[0]
+        x = np.asarray(sol.x).reshape(n, 2, num_nodes, 4)
+        u = np.asarray(sol.u).reshape(n, 2, num_nodes, 1)
+    ref = _as_reference(np.broadcast_to(t, (n, 2, num_nodes)), x, u)
+    timings = {
+        "build_s": t_build,
+        "solve_s": t_solve,  # includes the compile for a new batch size
+        "per_trajectory_ms": 1e3 * t_solve / (2 * n),
+    }
+    return ref, conv, timings
+
+
+def pd_policy(gains: br.Gains):
+    """``policy(ref (2, ...), obs (5,), holding) -> elbow torque``: PD on the holder's plan."""
+
+    def policy(refs: br.Reference, obs: jax.Array, holding: jax.Array) -> jax.Array:
+        r = jax.tree.map(lambda a: a[holding], refs)
+        return br.pd_swing(r, gains)(obs)
+
+    return policy

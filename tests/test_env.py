@@ -1,0 +1,91 @@
+"""The MJX brachiation environment: one compiled, vmapped rollout over four episodes.
+
+Episode 0 is the nominal robot under PD; the other three must fail, each for
+its own reason, without touching episode 0's numbers: a NaN start state
+(fault), fingers too weak to hold (dropped), a trigger radius of zero
+(missed).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from mujoco import mjx
+
+from brachx import brachiation as br
+from brachx import env as E
+from brachx import evaluate as ev
+from brachx.config import default_robot
+
+SPEC = E.EnvSpec(max_swings=2, swing_timeout=1.5)
+
+
+@pytest.fixture(scope="module")
+def batch():
+    cfg = default_robot().replace(bar_count=4)
+    from brachx import model
+
+    m = model.build_full_model(cfg)
+    env = E.BrachiationEnv(m, SPEC, cfg=cfg)
+    g = br.default_gains()
+    policy = br.pd_swing(br.load_reference(), g)
+    q_nom = E.start_angles(cfg)
+    q0 = jnp.asarray(np.stack([q_nom, [np.nan, np.nan], q_nom, q_nom]), jnp.float32)
+    gains = jax.tree.map(lambda a: jnp.stack([a] * 4), g)
+    gains = gains._replace(
+        finger_limit=gains.finger_limit.at[2].set(0.02),
+        trigger_radius=gains.trigger_radius.at[3].set(0.0),
+    )
+    n = E.steps_for(1, g, SPEC, m.opt.timestep)
+    mx = mjx.put_model(m)
+    roll = jax.jit(
+        jax.vmap(lambda q, gg: env.rollout(policy, E.EnvParams(mx, q), gg, n, record_every=5))
+    )
+    state, trace = roll(q0, gains)
+    res = ev.Result({f: np.asarray(getattr(state.stats, f)) for f in E.SwingStats._fields})
+    res["fault"] = np.asarray(state.fault)
+    return res, state, trace
+
+
+def test_nominal_swing_succeeds_with_physical_metrics(batch):
+    res, state, _ = batch
+    assert res["success"][0, 0], f"cause {E.CAUSES[res['cause'][0, 0]]}"
+    assert res["caught"][0, 0] and res["triggered"][0, 0]
+    assert 0.5 < res["t_trigger"][0, 0] < 0.8 + 1e-3  # 0.10 m before the bar, within T
+    assert 1.8 <= res["cycle_time"][0, 0] <= 2.0  # 0.8 s swing + 1 s hold (+ catch)
+    assert 0 < res["energy_elbow"][0, 0] < res["energy"][0, 0]
+    assert 0 < res["peak_torque"][0, 0] <= 12.0 + 1e-4
+    assert res["slip"][0, 0] < SPEC.max_slip and res["offset"][0, 0] < SPEC.fall_distance
+    assert not res["fault"][0]
+
+
+def test_faults_and_failures_have_their_causes(batch):
+    res, state, trace = batch
+    assert res["fault"][1] and res["cause"][1, 0] == E.FAULT and res["decided"][1, 0]
+    assert res["cause"][2, 0] in (E.DROPPED, E.FELL), E.CAUSES[res["cause"][2, 0]]
+    assert not res["success"][2, 0]
+    assert res["cause"][3, 0] == E.MISSED and not res["triggered"][3, 0]
+    # The faulted episode is frozen at its last finite state: nothing non-finite is carried.
+    for f in ("energy", "energy_elbow", "u2", "cycle_time"):
+        assert np.all(np.isfinite(res[f])), f
+    assert np.all(np.isfinite(np.asarray(trace.qpos)[[0, 2, 3]]))
+
+
+def test_summary_counts_faults_without_poisoning_means(batch):
+    res, _, _ = batch
+    s = ev.summarize(res, 1)
+    assert s["faults"] == 1 and s["causes"]["fault"] == 1 and s["causes"]["missed"] == 1
+    assert s["swing_success"][0] == pytest.approx(0.25)
+    # Means are over successful swings only, hence episode 0's values.
+    assert s["energy_J"][0] == pytest.approx(float(res["energy"][0, 0]), rel=1e-6)
+
+
+def test_wilson_interval():
+    p, lo, hi = ev.wilson(128, 256)
+    assert (
+        p == 0.5 and lo == pytest.approx(0.439, abs=1e-3) and hi == pytest.approx(0.561, abs=1e-3)
+    )
+    p, lo, hi = ev.wilson(256, 256)
+    assert p == 1.0 and hi == 1.0 and lo == pytest.approx(0.9852, abs=1e-3)
