@@ -131,10 +131,13 @@ class Runner:
             self._gail = lambda pp, obs, h: pol(obs)
         return self._gail
 
-    def cell(self, controller: str, scale: float, progress=None) -> dict[str, Any]:
+    def cell(
+        self, controller: str, scale: float, angles_only: bool | None = None, progress=None
+    ) -> dict[str, Any]:
         """Evaluate one (controller, scale) cell; the summary plus timings."""
         c = self.config
-        ranges = ev.Ranges(perturb_robot=not bool(c.angles_only))
+        angles_only = bool(c.angles_only) if angles_only is None else angles_only
+        ranges = ev.Ranges(perturb_robot=not angles_only)
         cfgs, q0, _ = ev.sample_robots(int(c.episodes), scale, int(c.seed), self.base, ranges)
         mx, axes, m0 = ev.robot_batch(cfgs, self.always)
         env = self.env(m0)

@@ -59,6 +59,7 @@ def plan_references(
     num_nodes: int = trajopt.DEFAULT_NUM_NODES,
     u_max: float | None = None,
     max_iterations: int = 150,
+    chunk: int = 64,
 ) -> tuple[br.Reference, np.ndarray, dict[str, float]]:
     """Plans (leading axes (n, 2)), converged flags (n, 2) and timings [s].
 
@@ -90,9 +91,26 @@ def plan_references(
             u_max or base.elbow_torque_limit,
         )
         guess = trajopt.single_solver(options)(nominal)
-        t1 = time.perf_counter()
-        sol = jax.block_until_ready(trajopt.batch_solver_warm(options)(batch, guess.x, guess.u))
-        t_solve = time.perf_counter() - t1
+        # Fixed-size chunks: one compile serves any number of episodes, and the
+        # time per trajectory is measured on the chunks after the first.
+        solver = trajopt.batch_solver_warm(options)
+        m = 2 * n
+        size = min(chunk, m)
+        parts, t_first, t_rest = [], 0.0, 0.0
+        for start in range(0, m, size):
+            idx = np.arange(start, start + size) % m
+            t1 = time.perf_counter()
+            part = jax.block_until_ready(
+                solver(jax.tree.map(lambda a, i=idx: a[i], batch), guess.x, guess.u)
+            )
+            dt = time.perf_counter() - t1
+            t_first, t_rest = (dt, t_rest) if start == 0 else (t_first, t_rest + dt)
+            keep = min(size, m - start)
+            parts.append(jax.tree.map(lambda a, k=keep: np.asarray(a)[:k], part))
+        sol = jax.tree.map(lambda *a: np.concatenate(a), *parts)
+        n_chunks = -(-m // size)
+        timed = (n_chunks - 1) * size if n_chunks > 1 else size
+        t_solve = (t_rest if m > size else t_first) / timed
         conv = np.asarray(sol.converged).reshape(n, 2)
         t = np.asarray(sol.t)[0]
         x = np.asarray(sol.x).reshape(n, 2, num_nodes, 4)
@@ -100,8 +118,9 @@ def plan_references(
     ref = _as_reference(np.broadcast_to(t, (n, 2, num_nodes)), x, u)
     timings = {
         "build_s": t_build,
-        "solve_s": t_solve,  # includes the compile for a new batch size
-        "per_trajectory_ms": 1e3 * t_solve / (2 * n),
+        "first_chunk_s": t_first,  # includes the compile
+        "per_trajectory_ms": 1e3 * t_solve,  # chunks after the first (or the first alone)
+        "chunk": float(size),
     }
     return ref, conv, timings
 
