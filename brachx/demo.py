@@ -1,104 +1,131 @@
 """The main job on the embedded default robot: ``python -m brachx.demo [--out DIR]``.
 
-Builds the full and swing models from the default config, closes hand A on
-its bar, lets the robot swing passively from that grip in MuJoCo C and in
-MJX, prints a summary and writes a side-view PNG of the robot on its bars.
+End to end, on the CPU, in a few minutes:
+
+1. solve the nominal swing (trapezoidal collocation, paper Eq. 3-6) and write
+   it to ``out/nominal.npz``;
+2. evaluate PD (re-planned per episode) and the shipped GAIL policy
+   (``checkpoints/gail``) with the shipped grasp regressor
+   (``checkpoints/grasp_net``) on perturbed robots in one jit-compiled MJX
+   batch each, over two swings per episode, and in the recovery test;
+3. print the paper's Table 1 beside ours (demo-sized: ``--episodes`` per
+   cell; the full table is ``python eval.py --config=configs/table1.py``);
+4. replay one episode of each controller in MuJoCo C and write a video, a
+   joint-angle plot and a motion trail per controller.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import sys
 import time
 from pathlib import Path
 
-import jax
-import mujoco
-import numpy as np
-from mujoco import mjx
-
-from brachx import grasp, hand, model, sim, swing_model
-from brachx.config import default_robot
+REPO = Path(__file__).resolve().parent.parent
 
 
-def run(out: Path, seconds: float = 1.5) -> dict:
-    """Run the passive-swing demo, write ``out/robot.png``; return the summary."""
-    cfg = default_robot()
-    full = model.build_full_model(cfg)
-    swing = swing_model.build_swing_model(cfg)
-    params = swing_model.acrobot_params(swing)
-    qpos0 = grasp.closed_start_qpos(cfg)
-    n = int(round(seconds / full.opt.timestep))
-    policy, record = grasp.hold_policy(full), grasp.grasp_record(full)
+def demo_config(episodes: int, swings: int, controllers: str):
+    """configs/table1.py with demo sizes."""
+    spec = importlib.util.spec_from_file_location("table1_config", REPO / "configs" / "table1.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    c = mod.get_config()
+    c.episodes, c.swings, c.chunk = episodes, swings, episodes
+    c.controllers = controllers
+    c.recovery_scales = "1.5"
+    c.grasp_checkpoint = str(REPO / "checkpoints" / "grasp_net")
+    c.gail_checkpoint = str(REPO / "checkpoints" / "gail")
+    return c
 
-    d = mujoco.MjData(full)
-    d.qpos[:] = qpos0
-    mujoco.mj_forward(full, d)
-    t0 = time.perf_counter()
-    rec_c = sim.c_rollout(full, d, n, policy, record)
-    c_seconds = time.perf_counter() - t0
-    qpos_c = d.qpos.copy()
 
-    mx = mjx.put_model(full)
-    roll = jax.jit(lambda d0: sim.mjx_rollout(mx, d0, n, policy, record))
-    t0 = time.perf_counter()
-    d_mjx, rec_m = roll(sim.make_data(mx, qpos0))
-    jax.block_until_ready(rec_m)
-    mjx_seconds = time.perf_counter() - t0
+def solve_nominal(out: Path) -> str:
+    """Solve the default problem in float64, write out/nominal.npz; one line of report."""
+    from jax.experimental import enable_x64
 
-    slip_c = float(np.linalg.norm(rec_c["grasp"][-1] - rec_c["grasp"][0]))
-    slip_m = float(np.linalg.norm(np.asarray(rec_m["grasp"][-1] - rec_m["grasp"][0])))
-    wrist = model.joint_qpos_index(full, "wrist_a")
-    png = out / "robot.png"
-    from brachx import draw  # matplotlib only when drawing
+    from brachx import trajopt
+    from brachx.config import default_robot
 
-    draw.save_snapshots(
-        full,
-        [qpos0, qpos_c],
-        png,
-        title=f"start posture and after {seconds:.1f} s of passive swing (MuJoCo C)",
+    with enable_x64():
+        problem = trajopt.default_problem(default_robot())
+        t0 = time.perf_counter()
+        sol = trajopt.solve_checked(problem)
+        seconds = time.perf_counter() - t0
+        path = trajopt.save_solution(out / "nominal.npz", problem, sol)
+        return f"{trajopt.report(sol)} ({seconds:.1f} s incl. compile) -> {path}"
+
+
+def run(
+    out: Path, episodes: int = 16, swings: int = 2, video: bool = True, controllers: str = "pd,gail"
+) -> dict:
+    """The demo; returns the Table-1 results."""
+    from brachx import eval_grid, replay, table1
+
+    out.mkdir(parents=True, exist_ok=True)
+    print(f"[1/4] nominal swing: {solve_nominal(out)}", flush=True)
+    config = demo_config(episodes, swings, controllers)
+    settings = table1.validate(config)
+    runner = eval_grid.Runner(config)
+    results = {}
+    print(
+        f"[2/4] evaluating {settings['controllers']} on {episodes} perturbed robots x "
+        f"{swings} swings (MJX, one compile per controller)",
+        flush=True,
     )
-    summary = {
-        "nq": full.nq,
-        "nu": full.nu,
-        "hand_dof": hand.HAND_DOF,
-        "link_plus_hand_mass_kg": [float(params.mass[1]), cfg.link_mass1 + hand.hand_mass()],
-        "bar_spacing_m": cfg.spacing,
-        "steps": n,
-        "c_seconds": c_seconds,
-        "mjx_compile_and_run_seconds": mjx_seconds,
-        "slip_c_m": slip_c,
-        "slip_mjx_m": slip_m,
-        "q1_end_c_deg": float(np.degrees(qpos_c[wrist])),
-        "q1_end_mjx_deg": float(np.degrees(np.asarray(d_mjx.qpos[wrist]))),
-        "png": str(png),
-    }
-    return summary
+    for ctrl in settings["controllers"]:
+        t0 = time.perf_counter()
+        cells = table1._cells(runner, ctrl, settings["recovery"])
+        results[ctrl] = {"cells": cells, "compute_s": table1.compute_seconds(runner, ctrl, cells)}
+        print(f"      {ctrl}: {time.perf_counter() - t0:.0f} s", flush=True)
+    print("[3/4] Table 1 (demo size)\n")
+    print(
+        table1.render(results, settings["recovery"], episodes).replace(
+            "one swing each", f"{swings} swings each"
+        )
+    )
+    print("[4/4] replays (MuJoCo C):", flush=True)
+    for ctrl in settings["controllers"]:
+        swing = "gail" if ctrl == "gail" else "pd"
+        s = replay.run(
+            out / f"replay_{swing}",
+            seconds=2 * swings + 0.5,
+            grasp_kind="regressor",
+            checkpoint=config.grasp_checkpoint,
+            video=video,
+            swing=swing,
+            gail_checkpoint=config.gail_checkpoint,
+        )
+        files = ", ".join(str(s[k]) for k in ("video", "joints", "trail") if k in s)
+        print(f"      {swing}: {s['holds_reached']} holds reached; wrote {files}", flush=True)
+    return results
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder")
-    ap.add_argument("--seconds", type=float, default=1.5, help="simulated time [s]")
+    ap.add_argument("--episodes", type=int, default=16, help="episodes per Table-1 cell")
+    ap.add_argument("--swings", type=int, default=2, help="swings per episode")
+    ap.add_argument(
+        "--controllers", default="pd,gail", help="comma-separated: pd, pd_nominal, gail"
+    )
+    ap.add_argument("--no-video", action="store_true", help="skip the videos (plots only)")
     args = ap.parse_args(argv)
-    if not args.seconds > 0:
-        ap.error(f"--seconds must be > 0, got {args.seconds}")
-    s = run(args.out, args.seconds)
-    print("brachx demo: passive swing from a friction grip (default robot)")
-    print(f"  model: nq={s['nq']} actuators={s['nu']} ({s['hand_dof']} finger DOF per hand)")
-    m2, m1 = s["link_plus_hand_mass_kg"]
-    print(f"  link + hand mass: {m1:.3f} kg (link 1), {m2:.3f} kg (link 2)")
-    print(f"  bar spacing: {s['bar_spacing_m']:.4f} m")
-    print(
-        f"  {s['steps']} steps: MuJoCo C {s['c_seconds']:.2f} s,"
-        f" MJX (compile + run) {s['mjx_compile_and_run_seconds']:.2f} s"
-    )
-    print(
-        f"  grip slip after the swing: C {1000 * s['slip_c_m']:.2f} mm,"
-        f" MJX {1000 * s['slip_mjx_m']:.2f} mm"
-    )
-    print(f"  final q1: C {s['q1_end_c_deg']:.2f} deg, MJX {s['q1_end_mjx_deg']:.2f} deg")
-    print(f"  wrote {s['png']}")
+    if args.episodes < 1 or args.swings < 1:
+        ap.error(f"--episodes and --swings must be >= 1, got {args.episodes}, {args.swings}")
+    video = not args.no_video
+    if video:
+        from brachx import render
+
+        try:  # probe GL before JAX starts its threads
+            render.gl_backend()
+        except render.RenderError as err:
+            print(f"brachx.demo: no video ({err}); writing plots only", file=sys.stderr)
+            video = False
+    try:
+        run(args.out, args.episodes, args.swings, video, args.controllers)
+    except ValueError as err:
+        print(f"brachx.demo: {err}", file=sys.stderr)
+        return 2
     return 0
 
 

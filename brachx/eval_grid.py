@@ -6,7 +6,9 @@ Controllers (``config.controllers``, comma-separated):
                   episode's robot and start (:func:`brachx.planning.plan_references`);
 * ``pd_nominal``  the same PD tracking the one nominal plan (what an offline
                   plan gives a robot it was not made for);
-* ``gail``        the learned swing policy (``config.gail_checkpoint``).
+* ``gail``        the learned swing policy (``config.gail_checkpoint``);
+* ``gail@DIR``    the learned swing policy of the checkpoint ``DIR`` (to put
+                  variants, e.g. the plain paper version, in one table).
 
 For every (controller, scale) cell, ``config.episodes`` robots and starts are
 drawn (the expert ranges times the scale; with ``angles_only`` only the start
@@ -51,9 +53,14 @@ def _floats(text: str, name: str) -> list[float]:
 def validate(config) -> dict[str, Any]:
     """Checked settings of the job (one-line errors naming the field and value)."""
     ctrls = [c.strip() for c in str(config.controllers).split(",") if c.strip()]
-    bad = [c for c in ctrls if c not in CONTROLLERS]
+    bad = [c for c in ctrls if c not in CONTROLLERS and not c.startswith("gail@")]
     if not ctrls or bad:
-        raise ValueError(f"controllers = {config.controllers!r}: choose from {list(CONTROLLERS)}")
+        raise ValueError(
+            f"controllers = {config.controllers!r}: choose from {list(CONTROLLERS)} or gail@DIR"
+        )
+    for c in ctrls:
+        if c.startswith("gail@") and not Path(c[5:]).is_dir():
+            raise ValueError(f"controllers: {c!r}: no checkpoint directory {c[5:]!r}")
     for name in ("episodes", "swings", "chunk"):
         if int(getattr(config, name)) < 1:
             raise ValueError(f"{name} = {getattr(config, name)!r} must be >= 1")
@@ -87,6 +94,26 @@ def swing_inference_seconds(policy, steps: int, repeats: int = 20) -> float:
     return (time.perf_counter() - t0) / repeats
 
 
+def gail_swing(checkpoint: str, kd: float | jax.Array = 2.0):
+    """The GAIL policy of ``checkpoint`` as a swing policy ``obs (5,) -> elbow torque`` [N m].
+
+    The policy was trained on swings up to its horizon (1.0 s); past that,
+    during the hold, the elbow is only damped (``-kd * dq2``): the two hands
+    on their bars fix the posture.
+    """
+    from brachx import gail
+
+    pol = gail.load_policy(checkpoint)
+    horizon = float(getattr(pol, "horizon", 0.0) or 1.0)
+
+    def policy(obs: jax.Array, holding: jax.Array | None = None) -> jax.Array:
+        del holding
+        tau = jnp.reshape(pol(obs), ())
+        return jnp.where(obs[0] <= horizon, tau, -kd * obs[4])
+
+    return policy
+
+
 class Runner:
     """Holds the environment and one compiled rollout per controller."""
 
@@ -116,20 +143,20 @@ class Runner:
         self.grasp_fn = _grasp_fn(config, self.base.finger_torque_limit)
         self.nominal_ref = br.load_reference()
         self._env = None
-        self._gail = None
+        self._gail: dict[str, Any] = {}
 
     def env(self, m0) -> E.BrachiationEnv:
         if self._env is None:
             self._env = E.BrachiationEnv(m0, self.spec, self.grasp_fn, cfg=self.base)
         return self._env
 
-    def gail(self):
-        if self._gail is None:
-            from brachx import gail
-
-            pol = gail.load_policy(self.config.gail_checkpoint)
-            self._gail = lambda pp, obs, h: pol(obs)
-        return self._gail
+    def gail(self, controller: str = "gail"):
+        """A GAIL policy as ``policy(pp, obs, holding)`` (see :func:`gail_swing`)."""
+        if controller not in self._gail:
+            ckpt = controller[5:] if controller.startswith("gail@") else self.config.gail_checkpoint
+            pol = gail_swing(ckpt, self.gains.kd)
+            self._gail[controller] = lambda pp, obs, holding: pol(obs)
+        return self._gail[controller]
 
     def cell(
         self, controller: str, scale: float, angles_only: bool | None = None, progress=None
@@ -154,7 +181,7 @@ class Runner:
                 info["compute_s_per_trajectory"] = float("nan")  # one offline solve for all
             policy, pp, pp_axes = planning.pd_policy(self.gains), refs, 0
         else:
-            policy, pp, pp_axes = self.gail(), None, None
+            policy, pp, pp_axes = self.gail(controller), None, None
             conv = np.ones((n, 2), bool)
         res, timings = ev.run(
             env,

@@ -33,6 +33,7 @@ from brachx import cli
 
 EXIT_NO_VIDEO = 3
 DEFAULT_CHECKPOINT = Path(__file__).resolve().parent.parent / "checkpoints" / "grasp_net"
+DEFAULT_GAIL = Path(__file__).resolve().parent.parent / "checkpoints" / "gail"
 
 
 class Trajectory(NamedTuple):
@@ -217,16 +218,26 @@ def run(
     fps: float = 30.0,
     width: int = 640,
     height: int = 480,
+    swing: str = "pd",
+    gail_checkpoint: str | os.PathLike | None = None,
 ) -> dict[str, Any]:
-    """The replay job (PD swing, shipped reference); returns the summary written to replay.json."""
+    """The replay job (PD on the shipped reference, or the GAIL policy of a checkpoint).
+
+    Returns the summary written to replay.json.
+    """
     from brachx import brachiation, model
 
     ref = brachiation.load_reference()
     cfg = robot_for(seconds, float(ref.t[-1]) + 1.0)
     grasp_fn = grasp_controller(grasp_kind, cfg, checkpoint)  # fails before anything is written
+    swing_fn = None
+    if swing == "gail":
+        from brachx import eval_grid
+
+        swing_fn = eval_grid.gail_swing(str(gail_checkpoint or DEFAULT_GAIL))
     m = model.build_full_model(cfg)
     t0 = time.perf_counter()
-    traj = run_episode(m, cfg, seconds, grasp_fn, ref=ref)
+    traj = run_episode(m, cfg, seconds, grasp_fn, swing_fn=swing_fn, ref=ref)
     sim_s = time.perf_counter() - t0
     summary: dict[str, Any] = {
         "seconds": seconds,
@@ -235,7 +246,7 @@ def run(
         "grasp_checkpoint": str(checkpoint or DEFAULT_CHECKPOINT)
         if grasp_kind == "regressor"
         else "",
-        "swing": "pd",
+        "swing": swing,
         "bars": cfg.bar_count,
         "swings_started": int(traj.swing.max()) + 1,
         "holds_reached": int(len(np.unique(traj.swing[traj.phase == brachiation.HOLD]))),
@@ -244,7 +255,8 @@ def run(
     }
     out = Path(out)
     try:
-        summary |= write_outputs(m, traj, ref, out, video, fps, width, height)
+        label = "PD swing" if swing == "pd" else "GAIL swing"
+        summary |= write_outputs(m, traj, ref, out, video, fps, width, height, label=label)
     finally:
         cli.write_json_atomic(out / "replay.json", summary)
     return summary
@@ -257,6 +269,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--seconds", type=float, default=4.5, help="simulated time [s]")
     ap.add_argument("--grasp", choices=("teacher", "regressor"), default="teacher")
     ap.add_argument("--grasp-checkpoint", type=Path, default=None, help="regressor checkpoint")
+    ap.add_argument("--swing", choices=("pd", "gail"), default="pd", help="swing controller")
+    ap.add_argument("--gail-checkpoint", type=Path, default=None, help="GAIL policy checkpoint")
     ap.add_argument("--no-video", action="store_true", help="write only the pictures")
     ap.add_argument("--fps", type=float, default=30.0, help="video frame rate [1/s]")
     ap.add_argument("--width", type=int, default=640, help="video width [px] (multiple of 16)")
@@ -277,6 +291,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     ckpt = args.grasp_checkpoint or DEFAULT_CHECKPOINT
     if args.grasp == "regressor" and not Path(ckpt).is_dir():  # before the slow imports
         return cli.fail(prog, f"no grasp-net checkpoint at {ckpt}: directory does not exist")
+    gail_ckpt = args.gail_checkpoint or DEFAULT_GAIL
+    if args.swing == "gail" and not Path(gail_ckpt).is_dir():
+        return cli.fail(prog, f"no GAIL checkpoint at {gail_ckpt}: directory does not exist")
     from brachx import render
 
     video_error = None
@@ -285,7 +302,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             render.gl_backend()
         except render.RenderError as err:
             video_error = err
-    from brachx import grasp_net
+    from brachx import gail, grasp_net
 
     try:
         s = run(
@@ -297,8 +314,15 @@ def main(argv: Sequence[str] | None = None) -> int:
             args.fps,
             args.width,
             args.height,
+            args.swing,
+            gail_ckpt,
         )
-    except (grasp_net.CheckpointError, cli.InputError, FileNotFoundError) as err:
+    except (
+        grasp_net.CheckpointError,
+        gail.CheckpointError,
+        cli.InputError,
+        FileNotFoundError,
+    ) as err:
         return cli.fail(prog, err)
     except render.RenderError as err:
         video_error = err
@@ -307,7 +331,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return cli.fail(prog, msg, EXIT_NO_VIDEO)
     print(
         f"{prog}: {s['seconds']:g} s, {s['swings_started']} swings started,"
-        f" {s['holds_reached']} holds reached ({s['grasp']} grasp)"
+        f" {s['holds_reached']} holds reached ({s['swing']} swing, {s['grasp']} grasp)"
     )
     rmse = s["tracking_rmse_deg"]
     print(f"  tracking RMSE q1 {rmse[0]:.2f} deg, q2 {rmse[1]:.2f} deg (holding frame)")

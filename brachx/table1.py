@@ -24,9 +24,19 @@ from typing import Any
 from brachx import eval_grid
 from brachx import evaluate as ev
 
-LABEL = {"pd": "PD (re-planned)", "pd_nominal": "PD (nominal plan)", "gail": "GAIL"}
-MODE = {"pd": "offline, per episode", "pd_nominal": "offline, one plan", "gail": "online"}
-PAPER_OF = {"pd": "pd", "pd_nominal": "pd", "gail": "gail"}
+_LABEL = {"pd": "PD (re-planned)", "pd_nominal": "PD (nominal plan)", "gail": "GAIL"}
+
+
+def label(ctrl: str) -> str:
+    return _LABEL.get(ctrl) or f"GAIL ({Path(ctrl[5:]).name})"
+
+
+def mode(ctrl: str) -> str:
+    return {"pd": "offline, per episode", "pd_nominal": "offline, one plan"}.get(ctrl, "online")
+
+
+def paper_of(ctrl: str) -> str:
+    return "pd" if ctrl.startswith("pd") else "gail"
 
 
 def validate(config) -> dict[str, Any]:
@@ -67,7 +77,7 @@ def compute_seconds(runner: eval_grid.Runner, ctrl: str, cells: dict[str, Any]) 
     if ctrl == "pd_nominal":
         return _nominal_solve_seconds()
     steps = int(round(float(runner.gains.swing_time) / 0.002))
-    return eval_grid.swing_inference_seconds(runner.gail(), steps)
+    return eval_grid.swing_inference_seconds(runner.gail(ctrl), steps)
 
 
 def _fmt_s(x: float) -> str:
@@ -79,17 +89,17 @@ def render(results: dict[str, Any], recovery: list[float], episodes: int) -> str
     ctrls = list(results)
     head = ["metric (per swing)"]
     for c in ctrls:
-        head += [f"{LABEL[c]} (ours)", f"{LABEL[c].split(' ')[0]} (paper)"]
+        head += [f"{label(c)} (ours)", f"{label(c).split(' ')[0]} (paper)"]
     rows = [head, ["---"] * len(head)]
 
     def add(name, ours, paper):
         row = [name]
         for c in ctrls:
-            row += [ours(c), paper(ev.PAPER_TABLE1[PAPER_OF[c]])]
+            row += [ours(c), paper(ev.PAPER_TABLE1[paper_of(c)])]
         rows.append(row)
 
     ind = lambda c: results[c]["cells"]["in_distribution"]  # noqa: E731
-    add("control mode", lambda c: MODE[c], lambda p: p["control_mode"])
+    add("control mode", lambda c: mode(c), lambda p: p["control_mode"])
     add(
         "compute time per trajectory",
         lambda c: _fmt_s(results[c]["compute_s"]),
@@ -145,7 +155,7 @@ def run(config, workdir: str | Path) -> dict[str, Any]:
         results[ctrl] = {"cells": cells, "compute_s": compute_seconds(runner, ctrl, cells)}
         s = cells["in_distribution"]
         print(
-            f"table1: {LABEL[ctrl]}: in distribution {ev.fmt_rate(s['swing_success'])}, "
+            f"table1: {label(ctrl)}: in distribution {ev.fmt_rate(s['swing_success'])}, "
             f"energy {ev.fmt_mean(s['energy_J'], 1)} J, "
             f"recovery "
             + ", ".join(

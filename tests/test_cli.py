@@ -10,18 +10,34 @@ def _run(args, timeout=900):
     return subprocess.run([sys.executable, *args], capture_output=True, text=True, timeout=timeout)
 
 
-def test_demo_writes_png_and_summary(tmp_path):
-    out = _run(["-m", "brachx.demo", "--out", str(tmp_path), "--seconds", "0.2"])
+def test_demo_runs_end_to_end_at_tiny_size(tmp_path):
+    out = _run(
+        [
+            "-m",
+            "brachx.demo",
+            "--out",
+            str(tmp_path),
+            "--episodes",
+            "2",
+            "--swings",
+            "1",
+            "--controllers",
+            "pd",
+            "--no-video",
+        ]
+    )
     assert out.returncode == 0, out.stderr[-3000:]
-    assert "grip slip after the swing" in out.stdout
-    png = tmp_path / "robot.png"
+    assert "[1/4] nominal swing: converged" in out.stdout, out.stdout
+    assert "| grasp success, in distribution" in out.stdout and "100%" in out.stdout
+    assert (tmp_path / "nominal.npz").stat().st_size > 1000
+    png = tmp_path / "replay_pd" / "trail.png"
     assert png.stat().st_size > 10_000 and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
-def test_demo_rejects_bad_seconds(tmp_path):
-    out = _run(["-m", "brachx.demo", "--out", str(tmp_path), "--seconds", "-1"])
-    assert out.returncode != 0 and "--seconds" in out.stderr
-    assert not (tmp_path / "robot.png").exists()
+def test_demo_rejects_bad_sizes(tmp_path):
+    out = _run(["-m", "brachx.demo", "--out", str(tmp_path), "--episodes", "0"])
+    assert out.returncode != 0 and "--episodes" in out.stderr
+    assert not any(tmp_path.iterdir())
 
 
 def test_sim_benchmark_smoke():
