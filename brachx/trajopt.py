@@ -68,6 +68,7 @@ import argparse
 import dataclasses
 import functools
 import math
+import os
 import sys
 import time
 from collections.abc import Callable
@@ -938,8 +939,16 @@ def save_solution(path: str | Path, problem: Problem, sol: Solution) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     params = {f"param_{k}": np.asarray(v) for k, v in problem.params._asdict().items()}
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as fh:  # written whole, then renamed: never a half-written file
+        _savez(fh, problem, sol, params)
+    os.replace(tmp, path)
+    return path
+
+
+def _savez(fh, problem: Problem, sol: Solution, params: dict) -> None:
     np.savez(
-        path,
+        fh,
         t=np.asarray(sol.t),
         x=np.asarray(sol.x),
         u=np.asarray(sol.u),
@@ -959,7 +968,6 @@ def save_solution(path: str | Path, problem: Problem, sol: Solution) -> Path:
         param_units=np.asarray([PARAM_UNITS[k] for k in PARAM_UNITS]),
         **params,
     )
-    return path
 
 
 def load_solution(path: str | Path) -> tuple[Problem, dict]:

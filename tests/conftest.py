@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import jax
 import pytest
 
 from brachx import grasp, model, swing_model
@@ -26,3 +27,12 @@ def swing(cfg):
 @pytest.fixture(scope="session")
 def closed_qpos(cfg):
     return grasp.closed_start_qpos(cfg)
+
+
+@pytest.fixture(scope="module")
+def float64_module():
+    """Float64 for one test module (a module-level switch would leak into every later test)."""
+    previous = jax.config.jax_enable_x64
+    jax.config.update("jax_enable_x64", True)
+    yield
+    jax.config.update("jax_enable_x64", previous)

@@ -16,14 +16,7 @@ from brachx import experts, pd, swing_model  # noqa: E402
 from brachx.config import default_robot  # noqa: E402
 from brachx.sim import make_data  # noqa: E402
 
-
-@pytest.fixture(autouse=True, scope="module")
-def _float64():
-    """Float64 for this module only (a module-level switch would leak into every test)."""
-    previous = jax.config.jax_enable_x64
-    jax.config.update("jax_enable_x64", True)
-    yield
-    jax.config.update("jax_enable_x64", previous)
+pytestmark = pytest.mark.usefixtures("float64_module")
 
 
 def test_perturbations_are_seeded_and_in_range():

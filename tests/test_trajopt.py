@@ -14,14 +14,7 @@ import pytest
 from brachx import experts, swing_model, trajopt  # noqa: E402
 from brachx.config import default_robot  # noqa: E402
 
-
-@pytest.fixture(autouse=True, scope="module")
-def _float64():
-    """Float64 for this module only (a module-level switch would leak into every test)."""
-    previous = jax.config.jax_enable_x64
-    jax.config.update("jax_enable_x64", True)
-    yield
-    jax.config.update("jax_enable_x64", previous)
+pytestmark = pytest.mark.usefixtures("float64_module")
 
 
 N = 21
