@@ -103,6 +103,7 @@ class ExpertSettings:
     kd: float = 3.0  # Eq. (7) derivative gain [N m s / rad]
     max_iterations: int = 150  # solver iterations [-]
     warm_start: bool = True  # start every perturbed NLP from the nominal robot's solution
+    hand_b: str = "upright"  # swinging hand in the swing model: "upright" (servoed) or "rigid"
 
 
 def sample_perturbations(key: jax.Array, k: int, s: ExpertSettings) -> Perturbation:
@@ -258,7 +259,9 @@ def build_dataset(settings: ExpertSettings, base: RobotConfig | None = None) -> 
     t0 = time.perf_counter()
     pert = sample_perturbations(jax.random.key(settings.seed), k, settings)
     cfgs = [perturbed_robot(base, pert, i) for i in range(k)]
-    models = [swing_model.build_swing_model(c) for c in cfgs]
+    if settings.hand_b not in swing_model.HAND_B_MODES:
+        raise ValueError(f"hand_b = {settings.hand_b!r}: choose one of {swing_model.HAND_B_MODES}")
+    models = [swing_model.build_swing_model(c, settings.hand_b) for c in cfgs]
     params = [swing_model.acrobot_params(m) for m in models]
     bounds = [boundary_states(c, pert.angle_offset[i]) for i, c in enumerate(cfgs)]
     limit = settings.torque_limit or base.elbow_torque_limit
@@ -276,7 +279,10 @@ def build_dataset(settings: ExpertSettings, base: RobotConfig | None = None) -> 
     )
     if settings.warm_start:
         nominal = trajopt.default_problem(
-            base, horizon=settings.horizon, u_max=settings.torque_limit or None
+            base,
+            horizon=settings.horizon,
+            u_max=settings.torque_limit or None,
+            hand_b=settings.hand_b,
         )
         guess = trajopt.single_solver(options)(nominal)
         if not bool(guess.converged):
@@ -380,7 +386,10 @@ def run(settings: ExpertSettings, workdir: str | Path, config: dict) -> dict[str
     t0 = time.perf_counter()
     base = default_robot()
     nominal = trajopt.default_problem(
-        base, horizon=settings.horizon, u_max=settings.torque_limit or None
+        base,
+        horizon=settings.horizon,
+        u_max=settings.torque_limit or None,
+        hand_b=settings.hand_b,
     )
     options = trajopt.SolverOptions(
         num_nodes=settings.num_nodes, max_iterations=settings.max_iterations

@@ -23,7 +23,7 @@ from jax.experimental import enable_x64
 
 from brachx import brachiation as br
 from brachx import model, swing_model, trajopt
-from brachx.config import RobotConfig
+from brachx.config import RobotConfig, default_robot
 
 
 def swapped(cfg: RobotConfig) -> RobotConfig:
@@ -60,6 +60,7 @@ def plan_references(
     u_max: float | None = None,
     max_iterations: int = 150,
     chunk: int = 64,
+    nominal_cfg: RobotConfig | None = None,
 ) -> tuple[br.Reference, np.ndarray, dict[str, float]]:
     """Plans (leading axes (n, 2)), converged flags (n, 2) and timings [s].
 
@@ -82,7 +83,9 @@ def plan_references(
         batch = trajopt.stack_problems(problems)
         t_build = time.perf_counter() - t0
         options = trajopt.SolverOptions(num_nodes=num_nodes, max_iterations=max_iterations)
-        base = cfgs[0]
+        # Warm start: the nominal robot's solution (not a perturbed one's: a hard
+        # first robot would hand its unconverged guess to the whole batch).
+        base = nominal_cfg or default_robot()
         nominal = trajopt.make_problem(
             swing_model.acrobot_params(swing_model.build_swing_model(base)),
             trajopt.rest_state(model.start_posture(base)),
@@ -91,6 +94,10 @@ def plan_references(
             u_max or base.elbow_torque_limit,
         )
         guess = trajopt.single_solver(options)(nominal)
+        if not bool(guess.converged):
+            raise trajopt.TrajoptInputError(
+                f"the nominal plan did not converge: {trajopt.report(guess)}"
+            )
         # Fixed-size chunks: one compile serves any number of episodes, and the
         # time per trajectory is measured on the chunks after the first.
         solver = trajopt.batch_solver_warm(options)

@@ -28,11 +28,29 @@ from brachx.dynamics import AcrobotParams
 SWING_JOINTS = ("wrist_a", "elbow")
 
 
-def derive_swing_spec(full_xml: str, fuse: bool = True) -> mujoco.MjSpec:
+HAND_B_MODES = ("rigid", "upright")
+
+
+def derive_swing_spec(full_xml: str, fuse: bool = True, hand_b: str = "rigid") -> mujoco.MjSpec:
     """MjSpec of the 2-DOF swing model derived from the full model's MJCF text.
 
     ``fuse=False`` keeps the unfused 37-body tree (the same dynamics, slower).
+
+    ``hand_b`` says how the swinging hand moves with link 2:
+
+    * ``"rigid"``: fixed to link 2 at its start-posture wrist angle (the
+      paper's two rigid links);
+    * ``"upright"``: as the full model's brachiation controller moves it,
+      its wrist servoed so that the hand keeps its world orientation.  A hand
+      that translates with the wrist point and never turns contributes
+      exactly a point mass at the wrist (grasp point) to the arm's kinetic
+      and potential energy (its COM offset is constant in the world frame, a
+      constant in the potential), so it is merged as one.  Needs ``fuse``.
     """
+    if hand_b not in HAND_B_MODES:
+        raise ValueError(f"hand_b = {hand_b!r}: choose one of {HAND_B_MODES}")
+    if hand_b == "upright" and not fuse:
+        raise ValueError("hand_b = 'upright' needs fuse=True (the hand becomes a point mass)")
     spec = mujoco.MjSpec.from_string(full_xml)
     removed = set(model.ROOT_JOINTS) | {"wrist_b"}
     for prefix in model.HANDS:
@@ -49,11 +67,11 @@ def derive_swing_spec(full_xml: str, fuse: bool = True) -> mujoco.MjSpec:
     cfg_q = _start_from_xml(spec)
     spec.add_key(name="start", qpos=list(cfg_q))
     if fuse:
-        _fuse_rigid_bodies(spec)
+        _fuse_rigid_bodies(spec, point_mass_subtree="hand_b" if hand_b == "upright" else None)
     return spec
 
 
-def _fuse_rigid_bodies(spec: mujoco.MjSpec) -> None:
+def _fuse_rigid_bodies(spec: mujoco.MjSpec, point_mass_subtree: str | None = None) -> None:
     """Merge every joint-less leaf chain into its nearest moving (or root) ancestor.
 
     The compiler's own ``fusestatic`` misplaces the centre of mass of bodies
@@ -62,10 +80,22 @@ def _fuse_rigid_bodies(spec: mujoco.MjSpec) -> None:
     principal inertia from the unfused compiled model at q = 0, and every
     geom and site re-attached to the absorbing body with its pose there.
     MJX then walks 4 bodies instead of 37.
+
+    ``point_mass_subtree``: the bodies of that subtree enter their absorbing
+    body as point masses at the subtree root's origin (no rotational inertia).
     """
     m = spec.compile()
     d = mujoco.MjData(m)
     mujoco.mj_kinematics(m, d)
+    point: dict[int, np.ndarray] = {}
+    if point_mass_subtree is not None:
+        root = m.body(point_mass_subtree).id
+        for b in range(m.nbody):
+            a = b
+            while a > 0 and a != root:
+                a = int(m.body_parentid[a])
+            if a == root:
+                point[b] = d.xpos[root].copy()
     has_joint = np.zeros(m.nbody, bool)
     has_joint[m.jnt_bodyid] = True
     keep = np.zeros(m.nbody, bool)
@@ -101,7 +131,7 @@ def _fuse_rigid_bodies(spec: mujoco.MjSpec) -> None:
     for kept, members in groups.items():
         if kept == 0 or len(members) == 1 and members[0] == kept:
             continue
-        mass, com, inertia = _composite_full(m, d, members)
+        mass, com, inertia = _composite_full(m, d, members, point)
         r = d.xmat[kept].reshape(3, 3)
         evals, evecs = np.linalg.eigh(r.T @ inertia @ r)
         if np.linalg.det(evecs) < 0:
@@ -134,16 +164,27 @@ def _fuse_rigid_bodies(spec: mujoco.MjSpec) -> None:
         parent.add_site(name=m.site(s).name, pos=pos, quat=quat, size=m.site_size[s])
 
 
-def _composite_full(m: mujoco.MjModel, d: mujoco.MjData, bodies: list[int]):
-    """Mass [kg], world centre of mass (3,) and world inertia (3, 3) about it."""
+def _composite_full(
+    m: mujoco.MjModel,
+    d: mujoco.MjData,
+    bodies: list[int],
+    point: dict[int, np.ndarray] | None = None,
+):
+    """Mass [kg], world centre of mass (3,) and world inertia (3, 3) about it.
+
+    Bodies in ``point`` count as point masses at the given world positions.
+    """
+    point = point or {}
     masses = m.body_mass[bodies]
     mass = float(masses.sum())
-    com = (masses[:, None] * d.xipos[bodies]).sum(0) / mass
+    pos = np.array([point.get(b, d.xipos[b]) for b in bodies])
+    com = (masses[:, None] * pos).sum(0) / mass
     inertia = np.zeros((3, 3))
-    for b in bodies:
-        r = d.ximat[b].reshape(3, 3)
-        off = d.xipos[b] - com
-        inertia += r @ np.diag(m.body_inertia[b]) @ r.T
+    for b, p in zip(bodies, pos, strict=True):
+        if b not in point:
+            r = d.ximat[b].reshape(3, 3)
+            inertia += r @ np.diag(m.body_inertia[b]) @ r.T
+        off = p - com
         inertia += m.body_mass[b] * (off @ off * np.eye(3) - np.outer(off, off))
     return mass, com, inertia
 
@@ -165,9 +206,10 @@ def _start_from_xml(spec: mujoco.MjSpec) -> tuple[float, float]:
     return (-q1, -q2)
 
 
-def build_swing_model(cfg: RobotConfig | None = None) -> mujoco.MjModel:
-    """Compiled swing model (nq = 2: q1 = wrist_a, q2 = elbow; one actuator)."""
-    return derive_swing_spec(model.mjcf_xml(cfg or default_robot())).compile()
+def build_swing_model(cfg: RobotConfig | None = None, hand_b: str = "rigid") -> mujoco.MjModel:
+    """Compiled swing model (nq = 2: q1 = wrist_a, q2 = elbow; one actuator); see ``hand_b``
+    in :func:`derive_swing_spec`."""
+    return derive_swing_spec(model.mjcf_xml(cfg or default_robot()), hand_b=hand_b).compile()
 
 
 def _rigid_groups(m: mujoco.MjModel) -> tuple[list[int], list[int]]:

@@ -750,20 +750,25 @@ def rest_state(q: tuple[float, float]) -> np.ndarray:
 
 
 def default_problem(
-    cfg=None, horizon: float = DEFAULT_HORIZON, u_max: float | None = None, dtype=None
+    cfg=None,
+    horizon: float = DEFAULT_HORIZON,
+    u_max: float | None = None,
+    dtype=None,
+    hand_b: str = "rigid",
 ) -> Problem:
     """Rest at the start posture to rest at the target posture of ``cfg`` (paper Sec. 4.2).
 
     For the default robot: (-45 deg, -90 deg) -> (+45 deg, +90 deg).  ``u_max``
     defaults to ``cfg.elbow_torque_limit``; the parameters are read from the
-    compiled swing model of ``cfg``.
+    compiled swing model of ``cfg`` (``hand_b``: see
+    :func:`brachx.swing_model.derive_swing_spec`).
     """
     from brachx import model, swing_model  # noqa: PLC0415  (MuJoCo only when building)
     from brachx.config import default_robot  # noqa: PLC0415
 
     cfg = cfg or default_robot()
     return make_problem(
-        swing_model.params_for(cfg),
+        swing_model.acrobot_params(swing_model.build_swing_model(cfg, hand_b)),
         rest_state(model.start_posture(cfg)),
         rest_state(model.target_posture(cfg)),
         horizon,
