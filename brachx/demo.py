@@ -33,7 +33,8 @@ def demo_config(episodes: int, swings: int, controllers: str):
     c = mod.get_config()
     c.episodes, c.swings, c.chunk = episodes, swings, episodes
     c.controllers = controllers
-    c.recovery_scales = "1.5"
+    c.scales = "1"
+    c.recovery_scales = "2"
     c.grasp_checkpoint = str(REPO / "checkpoints" / "grasp_net")
     c.gail_checkpoint = str(REPO / "checkpoints" / "gail")
     return c
@@ -74,7 +75,7 @@ def run(
     )
     for ctrl in settings["controllers"]:
         t0 = time.perf_counter()
-        cells = table1._cells(runner, ctrl, settings["recovery"])
+        cells = table1._cells(runner, ctrl, settings["recovery"], settings["scales"])
         results[ctrl] = {"cells": cells, "compute_s": table1.compute_seconds(runner, ctrl, cells)}
         print(f"      {ctrl}: {time.perf_counter() - t0:.0f} s", flush=True)
     print("[3/4] Table 1 (demo size)\n")

@@ -64,8 +64,13 @@ def _nominal_solve_seconds() -> float:
         return (time.perf_counter() - t0) / 3
 
 
-def _cells(runner: eval_grid.Runner, ctrl: str, recovery: list[float]) -> dict[str, Any]:
-    out = {"in_distribution": runner.cell(ctrl, 1.0, angles_only=False)}
+def _cells(
+    runner: eval_grid.Runner, ctrl: str, recovery: list[float], scales: list[float] = (1.0,)
+) -> dict[str, Any]:
+    out = {}
+    for s in sorted(set([1.0, *scales])):
+        key = "in_distribution" if s == 1.0 else f"robot_and_angles_{s:g}x"
+        out[key] = runner.cell(ctrl, s, angles_only=False)
     for s in recovery:
         out[f"recovery_{s:g}x"] = runner.cell(ctrl, s, angles_only=True)
     return out
@@ -84,7 +89,9 @@ def _fmt_s(x: float) -> str:
     return f"{x * 1e3:.3g} ms" if x < 1 else f"{x:.3g} s"
 
 
-def render(results: dict[str, Any], recovery: list[float], episodes: int) -> str:
+def render(
+    results: dict[str, Any], recovery: list[float], episodes: int, scales: list[float] = (1.0,)
+) -> str:
     """The markdown table: metric rows, one column per controller, the paper's beside."""
     ctrls = list(results)
     head = ["metric (per swing)"]
@@ -151,7 +158,7 @@ def run(config, workdir: str | Path) -> dict[str, Any]:
     runner = eval_grid.Runner(config)
     results: dict[str, Any] = {}
     for ctrl in settings["controllers"]:
-        cells = _cells(runner, ctrl, settings["recovery"])
+        cells = _cells(runner, ctrl, settings["recovery"], settings["scales"])
         results[ctrl] = {"cells": cells, "compute_s": compute_seconds(runner, ctrl, cells)}
         s = cells["in_distribution"]
         print(
@@ -165,7 +172,7 @@ def run(config, workdir: str | Path) -> dict[str, Any]:
             ),
             flush=True,
         )
-    table = render(results, settings["recovery"], int(config.episodes))
+    table = render(results, settings["recovery"], int(config.episodes), settings["scales"])
     print(table)
     workdir.mkdir(parents=True, exist_ok=True)
     eval_grid._write_atomic(workdir / "table1.md", table)

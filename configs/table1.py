@@ -12,8 +12,8 @@ def get_config() -> ml_collections.ConfigDict:
     c = ml_collections.ConfigDict()
     c.job = "table1"  # which job eval.py runs
     c.controllers = "pd,pd_nominal,gail"  # comma-separated: pd (re-planned), pd_nominal, gail
-    c.scales = "1"  # unused by table1 (its in-distribution cell is always scale 1) [-]
-    c.recovery_scales = "1.5,2"  # start-angle-only perturbations, x the training range [-]
+    c.scales = "1,1.5"  # robot-and-angle perturbation cells, x the expert ranges [-]
+    c.recovery_scales = "2"  # start-angle-only perturbations (recovery), x the training range [-]
     c.angles_only = False  # unused by table1 (its recovery cells perturb the angles only)
     c.episodes = 256  # episodes per cell [-]
     c.swings = 1  # swings per episode (Table 1 is per swing) [-]

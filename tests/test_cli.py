@@ -28,7 +28,10 @@ def test_demo_runs_end_to_end_at_tiny_size(tmp_path):
     )
     assert out.returncode == 0, out.stderr[-3000:]
     assert "[1/4] nominal swing: converged" in out.stdout, out.stdout
-    assert "| grasp success, in distribution" in out.stdout and "100%" in out.stdout
+    table = out.stdout[out.stdout.index("| metric (per swing)") :]
+    assert "PD (re-planned) (ours)" in table and "PD (paper)" in table
+    row = next(line for line in table.splitlines() if line.startswith("| grasp success"))
+    assert row.count("%") >= 2, row  # our rate with its interval, and the paper's 100%
     assert (tmp_path / "nominal.npz").stat().st_size > 1000
     png = tmp_path / "replay_pd" / "trail.png"
     assert png.stat().st_size > 10_000 and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
