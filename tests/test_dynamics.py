@@ -119,3 +119,23 @@ def test_energy_is_conserved_without_damping_or_torque(swing):
         x1, _ = jax.lax.scan(rk4, x0, None, length=5000)
         e0, e1 = dynamics.total_energy(p, x0), dynamics.total_energy(p, x1)
     assert abs(float(e1 - e0)) < 1e-8 * max(1.0, abs(float(e0)))
+
+
+def test_upright_swinging_hand_is_a_point_mass_at_the_wrist(cfg):
+    """hand_b='upright': link 2 carries the whole hand as a point mass at its grasp point."""
+    from brachx import hand, swing_model
+
+    rigid = swing_model.acrobot_params(swing_model.build_swing_model(cfg, hand_b="rigid"))
+    up = swing_model.acrobot_params(swing_model.build_swing_model(cfg, hand_b="upright"))
+    m_link, m_hand, l2 = cfg.link_mass2, hand.hand_mass(), cfg.link_length2
+    np.testing.assert_allclose(up.mass[1], m_link + m_hand, rtol=1e-9)
+    np.testing.assert_allclose(rigid.mass[1], up.mass[1], rtol=1e-9)
+    # Bare link 2: its own COM and inertia, as link 1 (the two links are built alike).
+    c_link, i_link = float(rigid.com[0, 0]), float(rigid.inertia[0])
+    c = (m_link * c_link + m_hand * l2) / (m_link + m_hand)
+    np.testing.assert_allclose(up.com[1], [c, 0.0], atol=1e-9)
+    i = i_link + m_link * (c_link - c) ** 2 + m_hand * (l2 - c) ** 2
+    np.testing.assert_allclose(up.inertia[1], i, rtol=1e-6)
+    assert abs(float(rigid.com[1, 1])) > 0.01  # the rigid hand sits off the link axis
+    with pytest.raises(ValueError, match="hand_b"):
+        swing_model.build_swing_model(cfg, hand_b="floppy")
