@@ -46,11 +46,11 @@ def batch():
     state, trace = roll(q0, gains)
     res = ev.Result({f: np.asarray(getattr(state.stats, f)) for f in E.SwingStats._fields})
     res["fault"] = np.asarray(state.fault)
-    return res, state, trace
+    return res, state, trace, (m, cfg, g, policy)
 
 
 def test_nominal_swing_succeeds_with_physical_metrics(batch):
-    res, state, _ = batch
+    res, state, _, _ = batch
     assert res["success"][0, 0], f"cause {E.CAUSES[res['cause'][0, 0]]}"
     assert res["caught"][0, 0] and res["triggered"][0, 0]
     assert 0.5 < res["t_trigger"][0, 0] < 0.8 + 1e-3  # 0.10 m before the bar, within T
@@ -62,7 +62,7 @@ def test_nominal_swing_succeeds_with_physical_metrics(batch):
 
 
 def test_faults_and_failures_have_their_causes(batch):
-    res, state, trace = batch
+    res, state, trace, _ = batch
     assert res["fault"][1] and res["cause"][1, 0] == E.FAULT and res["decided"][1, 0]
     assert res["cause"][2, 0] in (E.DROPPED, E.FELL), E.CAUSES[res["cause"][2, 0]]
     assert not res["success"][2, 0]
@@ -74,7 +74,7 @@ def test_faults_and_failures_have_their_causes(batch):
 
 
 def test_summary_counts_faults_without_poisoning_means(batch):
-    res, _, _ = batch
+    res, _, _, _ = batch
     s = ev.summarize(res, 1)
     assert s["faults"] == 1 and s["causes"]["fault"] == 1 and s["causes"]["missed"] == 1
     assert s["swing_success"][0] == pytest.approx(0.25)
@@ -89,3 +89,25 @@ def test_wilson_interval():
     )
     p, lo, hi = ev.wilson(256, 256)
     assert p == 1.0 and hi == 1.0 and lo == pytest.approx(0.9852, abs=1e-3)
+
+
+def test_mjx_episode_agrees_with_mujoco_c(batch):
+    """The same nominal episode in MuJoCo C (float64) follows the MJX one through the swing."""
+    from brachx import grasp
+
+    _, _, trace, (m, cfg, g, policy) = batch
+    n = 5 * 250  # 2.5 s: swing, catch and most of the hold
+    teacher = lambda q, dq: grasp.close_torques(q, dq, cfg.finger_torque_limit)  # noqa: E731
+    env = E.BrachiationEnv(m, SPEC, cfg=cfg)
+    qpos0 = np.asarray(env.qpos_template, np.float64)
+    lay = env.lay
+    q0 = E.start_angles(cfg)
+    qpos0[lay.wrist[0]], qpos0[lay.elbow] = q0
+    qpos0[lay.wrist[1]] = np.remainder(-q0.sum(), 2 * np.pi) - np.pi
+    qs, phases = br.c_episode(m, policy, g, teacher, qpos0, n, cfg.first_bar + 1)
+    q_mjx = np.asarray(trace.qpos)[0, : n // 5]  # every 5th step, after steps 5, 10, ...
+    q_c = qs[4::5][: n // 5]
+    arm = [lay.wrist[0], lay.elbow]
+    err = np.abs(q_mjx[:, arm] - q_c[:, arm]).max(axis=0)
+    assert np.all(err < 0.05), f"MJX vs C arm angles differ by up to {err} rad"
+    assert br.HOLD in {p[0] for p in phases}  # C caught the bar too

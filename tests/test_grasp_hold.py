@@ -1,4 +1,4 @@
-"""A closed hand carries the whole robot by friction for 2 s, in MuJoCo C and in MJX.
+"""A closed hand carries the whole robot by friction for 2 s (MuJoCo C; MJX: test_env.py).
 
 No weld or equality constraint exists in the model (checked in test_model);
 the robot hangs from hand A alone while it swings from the start posture
@@ -7,10 +7,8 @@ the robot hangs from hand A alone while it swings from the start posture
 
 from __future__ import annotations
 
-import jax
 import mujoco
 import numpy as np
-from mujoco import mjx
 
 from brachx import grasp, model, sim
 from brachx.config import default_robot
@@ -55,17 +53,5 @@ def test_weak_fingers_drop_the_robot(full_model):
     assert slip > 5 * MAX_SLIP_M
 
 
-def test_closed_hand_holds_robot_in_mjx(full_model, closed_qpos):
-    mx = mjx.put_model(full_model)
-    n = int(round(HOLD_S / full_model.opt.timestep))
-    policy, record = grasp.hold_policy(full_model), grasp.grasp_record(full_model)
-    run = jax.jit(lambda d: sim.mjx_rollout(mx, d, n, policy, record))
-    d, rec = run(sim.make_data(mx, closed_qpos))
-    slip, roll = _slip(rec)
-    assert bool(sim.is_finite(d))
-    assert slip < MAX_SLIP_M, f"grip slipped {slip * 1000:.1f} mm in MJX"
-    assert roll < 0.3
-    # MJX and C agree on the swing while the hand holds.
-    rec_c, d_c = _c_hold(full_model, closed_qpos)
-    wa = model.joint_qpos_index(full_model, "wrist_a")
-    assert abs(float(d.qpos[wa]) - d_c.qpos[wa]) < 0.05
+# The MJX side of the hold (the robot carried by friction through a swing, a hold and 1 s
+# after the release) is tested in test_env.py, together with MJX-vs-C agreement.
