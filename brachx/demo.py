@@ -57,7 +57,7 @@ def solve_nominal(out: Path) -> str:
 
 
 def run(
-    out: Path, episodes: int = 16, swings: int = 2, video: bool = True, controllers: str = "pd,gail"
+    out: Path, episodes: int = 8, swings: int = 2, video: bool = True, controllers: str = "pd,gail"
 ) -> dict:
     """The demo; returns the Table-1 results."""
     from brachx import eval_grid, replay, table1
@@ -104,7 +104,7 @@ def run(
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder")
-    ap.add_argument("--episodes", type=int, default=16, help="episodes per Table-1 cell")
+    ap.add_argument("--episodes", type=int, default=8, help="episodes per Table-1 cell")
     ap.add_argument("--swings", type=int, default=2, help="swings per episode")
     ap.add_argument(
         "--controllers", default="pd,gail", help="comma-separated: pd, pd_nominal, gail"
