@@ -82,7 +82,8 @@ def compute_seconds(runner: eval_grid.Runner, ctrl: str, cells: dict[str, Any]) 
     if ctrl == "pd_nominal":
         return _nominal_solve_seconds()
     steps = int(round(float(runner.gains.swing_time) / 0.002))
-    return eval_grid.swing_inference_seconds(runner.gail(ctrl), steps)
+    pol = runner.gail(ctrl)  # policy(pp, obs, holding)
+    return eval_grid.swing_inference_seconds(lambda obs, h: pol(None, obs, h), steps)
 
 
 def _fmt_s(x: float) -> str:
