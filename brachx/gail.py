@@ -74,7 +74,7 @@ import numpy as np
 import optax
 from flax import struct
 
-from brachx import experts, gail_env
+from brachx import cli, experts, gail_env
 from brachx.gail_env import OBS_DIM, EnvSettings, RobotPool
 
 FORMAT = "brachx.gail_policy"
@@ -583,12 +583,6 @@ def evaluate(
 # --- checkpoints ------------------------------------------------------------------------
 
 
-def _write_json_atomic(path: Path, obj: Any) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(json.dumps(obj, indent=2, sort_keys=True) + "\n")
-    os.replace(tmp, path)
-
-
 def _policy_arrays(p: GailPolicy) -> dict[str, Any]:
     return {"params": p.params, "obs_mean": p.obs_mean, "obs_std": p.obs_std, "log_std": p.log_std}
 
@@ -622,7 +616,7 @@ def save_policy(path: str | os.PathLike, p: GailPolicy, info: dict | None = None
     with ocp.StandardCheckpointer() as ck:
         ck.save(path / STATE, _policy_arrays(p), force=True)
         ck.wait_until_finished()
-    _write_json_atomic(path / META, policy_meta(p, info))
+    cli.write_json_atomic(path / META, policy_meta(p, info))
     return path
 
 
@@ -961,7 +955,7 @@ def train_from_config(config: Any, workdir: str | os.PathLike) -> dict[str, Any]
     }
     save_policy(out, policy, info)
     mgr.close()
-    _write_json_atomic(workdir / "summary.json", summary)
+    cli.write_json_atomic(workdir / "summary.json", summary)
     for k, v in summary.items():
         print(f"gail: {k} = {v:.4g}" if isinstance(v, float) else f"gail: {k} = {v}")
     print(f"gail: policy written to {out}")
@@ -999,7 +993,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"brachx.gail: config.job is {config.job!r}, expected 'gail'", file=sys.stderr)
             return 2
         workdir.mkdir(parents=True, exist_ok=True)
-        _write_json_atomic(workdir / "config.json", _config_dict(config))
+        cli.write_json_atomic(workdir / "config.json", _config_dict(config))
         try:
             train_from_config(config, workdir)
         except (ValueError, CheckpointError) as err:
