@@ -34,7 +34,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from brachx import grasp, model
+from brachx import grasp, model, swing_model
 
 SWING, HOLD, RELEASE = 0, 1, 2
 
@@ -61,6 +61,7 @@ class Gains(NamedTuple):
     hold_time: jax.Array  # () [s]
     release_time: jax.Array  # () [s]
     swing_time: jax.Array  # () earliest end of a swing (the reference's T) [s]
+    release_tilt: jax.Array  # () forward tilt of the released hand early in a swing [rad]
 
 
 class CtrlState(NamedTuple):
@@ -215,11 +216,15 @@ def control(
     tau_frame = jnp.clip(tau_swing, -g.elbow_limit, g.elbow_limit)
     tau_elbow = jnp.where(h == 1, -tau_frame, tau_frame)
 
-    # Swinging wrist keeps its hand upright; the holding wrist is passive.
-    servo = g.wrist_kp * (0.0 - tilt[s]) - g.wrist_kd * dtilt[s]
+    # Swinging wrist keeps its hand upright, after the release motion that clears the old
+    # bar (swing_model.release_tilt, the same profile as the swing model's servo); the
+    # holding wrist is passive.
+    target = jnp.where(cs.phase == SWING, swing_model.release_tilt(cs.t_swing, g.release_tilt), 0.0)
+    servo = g.wrist_kp * (target - tilt[s]) - g.wrist_kd * dtilt[s]
     # Torque on wrist_a turns link 1 against hand A, so hand A's tilt needs the opposite sign.
     tau_wrist_s = jnp.where(s == 0, -servo, servo)
-    tau_wrist = jnp.zeros(2).at[s].set(jnp.clip(tau_wrist_s, -4.0, 4.0))
+    lim = swing_model.WRIST_LIMIT
+    tau_wrist = jnp.zeros(2).at[s].set(jnp.clip(tau_wrist_s, -lim, lim))
 
     fq = qpos[lay.finger_q]
     fd = qvel[lay.finger_d]
@@ -320,8 +325,8 @@ NOMINAL_REFERENCE = Path(__file__).resolve().parent / "data" / "nominal_referenc
 def load_reference(path: Path | str = NOMINAL_REFERENCE) -> Reference:
     """A swing reference from a trajectory-optimisation npz (keys t, x (N, 4), u (N, 1)).
 
-    The shipped default is the nominal solve ``python -m brachx.trajopt --out
-    brachx/data/nominal_reference.npz`` (T = 0.8 s, N = 41).
+    The shipped default is the nominal solve ``python -m brachx.trajopt --hand_b servo
+    --out brachx/data/nominal_reference.npz`` (T = 0.8 s, N = 41).
     """
     path = Path(path)
     if not path.is_file():
@@ -348,11 +353,12 @@ def default_gains(
         kp=f(40.0),
         kd=f(2.0),
         elbow_limit=f(elbow_limit),
-        wrist_kp=f(20.0),
-        wrist_kd=f(0.5),
+        wrist_kp=f(swing_model.WRIST_KP),
+        wrist_kd=f(swing_model.WRIST_KD),
         finger_limit=f(finger_limit),
         trigger_radius=f(0.10),
         hold_time=f(1.0),
         release_time=f(0.0),
         swing_time=f(swing_time),
+        release_tilt=f(swing_model.RELEASE_TILT),
     )

@@ -64,6 +64,12 @@ def validate(config) -> dict[str, Any]:
     for name in ("episodes", "swings", "chunk"):
         if int(getattr(config, name)) < 1:
             raise ValueError(f"{name} = {getattr(config, name)!r} must be >= 1")
+    from brachx.swing_model import HAND_B_MODES
+
+    if config.plan_model not in HAND_B_MODES:
+        raise ValueError(f"plan_model = {config.plan_model!r}: choose one of {HAND_B_MODES}")
+    if not -90.0 <= float(config.release_tilt_deg) <= 90.0:
+        raise ValueError(f"release_tilt_deg = {config.release_tilt_deg!r} must be in [-90, 90]")
     if config.grasp not in ("regressor", "teacher"):
         raise ValueError(f"grasp = {config.grasp!r}: choose 'regressor' or 'teacher'")
     if "gail" in ctrls and not Path(config.gail_checkpoint).exists():
@@ -138,12 +144,14 @@ class Runner:
             kd=jnp.float32(config.kd),
             hold_time=jnp.float32(config.hold_time),
             trigger_radius=jnp.float32(config.trigger_radius),
+            release_tilt=jnp.float32(np.radians(float(config.release_tilt_deg))),
         )
         self.always = ev.perturbed_fields(self.base)
         self.grasp_fn = _grasp_fn(config, self.base.finger_torque_limit)
         self.nominal_ref = br.load_reference()
         self._env = None
         self._gail: dict[str, Any] = {}
+        self._pd = None
 
     def env(self, m0) -> E.BrachiationEnv:
         if self._env is None:
@@ -172,14 +180,16 @@ class Runner:
         n = len(cfgs)
         if controller in ("pd", "pd_nominal"):
             if controller == "pd":
-                refs, conv, tim = planning.plan_references(cfgs, q0)
+                refs, conv, tim = planning.plan_references(cfgs, q0, hand_b=c.plan_model)
                 info["plans_converged"] = int(conv.all(axis=1).sum())
                 info["compute_s_per_trajectory"] = tim["per_trajectory_ms"] / 1e3
             else:
                 refs = planning.nominal_references(self.nominal_ref, n)
                 conv = np.ones((n, 2), bool)
                 info["compute_s_per_trajectory"] = float("nan")  # one offline solve for all
-            policy, pp, pp_axes = planning.pd_policy(self.gains), refs, 0
+            if self._pd is None:
+                self._pd = planning.pd_policy(self.gains)
+            policy, pp, pp_axes = self._pd, refs, 0
         else:
             policy, pp, pp_axes = self.gail(controller), None, None
             conv = np.ones((n, 2), bool)

@@ -117,6 +117,29 @@ class Result(dict):
     """Per-episode arrays (n, max_swings) of every SwingStats field plus 'fault' (n,)."""
 
 
+_ROLLOUTS: dict[Any, Callable] = {}
+
+
+def _compiled_rollout(env, policy, policy_axes, axes, n_steps: int) -> Callable:
+    """One ``jit(vmap(rollout))`` per (env, policy, batch layout, length), reused across cells.
+
+    Robots, start angles, policy parameters and gains are traced arguments, so every cell
+    of a grid (any perturbation size, any gains) runs the same compiled program.
+    """
+    leaves, treedef = jax.tree.flatten(axes, is_leaf=lambda a: a is None)
+    key = (id(env), id(policy), policy_axes, tuple(leaves), treedef, int(n_steps))
+    if key not in _ROLLOUTS:
+
+        def episode(m_, q_, pp, g):
+            pol = lambda obs, h: policy(pp, obs, h)  # noqa: E731
+            return env.rollout(pol, E.EnvParams(m_, q_), g, n_steps)[0]
+
+        _ROLLOUTS[key] = jax.jit(jax.vmap(episode, in_axes=(axes, 0, policy_axes, None)))
+        # keep env and policy alive while their ids key the cache
+        _ROLLOUTS[(key, "refs")] = (env, policy)
+    return _ROLLOUTS[key]
+
+
 def run(
     env: E.BrachiationEnv,
     policy: Callable[[Any, jax.Array, jax.Array], jax.Array],
@@ -139,11 +162,7 @@ def run(
     n_steps = E.steps_for(n_swings, gains, env.spec, env.dt)
     chunk = max(1, min(chunk, n))
 
-    def episode(m_, q_, pp):
-        pol = lambda obs, h: policy(pp, obs, h)  # noqa: E731
-        return env.rollout(pol, E.EnvParams(m_, q_), gains, n_steps)[0]
-
-    roll = jax.jit(jax.vmap(episode, in_axes=(axes, 0, policy_axes)))
+    roll = _compiled_rollout(env, policy, policy_axes, axes, n_steps)
     take_pp = (
         (lambda idx: policy_params)
         if policy_axes is None
@@ -155,7 +174,7 @@ def run(
         idx = np.arange(start, start + chunk) % n  # pad the last chunk by wrapping
         t0 = time.perf_counter()
         s = jax.block_until_ready(
-            roll(_take(mx, axes, idx), jnp.asarray(q0[idx], jnp.float32), take_pp(idx))
+            roll(_take(mx, axes, idx), jnp.asarray(q0[idx], jnp.float32), take_pp(idx), gains)
         )
         dt = time.perf_counter() - t0
         if start == 0:

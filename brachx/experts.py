@@ -57,6 +57,11 @@ SCHEMA: dict[str, tuple[str, str, str]] = {
     "max_defect": ("(K,)", "rad, rad/s", "max |defect| at the returned point"),
     "max_bound_violation": ("(K,)", "N m", "max torque-bound violation"),
     "iterations": ("(K,)", "-", "solver iterations"),
+    "solve_stage": (
+        "(K,)",
+        "-",
+        "attempt that converged: 0 first, 1 straight-line retry, 2 neighbour retry, -1 none",
+    ),
     "mass_scale": ("(K, 2)", "-", "link_mass1/2 = nominal * mass_scale"),
     "length_offset": ("(K, 2)", "m", "link_length1/2 = nominal + length_offset"),
     "angle_offset": ("(K, 2)", "rad", "initial (q1, q2) = start posture + angle_offset"),
@@ -103,7 +108,8 @@ class ExpertSettings:
     kd: float = 3.0  # Eq. (7) derivative gain [N m s / rad]
     max_iterations: int = 150  # solver iterations [-]
     warm_start: bool = True  # start every perturbed NLP from the nominal robot's solution
-    hand_b: str = "upright"  # swinging hand in the swing model: "upright" (servoed) or "rigid"
+    retry: bool = True  # re-solve failures from the line, then from the nearest solved problem
+    hand_b: str = "servo"  # swinging hand in the swing model: "servo", "upright" or "rigid"
 
 
 def sample_perturbations(key: jax.Array, k: int, s: ExpertSettings) -> Perturbation:
@@ -222,21 +228,22 @@ def track(
     target_xz: jax.Array,
 ) -> dict[str, jax.Array]:
     """PD rollout of one robot (pure; vmap it): states (S+1, 5), torques (S, 1), errors."""
-    d0 = make_data(mx, x0[:2], x0[2:])
+    d0 = make_data(mx, *swing_model.full_state(mx.nq, x0[:2], x0[2:]))
 
     def policy(m, d):
-        return pd.elbow_command(ref, gains, limit, d.time, d.qpos, d.qvel)
+        tau = pd.elbow_command(ref, gains, limit, d.time, d.qpos[:2], d.qvel[:2])
+        return swing_model.controls(d.qpos, d.qvel, tau, d.time)
 
     def record(m, d):
         x_des, _ = pd.reference_at(ref, d.time)
         return {
-            "state": jnp.concatenate([d.time[None], d.qpos, d.qvel]),
-            "ctrl": d.ctrl,
-            "err": d.qpos - x_des[:2],
+            "state": jnp.concatenate([d.time[None], d.qpos[:2], d.qvel[:2]]),
+            "ctrl": d.ctrl[:1],
+            "err": d.qpos[:2] - x_des[:2],
         }
 
     d_end, rec = mjx_rollout(mx, d0, n_steps, policy, record)
-    first = jnp.concatenate([d0.time[None], d0.qpos, d0.qvel])
+    first = jnp.concatenate([d0.time[None], d0.qpos[:2], d0.qvel[:2]])
     hand = d_end.site_xpos[hand_site]
     return {
         "states": jnp.concatenate([first[None], rec["state"]]),
@@ -277,6 +284,7 @@ def build_dataset(settings: ExpertSettings, base: RobotConfig | None = None) -> 
     options = trajopt.SolverOptions(
         num_nodes=settings.num_nodes, max_iterations=settings.max_iterations
     )
+    guess = None
     if settings.warm_start:
         nominal = trajopt.default_problem(
             base,
@@ -284,15 +292,21 @@ def build_dataset(settings: ExpertSettings, base: RobotConfig | None = None) -> 
             u_max=settings.torque_limit or None,
             hand_b=settings.hand_b,
         )
-        guess = trajopt.single_solver(options)(nominal)
-        if not bool(guess.converged):
+        nominal_sol = trajopt.single_solver(options)(nominal)
+        if not bool(nominal_sol.converged):
             raise trajopt.TrajoptInputError(
                 f"the nominal problem did not converge, so it cannot warm-start the batch:"
-                f" {trajopt.report(guess)}"
+                f" {trajopt.report(nominal_sol)}"
             )
-        sol = trajopt.batch_solver_warm(options)(problems, guess.x, guess.u)
+        guess = (nominal_sol.x, nominal_sol.u)
+    if settings.retry:
+        sol, stage = trajopt.solve_batch_with_retries(problems, options, guess)
+    elif guess is not None:
+        sol = trajopt.batch_solver_warm(options)(problems, *guess)
+        stage = np.where(np.asarray(sol.converged), 0, -1)
     else:
         sol = trajopt.batch_solver(options)(problems)
+        stage = np.where(np.asarray(sol.converged), 0, -1)
     sol = jax.block_until_ready(sol)
     timings["solve (compile + run)"] = time.perf_counter() - t0
 
@@ -323,6 +337,7 @@ def build_dataset(settings: ExpertSettings, base: RobotConfig | None = None) -> 
         "max_defect": np.asarray(sol.max_defect),
         "max_bound_violation": np.asarray(sol.max_bound_violation),
         "iterations": np.asarray(sol.iterations),
+        "solve_stage": stage,
         "mass_scale": pert.mass_scale,
         "length_offset": pert.length_offset,
         "angle_offset": pert.angle_offset,
@@ -370,6 +385,8 @@ def load_experts(path: str | Path, converged_only: bool = True) -> ExpertData:
     with np.load(path) as f:
         arrays = {k: f[k] for k in f.files}
     config = json.loads(str(arrays.pop("config_json")))
+    if "solve_stage" not in arrays:  # files written before the retries existed
+        arrays["solve_stage"] = np.where(arrays["converged"].astype(bool), 0, -1)
     missing = set(SCHEMA) - set(arrays) - {"config_json"}
     if missing:
         raise ValueError(f"{path}: not an experts file, missing {sorted(missing)}")
@@ -404,6 +421,13 @@ def run(settings: ExpertSettings, workdir: str | Path, config: dict) -> dict[str
         print(f"stage {stage}: {seconds:.1f} s")
     conv = data["converged"]
     print(f"experts: {int(conv.sum())} / {conv.size} converged")
+    stage = np.asarray(data["solve_stage"])
+    print(
+        "experts: converged on "
+        + ", ".join(
+            f"{name}: {int((stage == i).sum())}" for i, name in enumerate(trajopt.RETRY_STAGES)
+        )
+    )
     if (~conv).any():
         worst = float(np.max(data["max_defect"][~conv]))
         print(

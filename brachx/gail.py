@@ -150,6 +150,10 @@ class Settings:
     mass_range: float = 0.2
     length_range: float = 0.03
     angle_range_deg: float = 10.0
+    # Start velocities (q1, q2) drawn uniformly in [low, high] [rad/s]: the kick a swing gets
+    # in the full model when the old hand lets go of its bar (0 = the paper's rest start).
+    start_speed_low: tuple[float, float] = (0.0, 0.0)
+    start_speed_high: tuple[float, float] = (0.0, 0.0)
     sim_dt: float = 0.004
     substeps: int = 2
     horizon: float = 1.0
@@ -205,7 +209,11 @@ class Settings:
         for f in dataclasses.fields(cls):
             if f.name in d:
                 v = d[f.name]
-                kw[f.name] = tuple(int(h) for h in v) if f.name.endswith("hidden") else v
+                if f.name.endswith("hidden"):
+                    v = tuple(int(h) for h in v)
+                elif f.name.startswith("start_speed"):
+                    v = tuple(float(h) for h in v)
+                kw[f.name] = v
         s = cls(**kw)
         s.validate()
         return s
@@ -217,6 +225,12 @@ class Settings:
             raise ValueError(f"reward_type {self.reward_type!r}: choose 'softplus' or 'logit'")
         if self.horizon < self.swing_time or self.env.num_steps < 2:
             raise ValueError("horizon must be >= swing_time and hold >= 2 control steps")
+        lo, hi = self.start_speed_low, self.start_speed_high
+        if len(lo) != 2 or len(hi) != 2 or any(a > b for a, b in zip(lo, hi, strict=True)):
+            raise ValueError(
+                f"start_speed_low = {lo!r} and start_speed_high = {hi!r} must be (q1, q2)"
+                " pairs with low <= high [rad/s]"
+            )
 
 
 class ExpertPairs(NamedTuple):
@@ -357,7 +371,15 @@ def make_trainer(s: Settings, pool: RobotPool, expert: ExpertPairs) -> Trainer:
 
     def rollouts(pi, key, scale, n, stochastic=True):
         k_start, k_noise = jax.random.split(key)
+        k_start, k_speed = jax.random.split(k_start)
         idx, x0 = gail_env.sample_starts(k_start, pool, n, scale, angle_range)
+        speed = jax.random.uniform(
+            k_speed,
+            (n, 2),
+            minval=jnp.asarray(s.start_speed_low),
+            maxval=jnp.asarray(s.start_speed_high),
+        )
+        x0 = x0.at[:, 2:].add(scale * speed)
         mx = gail_env.select(pool, idx)
         xi = jax.random.normal(k_noise, (n_steps, n, 1))
 

@@ -81,7 +81,7 @@ class RobotPool(NamedTuple):
     build_s: float  # wall time of the build [s]
 
 
-HAND_B = "upright"  # swing-model hand B: "upright" (servoed, as in the full model) or "rigid"
+HAND_B = "servo"  # swing-model hand B: "servo" (on its servoed wrist, as in the full model)
 
 
 def build_pool(
@@ -170,18 +170,22 @@ def rollout(
     ``hand`` (S, 2) grasp-point x-z after the step [m], ``work`` (S,) |tau dq2| dt [J],
     ``hand0`` (2,) grasp-point x-z at the start, ``finite`` () no NaN anywhere.
     """
-    d0 = make_data(mx, x0[:2], x0[2:])
+    d0 = make_data(mx, *swing_model.full_state(mx.nq, x0[:2], x0[2:]))
     dt = s.control_dt
     lim = s.torque_limit
 
     def body(d: mjx.Data, xs):
         k, eps = xs
-        obs = jnp.concatenate([(k * dt)[None], d.qpos, d.qvel]).astype(jnp.float32)
+        obs = jnp.concatenate([(k * dt)[None], d.qpos[:2], d.qvel[:2]]).astype(jnp.float32)
         a = act(obs, eps)
         tau = jnp.clip(a, -lim, lim)
-        d = d.replace(ctrl=tau.astype(d.ctrl.dtype))
 
         def sub(d, _):
+            # The elbow torque is held over the control step; the wrist servo (servo
+            # model) runs at the simulation rate, as in the full model.
+            d = d.replace(
+                ctrl=swing_model.controls(d.qpos, d.qvel, tau, d.time).astype(d.ctrl.dtype)
+            )
             d = mjx.step(mx, d)
             return d, jnp.abs(d.qvel[1])
 

@@ -61,8 +61,13 @@ def plan_references(
     max_iterations: int = 150,
     chunk: int = 64,
     nominal_cfg: RobotConfig | None = None,
+    hand_b: str = "servo",
 ) -> tuple[br.Reference, np.ndarray, dict[str, float]]:
     """Plans (leading axes (n, 2)), converged flags (n, 2) and timings [s].
+
+    ``hand_b`` is the swing model the plans are solved on (``"servo"``: the
+    swinging hand on its servoed wrist, as the full model moves it; see
+    :func:`brachx.swing_model.derive_swing_spec`).
 
     Parity 0 starts at rest at ``q0[i]`` (the episode's perturbed start);
     parity 1 at rest in the start posture of the swapped robot.  Both end at
@@ -74,7 +79,7 @@ def plan_references(
         problems = []
         for i, c in enumerate(cfgs):
             for parity, rc in enumerate((c, swapped(c))):
-                params = swing_model.acrobot_params(swing_model.build_swing_model(rc))
+                params = swing_model.acrobot_params(swing_model.build_swing_model(rc, hand_b))
                 start = q0[i] if parity == 0 else np.asarray(model.start_posture(rc))
                 x0 = trajopt.rest_state(tuple(start))
                 xf = trajopt.rest_state(model.target_posture(rc))
@@ -87,7 +92,7 @@ def plan_references(
         # first robot would hand its unconverged guess to the whole batch).
         base = nominal_cfg or default_robot()
         nominal = trajopt.make_problem(
-            swing_model.acrobot_params(swing_model.build_swing_model(base)),
+            swing_model.acrobot_params(swing_model.build_swing_model(base, hand_b)),
             trajopt.rest_state(model.start_posture(base)),
             trajopt.rest_state(model.target_posture(base)),
             horizon,

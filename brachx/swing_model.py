@@ -5,11 +5,13 @@
 * the planar root joints are deleted, so hand A is fixed upright on its bar
   with its grasp point on the bar axis; the passive wrist ``wrist_a`` is then
   exactly a hinge pinning the robot to the bar (the paper's shoulder, q1);
-* every finger joint and ``wrist_b`` are deleted, which leaves both hands
-  rigid in the stated posture: all finger joints at 0 (open, straight) and
-  hand B at wrist angle 0 (half-way between its release and catch
-  orientations); the compiler then fuses the rigid bodies into their links;
-* contacts are disabled and only the elbow motor remains.
+* every finger joint and (except in the ``"servo"`` mode) ``wrist_b`` are
+  deleted, which leaves both hands rigid in the stated posture: all finger
+  joints at 0 (open, straight) and hand B at wrist angle 0 (half-way between
+  its release and catch orientations); the rigid bodies are then fused into
+  their links;
+* contacts are disabled and only the elbow motor remains (and the wrist_b
+  motor in the ``"servo"`` mode, driven by :func:`controls`).
 
 Masses, inertias, joint damping and armature are those of the full model,
 never typed twice.  :func:`acrobot_params` reads the simplified model's
@@ -18,6 +20,8 @@ never typed twice.  :func:`acrobot_params` reads the simplified model's
 
 from __future__ import annotations
 
+import jax
+import jax.numpy as jnp
 import mujoco
 import numpy as np
 
@@ -28,7 +32,22 @@ from brachx.dynamics import AcrobotParams
 SWING_JOINTS = ("wrist_a", "elbow")
 
 
-HAND_B_MODES = ("rigid", "upright")
+HAND_B_MODES = ("rigid", "upright", "servo")
+
+# The swinging wrist's servo (the same law and numbers as the full model's brachiation
+# controller, ``brachiation.default_gains``): PD on the hand's world tilt, clipped.
+WRIST_KP = 20.0  # [N m/rad]
+WRIST_KD = 0.5  # [N m s/rad]
+WRIST_LIMIT = 4.0  # [N m]
+# Release motion: the hand that has just let go tilts forward (+x, away from its old bar)
+# and back to upright over the first part of the swing, so that its palm and fingers
+# clear the bar instead of striking it.  Target tilt [rad] ramps up over RAMP [s],
+# holds until HOLD [s] and returns to 0 at END [s] (measured in the full model on the
+# nominal robot: impulse from the old bar 1.89 N s without it, 0.26 N s with it).
+RELEASE_TILT = 0.5236  # 30 deg
+RELEASE_RAMP = 0.05
+RELEASE_HOLD = 0.15
+RELEASE_END = 0.3
 
 
 def derive_swing_spec(full_xml: str, fuse: bool = True, hand_b: str = "rigid") -> mujoco.MjSpec:
@@ -46,13 +65,22 @@ def derive_swing_spec(full_xml: str, fuse: bool = True, hand_b: str = "rigid") -
       exactly a point mass at the wrist (grasp point) to the arm's kinetic
       and potential energy (its COM offset is constant in the world frame, a
       constant in the potential), so it is merged as one.  Needs ``fuse``.
+      This drops the torque the wrist servo must apply to keep the hand from
+      turning (its centre of mass is off the wrist axis), whose reaction
+      turns the arm: the full model departs from this one by tens of degrees
+      within one swing.
+    * ``"servo"``: the full model's hand B, rigid, on its wrist hinge
+      ``wrist_b`` (nq = 3), whose motor runs the brachiation controller's
+      tilt servo (:func:`controls`).  The simplified model of this mode is
+      the point-mass one plus the servo's reaction
+      (:func:`brachx.dynamics.servo_reaction`).
     """
     if hand_b not in HAND_B_MODES:
         raise ValueError(f"hand_b = {hand_b!r}: choose one of {HAND_B_MODES}")
     if hand_b == "upright" and not fuse:
         raise ValueError("hand_b = 'upright' needs fuse=True (the hand becomes a point mass)")
     spec = mujoco.MjSpec.from_string(full_xml)
-    removed = set(model.ROOT_JOINTS) | {"wrist_b"}
+    removed = set(model.ROOT_JOINTS) | (set() if hand_b == "servo" else {"wrist_b"})
     for prefix in model.HANDS:
         removed |= set(hand.finger_joint_names(prefix))
     for act in list(spec.actuators):
@@ -65,6 +93,8 @@ def derive_swing_spec(full_xml: str, fuse: bool = True, hand_b: str = "rigid") -
     spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
     spec.modelname = "brachx_swing"
     cfg_q = _start_from_xml(spec)
+    if hand_b == "servo":
+        cfg_q = (*cfg_q, model.upright_wrist_b(*cfg_q))
     spec.add_key(name="start", qpos=list(cfg_q))
     if fuse:
         _fuse_rigid_bodies(spec, point_mass_subtree="hand_b" if hand_b == "upright" else None)
@@ -207,25 +237,25 @@ def _start_from_xml(spec: mujoco.MjSpec) -> tuple[float, float]:
 
 
 def build_swing_model(cfg: RobotConfig | None = None, hand_b: str = "rigid") -> mujoco.MjModel:
-    """Compiled swing model (nq = 2: q1 = wrist_a, q2 = elbow; one actuator); see ``hand_b``
-    in :func:`derive_swing_spec`."""
+    """Compiled swing model (nq = 2: q1 = wrist_a, q2 = elbow; one actuator; ``"servo"``:
+    nq = 3 with wrist_b and its motor); see ``hand_b`` in :func:`derive_swing_spec`."""
     return derive_swing_spec(model.mjcf_xml(cfg or default_robot()), hand_b=hand_b).compile()
+
+
+def _in_subtree(m: mujoco.MjModel, b: int, root: int) -> bool:
+    while b > 0:
+        if b == root:
+            return True
+        b = int(m.body_parentid[b])
+    return False
 
 
 def _rigid_groups(m: mujoco.MjModel) -> tuple[list[int], list[int]]:
     """Bodies that move with q1 only (link 1) and with q2 (link 2 and hand B)."""
     j1, j2 = (m.joint(n).id for n in SWING_JOINTS)
     b1, b2 = int(m.jnt_bodyid[j1]), int(m.jnt_bodyid[j2])
-
-    def in_subtree(b: int, root: int) -> bool:
-        while b > 0:
-            if b == root:
-                return True
-            b = int(m.body_parentid[b])
-        return False
-
-    group2 = [b for b in range(m.nbody) if in_subtree(b, b2)]
-    group1 = [b for b in range(m.nbody) if in_subtree(b, b1) and b not in group2]
+    group2 = [b for b in range(m.nbody) if _in_subtree(m, b, b2)]
+    group1 = [b for b in range(m.nbody) if _in_subtree(m, b, b1) and b not in group2]
     return group1, group2
 
 
@@ -253,6 +283,9 @@ def acrobot_params(m: mujoco.MjModel, dtype=np.float64) -> AcrobotParams:
     """
     d = mujoco.MjData(m)
     d.qpos[:] = 0
+    servo = m.nq == 3
+    if servo:  # hand B upright, as its servo keeps it
+        d.qpos[2] = model.upright_wrist_b(0.0, 0.0)
     mujoco.mj_kinematics(m, d)
     mujoco.mj_comPos(m, d)
     pivot = d.joint("wrist_a").xanchor.copy()
@@ -260,7 +293,19 @@ def acrobot_params(m: mujoco.MjModel, dtype=np.float64) -> AcrobotParams:
     grasp = d.site("grasp_b").xpos.copy()
     g1, g2 = _rigid_groups(m)
     m1, c1, i1 = _composite(m, d, g1)
-    m2, c2, i2 = _composite(m, d, g2)
+    hand_mass, hand_offset = 0.0, np.zeros(2)
+    if servo:
+        wrist = d.joint("wrist_b").xanchor.copy()
+        if np.linalg.norm(wrist - grasp) > 1e-9:
+            raise ValueError(f"wrist_b axis {wrist} is not at the grasp point {grasp}")
+        hand_bodies = [b for b in g2 if _in_subtree(m, b, m.body("hand_b").id)]
+        point = {b: wrist for b in hand_bodies}
+        m2, c2, inertia = _composite_full(m, d, g2, point)
+        i2 = float(inertia[1, 1])
+        hand_mass, hand_com, _ = _composite_full(m, d, hand_bodies)
+        hand_offset = (hand_com - wrist)[[0, 2]]
+    else:
+        m2, c2, i2 = _composite(m, d, g2)
 
     def local(c: np.ndarray, origin: np.ndarray) -> list[float]:
         return [origin[2] - c[2], c[0] - origin[0]]  # (along, across)
@@ -276,9 +321,58 @@ def acrobot_params(m: mujoco.MjModel, dtype=np.float64) -> AcrobotParams:
         armature=arr(m.dof_armature[dofs]),
         damping=arr(m.dof_damping[dofs]),
         gravity=arr(-m.opt.gravity[2]),
+        hand_mass=arr(hand_mass),
+        hand_offset=arr(hand_offset),
     )
 
 
-def params_for(cfg: RobotConfig | None = None, dtype=np.float64) -> AcrobotParams:
+def params_for(
+    cfg: RobotConfig | None = None, dtype=np.float64, hand_b: str = "rigid"
+) -> AcrobotParams:
     """Build the swing model for ``cfg`` and read its parameters."""
-    return acrobot_params(build_swing_model(cfg), dtype=dtype)
+    return acrobot_params(build_swing_model(cfg, hand_b), dtype=dtype)
+
+
+# ---------------------------------------------------------------------------
+# Running the swing model: states and controls of every mode (pure jnp, traceable).
+# ---------------------------------------------------------------------------
+
+
+def _wrap(a):
+    return jnp.mod(a + jnp.pi, 2 * jnp.pi) - jnp.pi
+
+
+def full_state(nq: int, q: jax.Array, dq: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """(qpos, qvel) of a swing model with ``nq`` positions from the arm state q, dq (2,).
+
+    The ``"servo"`` model's wrist starts with hand B upright and not turning.
+    """
+    if nq == 2:
+        return q, dq
+    q3 = _wrap(-jnp.pi - (q[0] + q[1]))
+    return jnp.concatenate([q, q3[None]]), jnp.concatenate([dq, -(dq[0] + dq[1])[None]])
+
+
+def release_tilt(
+    t: jax.Array,
+    tilt: float = RELEASE_TILT,
+    ramp: float = RELEASE_RAMP,
+    hold: float = RELEASE_HOLD,
+    end: float = RELEASE_END,
+) -> jax.Array:
+    """Tilt target [rad] of the swinging hand at time ``t`` [s] into the swing."""
+    up = jnp.clip(t / ramp, 0.0, 1.0)
+    down = jnp.clip((end - t) / (end - hold), 0.0, 1.0)
+    return tilt * jnp.minimum(up, down)
+
+
+def controls(qpos: jax.Array, qvel: jax.Array, elbow: jax.Array, t: jax.Array) -> jax.Array:
+    """ctrl of a swing model: the elbow torque (1,) [N m], plus for nq = 3 the wrist servo
+    (tracking :func:`release_tilt` at time ``t`` [s] into the swing)."""
+    if qpos.shape[-1] == 2:
+        return elbow
+    tilt = _wrap(qpos[0] + qpos[1] + qpos[2] + jnp.pi)
+    rate = qvel[0] + qvel[1] + qvel[2]
+    target = release_tilt(t)
+    servo = jnp.clip(WRIST_KP * (target - tilt) - WRIST_KD * rate, -WRIST_LIMIT, WRIST_LIMIT)
+    return jnp.concatenate([elbow, servo[None].astype(elbow.dtype)])

@@ -96,7 +96,11 @@ PARAM_UNITS: dict[str, str] = {
     "armature": "kg m^2",
     "damping": "N m s/rad",
     "gravity": "m/s^2",
+    "hand_mass": "kg",
+    "hand_offset": "m",
 }
+# Files written before the servoed-hand parameters existed had none (a rigid hand).
+_PARAM_DEFAULTS = {"hand_mass": np.zeros(()), "hand_offset": np.zeros(2)}
 
 
 class TrajoptInputError(ValueError):
@@ -381,6 +385,51 @@ def _hessian_blocks(
     return diag, upper
 
 
+def _cholesky_small(a: jax.Array) -> jax.Array:
+    """Lower Cholesky factor of a small SPD matrix (b, b), unrolled over its entries.
+
+    Same result as ``jnp.linalg.cholesky`` (NaN or inf entries when ``a`` is not
+    positive definite), but made of scalar elementwise operations only, so that
+    under ``vmap`` it runs as wide vector arithmetic over the batch instead of
+    one LAPACK call per 5 x 5 block.
+    """
+    n = a.shape[-1]
+    el = [[None] * n for _ in range(n)]
+    for j in range(n):
+        s = a[j, j] - sum((el[j][k] * el[j][k] for k in range(j)), jnp.zeros((), a.dtype))
+        el[j][j] = jnp.sqrt(s)
+        for i in range(j + 1, n):
+            t = a[i, j] - sum((el[i][k] * el[j][k] for k in range(j)), jnp.zeros((), a.dtype))
+            el[i][j] = t / el[j][j]
+    zero = jnp.zeros((), a.dtype)
+    return jnp.stack(
+        [jnp.stack([el[i][j] if j <= i else zero for j in range(n)]) for i in range(n)]
+    )
+
+
+def _forward_subst(chol: jax.Array, rhs: jax.Array) -> jax.Array:
+    """Solve L y = rhs for lower-triangular L (b, b); rhs (b,) or (b, m); unrolled."""
+    rows = []
+    for i in range(chol.shape[-1]):
+        acc = rhs[i]
+        for k in range(i):
+            acc = acc - chol[i, k] * rows[k]
+        rows.append(acc / chol[i, i])
+    return jnp.stack(rows)
+
+
+def _backward_subst(chol: jax.Array, rhs: jax.Array) -> jax.Array:
+    """Solve L^T x = rhs for lower-triangular L (b, b); rhs (b,); unrolled."""
+    n = chol.shape[-1]
+    rows: list = [None] * n
+    for i in reversed(range(n)):
+        acc = rhs[i]
+        for k in range(i + 1, n):
+            acc = acc - chol[k, i] * rows[k]
+        rows[i] = acc / chol[i, i]
+    return jnp.stack(rows)
+
+
 def _block_tridiag_solve(
     diag: jax.Array, upper: jax.Array, rhs: jax.Array, damping: jax.Array
 ) -> tuple[jax.Array, jax.Array]:
@@ -403,10 +452,10 @@ def _block_tridiag_solve(
         chol_prev, y_prev = carry
         d, c_prev, r = inputs
         # Schur complement S_k = D_k - C^T S_{k-1}^{-1} C with C = H[k-1, k].
-        v = jax.scipy.linalg.solve_triangular(chol_prev, c_prev, lower=True)
-        yv = jax.scipy.linalg.solve_triangular(chol_prev, y_prev, lower=True)
+        v = _forward_subst(chol_prev, c_prev)
+        yv = _forward_subst(chol_prev, y_prev)
         s = d + damping * eye - v.T @ v
-        chol = jnp.linalg.cholesky(0.5 * (s + s.T))
+        chol = _cholesky_small(0.5 * (s + s.T))
         y = r - v.T @ yv
         return (chol, y), (chol, y)
 
@@ -416,7 +465,7 @@ def _block_tridiag_solve(
 
     def backward(s_next, inputs):
         chol, y, c_next = inputs
-        s = jax.scipy.linalg.cho_solve((chol, True), y - c_next @ s_next)
+        s = _backward_subst(chol, _forward_subst(chol, y - c_next @ s_next))
         return s, s
 
     _, steps = jax.lax.scan(
@@ -796,6 +845,96 @@ def batch_solver_warm(
 
 
 @functools.lru_cache(maxsize=16)
+def batch_solver_guesses(
+    options: SolverOptions,
+) -> Callable[[Problem, jax.Array, jax.Array], Solution]:
+    """``jit(vmap(solve))`` with one warm start per problem (X (B, N, 4), U (B, N, 1))."""
+    return jax.jit(jax.vmap(lambda p, x, u: solve(p, options, (x, u))))
+
+
+RETRY_STAGES = ("first attempt", "straight-line start", "nearest converged neighbour")
+
+
+def _bucket(n: int) -> int:
+    """Padded batch size for a retry of ``n`` problems (few distinct shapes, few compiles)."""
+    return max(8, 1 << (n - 1).bit_length())
+
+
+def _take_padded(tree, idx: np.ndarray, size: int):
+    pad = np.concatenate([idx, np.full(size - idx.size, idx[0])])
+    return jax.tree.map(lambda a: a[pad], tree)
+
+
+def _problem_features(problems: Problem) -> np.ndarray:
+    """(B, F) standardised features (boundary states and robot parameters) of a batch."""
+    leaves = [problems.x0, problems.xf, *jax.tree.leaves(problems.params)]
+    b = problems.x0.shape[0]
+    f = np.concatenate([np.asarray(a, np.float64).reshape(b, -1) for a in leaves], axis=1)
+    scale = f.std(axis=0)
+    return (f - f.mean(axis=0)) / np.where(scale > 0, scale, 1.0)
+
+
+def solve_batch_with_retries(
+    problems: Problem,
+    options: SolverOptions,
+    warm: tuple[jax.Array, jax.Array] | None = None,
+    retry_iterations: int = 1000,
+) -> tuple[Solution, np.ndarray]:
+    """Solve a batch (leading axis B); retry the problems that did not converge.
+
+    1. every problem from ``warm`` (X (N, 4), U (N, 1), shared), or from the straight line;
+    2. the failures again from the straight line, with ``retry_iterations``;
+    3. the remaining failures from the solution of the nearest converged problem
+       (standardised distance over boundary states and robot parameters).
+
+    Retries run only the few failures, so they get a larger iteration budget: the
+    problems that fail are mostly slow, not impossible (of the K = 70 experts, two
+    robots with both links 2-3 cm short converge from the line in 400-1000 iterations).
+
+    A retry replaces a result only where it converged, so a problem that never converges
+    keeps the report (violation, iterations) of its first attempt.  Returns the merged
+    solution and ``stage`` (B,): the index in :data:`RETRY_STAGES` of the attempt that
+    converged, -1 for problems that did not converge at all.
+    """
+    if warm is None:
+        sol = batch_solver(options)(problems)
+    else:
+        sol = batch_solver_warm(options)(problems, *warm)
+    conv = np.asarray(sol.converged)
+    stage = np.where(conv, 0, -1)
+    retry = dataclasses.replace(
+        options, max_iterations=max(retry_iterations, options.max_iterations)
+    )
+
+    def merge(sol, retry, idx, stage, which):
+        ok = np.asarray(retry.converged)[: idx.size]
+        if not ok.any():
+            return sol, stage
+        good = idx[ok]
+        sol = jax.tree.map(lambda a, r: a.at[good].set(r[: idx.size][ok]), sol, retry)
+        stage = stage.copy()
+        stage[good] = which
+        return sol, stage
+
+    failed = np.flatnonzero(stage < 0)
+    if failed.size and (warm is not None or retry != options):
+        sub = _take_padded(problems, failed, _bucket(failed.size))
+        sol, stage = merge(sol, batch_solver(retry)(sub), failed, stage, 1)
+    failed = np.flatnonzero(stage < 0)
+    solved = np.flatnonzero(stage >= 0)
+    if failed.size and solved.size:
+        feats = _problem_features(problems)
+        dist = np.linalg.norm(feats[failed, None, :] - feats[None, solved, :], axis=-1)
+        donor = solved[np.argmin(dist, axis=1)]
+        size = _bucket(failed.size)
+        sub = _take_padded(problems, failed, size)
+        donor = np.concatenate([donor, np.full(size - donor.size, donor[0])])
+        again = batch_solver_guesses(retry)(sub, sol.x[donor], sol.u[donor])
+        sol, stage = merge(sol, again, failed, stage, 2)
+    return sol, stage
+
+
+@functools.lru_cache(maxsize=16)
 def single_solver(options: SolverOptions) -> Callable[[Problem], Solution]:
     """``jit(solve)`` for ``options`` (cached)."""
     return jax.jit(functools.partial(solve, options=options))
@@ -979,7 +1118,9 @@ def load_solution(path: str | Path) -> tuple[Problem, dict]:
     """Read a :func:`save_solution` file: (Problem, dict of the arrays)."""
     with np.load(path) as f:
         data = {k: f[k] for k in f.files}
-    params = AcrobotParams(**{k: jnp.asarray(data[f"param_{k}"]) for k in PARAM_UNITS})
+    params = AcrobotParams(
+        **{k: jnp.asarray(data.get(f"param_{k}", _PARAM_DEFAULTS.get(k))) for k in PARAM_UNITS}
+    )
     problem = Problem(
         params=params,
         x0=jnp.asarray(data["x0"]),
@@ -992,7 +1133,7 @@ def load_solution(path: str | Path) -> tuple[Problem, dict]:
 
 
 # ---------------------------------------------------------------------------
-# Command line: python -m brachx.trajopt [--N 41] [--T 0.8] [--u_max 12] [--out FILE]
+# Command line: python -m brachx.trajopt [--N 41] [--T 0.8] [--u_max 12] [--hand_b M] [--out F]
 # ---------------------------------------------------------------------------
 
 
@@ -1005,6 +1146,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--target_deg", type=float, nargs=2, default=None, help="(q1, q2) [deg]")
     ap.add_argument("--out", type=str, default="", help="write the solution here (.npz)")
     ap.add_argument("--float32", action="store_true", help="solve in float32")
+    ap.add_argument(
+        "--hand_b",
+        choices=("rigid", "upright", "servo"),
+        default="rigid",
+        help="swing model of the swinging hand (servo: as the full model moves it)",
+    )
     args = ap.parse_args(argv)
     if not args.float32:
         enable_float64()
@@ -1013,7 +1160,7 @@ def main(argv: list[str] | None = None) -> int:
     cfg = default_robot()
     try:
         check_request(args.N, args.T, -(args.u_max or 1.0), args.u_max or 1.0)
-        problem = default_problem(cfg, horizon=args.T, u_max=args.u_max)
+        problem = default_problem(cfg, horizon=args.T, u_max=args.u_max, hand_b=args.hand_b)
         if args.target_deg is not None:
             problem = problem._replace(
                 xf=jnp.asarray(rest_state(np.radians(args.target_deg)), problem.xf.dtype)

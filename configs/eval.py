@@ -26,6 +26,8 @@ def get_config() -> ml_collections.ConfigDict:
     c.kp = 40.0  # PD stiffness of Eq. (7) on the elbow [N m / rad]
     c.kd = 2.0  # PD damping of Eq. (7) [N m s / rad]
     c.hold_time = 1.0  # both hands hold this long before the old hand lets go [s]
+    c.plan_model = "servo"  # swing model of the PD plans: servo (as the full model), upright, rigid
+    c.release_tilt_deg = 30.0  # forward tilt of the released hand early in a swing; 0 = none [deg]
     c.trigger_radius = 0.10  # grasp trigger distance of the swinging hand to its bar [m]
     c.check_time = 1.0  # success: the new hand keeps its bar this long after the release [s]
     c.fall_distance = 0.08  # grasp point this far from the bar axis: the bar is out of the hand [m]

@@ -19,7 +19,8 @@ def get_config() -> ml_collections.ConfigDict:
     c.kd = 3.0  # PD derivative gain of Eq. (7) [N m s / rad]
     c.max_iterations = 150  # augmented-Lagrangian solver iterations [-]
     c.warm_start = True  # start every perturbed NLP from the nominal solution (else a line)
-    c.hand_b = (
-        "upright"  # swing model's swinging hand: upright (as the wrist servo keeps it) or rigid
-    )
+    c.retry = True  # re-solve failures from the line, then from the nearest converged problem
+    # swing model's swinging hand: "servo" (on its servoed wrist, as in the full model),
+    # "upright" (a point mass at the wrist) or "rigid"
+    c.hand_b = "servo"
     return c

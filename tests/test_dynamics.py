@@ -139,3 +139,76 @@ def test_upright_swinging_hand_is_a_point_mass_at_the_wrist(cfg):
     assert abs(float(rigid.com[1, 1])) > 0.01  # the rigid hand sits off the link axis
     with pytest.raises(ValueError, match="hand_b"):
         swing_model.build_swing_model(cfg, hand_b="floppy")
+
+
+def _check_closed_form(p: dynamics.AcrobotParams, w: jax.Array, mu: jax.Array) -> None:
+    def fast(v):
+        return dynamics.forward_dynamics(p, v[:4], v[4:])
+
+    def ref(v):
+        return dynamics.forward_dynamics_autodiff(p, v[:4], v[4:])
+
+    np.testing.assert_allclose(fast(w), ref(w), rtol=1e-10, atol=1e-10)
+    np.testing.assert_allclose(jax.jacfwd(fast)(w), jax.jacfwd(ref)(w), rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(
+        jax.hessian(lambda v: mu @ fast(v))(w),
+        jax.hessian(lambda v: mu @ ref(v))(w),
+        rtol=1e-8,
+        atol=1e-8,
+    )
+    # The parameter gradient (used by the cost sensitivity) agrees as well.
+    gp = jax.grad(lambda pp: mu @ dynamics.forward_dynamics(pp, w[:4], w[4:]))(p)
+    gr = jax.grad(lambda pp: mu @ dynamics.forward_dynamics_autodiff(pp, w[:4], w[4:]))(p)
+    for a, b in zip(jax.tree.leaves(gp), jax.tree.leaves(gr), strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-8, atol=1e-9)
+
+
+def test_closed_form_equals_autodiff_reference_with_derivatives():
+    """The closed form used by the solver is the autodiff Lagrangian, to round-off,
+    including its first and second derivatives (which the collocation Newton step uses),
+    for random robots with off-axis centres of mass."""
+    rng = np.random.default_rng(3)
+    with enable_x64():
+        for _ in range(20):
+            p = dynamics.AcrobotParams(
+                length1=jnp.asarray(rng.uniform(0.2, 0.4)),
+                length2=jnp.asarray(rng.uniform(0.2, 0.4)),
+                mass=jnp.asarray(rng.uniform(0.3, 1.5, 2)),
+                com=jnp.asarray(rng.uniform(-0.2, 0.3, (2, 2))),
+                inertia=jnp.asarray(rng.uniform(1e-3, 2e-2, 2)),
+                armature=jnp.asarray(rng.uniform(0.0, 1e-2, 2)),
+                damping=jnp.asarray(rng.uniform(0.0, 0.1, 2)),
+                gravity=jnp.asarray(9.81),
+                hand_mass=jnp.asarray(rng.uniform(0.0, 0.8)),
+                hand_offset=jnp.asarray(rng.uniform(-0.06, 0.06, 2)),
+            )
+            x = np.concatenate([rng.uniform(-3, 3, 2), rng.uniform(-6, 6, 2)])
+            w = jnp.asarray(np.concatenate([x, rng.uniform(-12, 12, 1)]))
+            _check_closed_form(p, w, jnp.asarray(rng.normal(size=4)))
+
+
+@pytest.mark.parametrize("changes", [{}, PERTURBED[0]])
+def test_servo_hand_reaction_matches_mujoco_inverse_dynamics(changes):
+    """In the "servo" swing model (hand B on its wrist hinge), the simplified model's
+    accelerations with the hand kept upright need, by MuJoCo's inverse dynamics, no torque
+    at the passive shoulder and exactly u at the elbow (the rest is the wrist servo's)."""
+    m = swing_model.build_swing_model(default_robot().replace(**changes), hand_b="servo")
+    d = mujoco.MjData(m)
+    rng = np.random.default_rng(5)
+    with enable_x64():
+        p = swing_model.acrobot_params(m)
+        fd = jax.jit(dynamics.forward_dynamics)
+        worst = 0.0
+        for _ in range(50):
+            q = rng.uniform(-1.5, 1.5, 2)
+            dq = rng.uniform(-6, 6, 2)
+            u = rng.uniform(-12, 12)
+            ddq = np.asarray(fd(p, jnp.asarray(np.concatenate([q, dq])), jnp.array([u])))[2:]
+            qpos, qvel = swing_model.full_state(3, jnp.asarray(q), jnp.asarray(dq))
+            d.qpos[:], d.qvel[:] = np.asarray(qpos), np.asarray(qvel)
+            d.qacc[:] = [ddq[0], ddq[1], -(ddq[0] + ddq[1])]
+            mujoco.mj_inverse(m, d)
+            worst = max(worst, abs(d.qfrc_inverse[0]), abs(d.qfrc_inverse[1] - u))
+    assert worst < 1e-8, worst
+    # Without the reaction term (the point-mass model) the shoulder would need torque.
+    assert float(p.hand_mass) > 0.5 and np.linalg.norm(np.asarray(p.hand_offset)) > 0.02

@@ -229,3 +229,28 @@ def test_open_loop_replay_error_shrinks_with_n():
     print("open-loop replay max |q - q*| [rad]:", errors)
     assert errors[41] < errors[21] < errors[11]
     assert errors[41] < 0.05
+
+
+def test_failed_problems_are_retried_and_true_failures_kept():
+    """From a useless shared warm start every problem fails; the retries recover the
+    default one from the straight line (stage 1) and the T = 0.85 s one, which does not
+    converge from the line in 150 iterations, from its converged neighbour (stage 2).
+    An infeasible torque bound stays a reported failure (stage -1) with its violation."""
+    options = trajopt.SolverOptions(num_nodes=21)
+    batch = trajopt.stack_problems(
+        [
+            trajopt.default_problem(),
+            trajopt.default_problem(horizon=0.85),
+            trajopt.default_problem(u_max=0.05),
+        ]
+    )
+    line = trajopt.batch_solver(options)(batch)
+    assert np.asarray(line.converged).tolist() == [True, False, False]
+    useless = (jnp.full((21, 4), 3.0), jnp.full((21, 1), 10.0))
+    sol, stage = trajopt.solve_batch_with_retries(batch, options, useless, retry_iterations=150)
+    assert stage.tolist() == [1, 2, -1]
+    assert np.asarray(sol.converged).tolist() == [True, True, False]
+    assert float(sol.max_defect[0]) <= 1e-9 and float(sol.max_defect[1]) <= 1e-9
+    np.testing.assert_allclose(sol.objective[0], line.objective[0], rtol=1e-8)
+    assert "did not converge" in trajopt.report(jax.tree.map(lambda a: a[2], sol))
+    assert float(sol.max_defect[2]) > 1e-3  # the violation is reported, not hidden
