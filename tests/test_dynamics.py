@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -141,25 +143,29 @@ def test_upright_swinging_hand_is_a_point_mass_at_the_wrist(cfg):
         swing_model.build_swing_model(cfg, hand_b="floppy")
 
 
+def _derivatives(fd, p: dynamics.AcrobotParams, w: jax.Array, mu: jax.Array):
+    """f, df/dw, Hess(mu . f) and d(mu . f)/dp of ``fd`` at the node w = (x, u) (5,)."""
+
+    def f(v):
+        return fd(p, v[:4], v[4:])
+
+    grad_p = jax.grad(lambda pp: mu @ fd(pp, w[:4], w[4:]))(p)
+    return f(w), jax.jacfwd(f)(w), jax.hessian(lambda v: mu @ f(v))(w), grad_p
+
+
+_fast_derivatives = jax.jit(functools.partial(_derivatives, dynamics.forward_dynamics))
+_reference_derivatives = jax.jit(
+    functools.partial(_derivatives, dynamics.forward_dynamics_autodiff)
+)
+
+
 def _check_closed_form(p: dynamics.AcrobotParams, w: jax.Array, mu: jax.Array) -> None:
-    def fast(v):
-        return dynamics.forward_dynamics(p, v[:4], v[4:])
-
-    def ref(v):
-        return dynamics.forward_dynamics_autodiff(p, v[:4], v[4:])
-
-    np.testing.assert_allclose(fast(w), ref(w), rtol=1e-10, atol=1e-10)
-    np.testing.assert_allclose(jax.jacfwd(fast)(w), jax.jacfwd(ref)(w), rtol=1e-9, atol=1e-9)
-    np.testing.assert_allclose(
-        jax.hessian(lambda v: mu @ fast(v))(w),
-        jax.hessian(lambda v: mu @ ref(v))(w),
-        rtol=1e-8,
-        atol=1e-8,
-    )
+    fast = _fast_derivatives(p, w, mu)
+    ref = _reference_derivatives(p, w, mu)
+    for a, b, tol in zip(fast[:3], ref[:3], (1e-10, 1e-9, 1e-8), strict=True):
+        np.testing.assert_allclose(a, b, rtol=tol, atol=tol)
     # The parameter gradient (used by the cost sensitivity) agrees as well.
-    gp = jax.grad(lambda pp: mu @ dynamics.forward_dynamics(pp, w[:4], w[4:]))(p)
-    gr = jax.grad(lambda pp: mu @ dynamics.forward_dynamics_autodiff(pp, w[:4], w[4:]))(p)
-    for a, b in zip(jax.tree.leaves(gp), jax.tree.leaves(gr), strict=True):
+    for a, b in zip(jax.tree.leaves(fast[3]), jax.tree.leaves(ref[3]), strict=True):
         np.testing.assert_allclose(a, b, rtol=1e-8, atol=1e-9)
 
 
