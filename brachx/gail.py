@@ -154,6 +154,9 @@ class Settings:
     # in the full model when the old hand lets go of its bar (0 = the paper's rest start).
     start_speed_low: tuple[float, float] = (0.0, 0.0)
     start_speed_high: tuple[float, float] = (0.0, 0.0)
+    # The released palm can strike the bar it left, as in the full model (one MJX contact pair).
+    old_bar_contact: bool = False
+    contact_time: float = 0.12  # the contact is simulated for this long into a swing [s]
     sim_dt: float = 0.004
     substeps: int = 2
     horizon: float = 1.0
@@ -199,6 +202,7 @@ class Settings:
             success_radius=self.success_radius,
             success_speed=self.success_speed,
             success_early=self.success_early,
+            contact_time=self.contact_time,
         )
 
     @classmethod
@@ -548,7 +552,12 @@ def build_pool(s: Settings, range_scale: float | None = None, seed: int | None =
     if range_scale is not None:
         mass, length = PAPER_RANGES[0] * range_scale, PAPER_RANGES[1] * range_scale
     return gail_env.build_pool(
-        s.pool_size, s.pool_seed if seed is None else seed, s.sim_dt, mass, length
+        s.pool_size,
+        s.pool_seed if seed is None else seed,
+        s.sim_dt,
+        mass,
+        length,
+        old_bar_contact=s.old_bar_contact,
     )
 
 

@@ -55,11 +55,17 @@ class EnvSettings:
     success_radius: float = 0.10  # hand-to-bar distance for a catch (grasp trigger) [m]
     success_speed: float = 0.5  # hand speed below which a catch counts [m/s]
     success_early: float = 0.2  # the catch window opens at T - success_early [s]
+    contact_time: float = 0.12  # old-bar contact simulated this long into the swing [s]
 
     @property
     def control_dt(self) -> float:
         """Control period [s]."""
         return self.sim_dt * self.substeps
+
+    @property
+    def contact_steps(self) -> int:
+        """Control steps simulated with the old-bar contact (if the model has it) [-]."""
+        return int(round(self.contact_time / self.control_dt))
 
     @property
     def num_steps(self) -> int:
@@ -91,8 +97,13 @@ def build_pool(
     mass_range: float = 0.2,
     length_range: float = 0.03,
     base: RobotConfig | None = None,
+    old_bar_contact: bool = False,
 ) -> RobotPool:
-    """Build ``size`` perturbed swing models (robot 0 nominal), timestep ``sim_dt``."""
+    """Build ``size`` perturbed swing models (robot 0 nominal), timestep ``sim_dt``.
+
+    ``old_bar_contact``: the released palm can strike the bar it left
+    (:func:`brachx.swing_model.derive_swing_spec`), as in the full model.
+    """
     t0 = time.perf_counter()
     base = base or default_robot()
     s = experts.ExpertSettings(mass_range=mass_range, length_range=length_range)
@@ -105,9 +116,8 @@ def build_pool(
     models, q_start = [], []
     for i in range(size):
         cfg = experts.perturbed_robot(base, pert, i)
-        # The swinging hand as the full model's wrist servo keeps it: upright,
-        # i.e. a point mass at the wrist (swing_model.derive_swing_spec).
-        m = swing_model.build_swing_model(cfg, hand_b=HAND_B)
+        # The swinging hand on its servoed wrist, as in the full model.
+        m = swing_model.build_swing_model(cfg, hand_b=HAND_B, old_bar_contact=old_bar_contact)
         m.opt.timestep = sim_dt
         models.append(m)
         q_start.append(model.start_posture(cfg))
@@ -174,37 +184,68 @@ def rollout(
     dt = s.control_dt
     lim = s.torque_limit
 
-    def body(d: mjx.Data, xs):
-        k, eps = xs
-        obs = jnp.concatenate([(k * dt)[None], d.qpos[:2], d.qvel[:2]]).astype(jnp.float32)
-        a = act(obs, eps)
-        tau = jnp.clip(a, -lim, lim)
+    def make_body(m: mjx.Model):
+        def body(d: mjx.Data, xs):
+            k, eps = xs
+            obs = jnp.concatenate([(k * dt)[None], d.qpos[:2], d.qvel[:2]]).astype(jnp.float32)
+            a = act(obs, eps)
+            tau = jnp.clip(a, -lim, lim)
 
-        def sub(d, _):
-            # The elbow torque is held over the control step; the wrist servo (servo
-            # model) runs at the simulation rate, as in the full model.
-            d = d.replace(
-                ctrl=swing_model.controls(d.qpos, d.qvel, tau, d.time).astype(d.ctrl.dtype)
-            )
-            d = mjx.step(mx, d)
-            return d, jnp.abs(d.qvel[1])
+            def sub(d, _):
+                # The elbow torque is held over the control step; the wrist servo (servo
+                # model) runs at the simulation rate, as in the full model.
+                d = d.replace(
+                    ctrl=swing_model.controls(d.qpos, d.qvel, tau, d.time).astype(d.ctrl.dtype)
+                )
+                d = mjx.step(m, d)
+                return d, jnp.abs(d.qvel[1])
 
-        d, dq2 = jax.lax.scan(sub, d, None, length=s.substeps)
-        hand = d.site_xpos[hand_site]
-        work = jnp.abs(tau[0]) * jnp.sum(dq2) * s.sim_dt
-        return d, {
-            "obs": obs,
-            "action": a,
-            "torque": tau,
-            "hand": hand[jnp.array([0, 2])],
-            "work": work,
-        }
+            d, dq2 = jax.lax.scan(sub, d, None, length=s.substeps)
+            hand = d.site_xpos[hand_site]
+            work = jnp.abs(tau[0]) * jnp.sum(dq2) * s.sim_dt
+            return d, {
+                "obs": obs,
+                "action": a,
+                "torque": tau,
+                "hand": hand[jnp.array([0, 2])],
+                "work": work,
+            }
+
+        return body
 
     steps = jnp.arange(s.num_steps, dtype=jnp.float32)
-    d_end, rec = jax.lax.scan(body, d0, (steps, noise))
+    n_contact = min(s.contact_steps, s.num_steps) if has_contacts(mx) else 0
+    if n_contact == 0:
+        d_end, rec = jax.lax.scan(make_body(mx), d0, (steps, noise))
+    else:
+        # The old-bar contact only matters while the released hand is near its bar: the
+        # first contact_steps run with it, the rest without (MJX pays for contacts on CPU).
+        d_mid, rec1 = jax.lax.scan(make_body(mx), d0, (steps[:n_contact], noise[:n_contact]))
+        mx_free = without_contacts(mx)
+        d_free = mjx.make_data(mx_free).replace(
+            qpos=d_mid.qpos,
+            qvel=d_mid.qvel,
+            time=d_mid.time,
+            ctrl=d_mid.ctrl,
+            qacc_warmstart=d_mid.qacc_warmstart,
+        )
+        d_end, rec2 = jax.lax.scan(
+            make_body(mx_free), d_free, (steps[n_contact:], noise[n_contact:])
+        )
+        rec = jax.tree.map(lambda a, b: jnp.concatenate([a, b]), rec1, rec2)
     finite = jnp.all(jnp.isfinite(d_end.qpos)) & jnp.all(jnp.isfinite(rec["obs"]))
     hand0 = d0.site_xpos[hand_site][jnp.array([0, 2])]
     return rec | {"finite": finite, "hand0": hand0}
+
+
+def has_contacts(mx: mjx.Model) -> bool:
+    """Whether ``mx`` (static structure) can make contacts at all."""
+    return not (mx.opt.disableflags & mjx.DisableBit.CONTACT) and mx.npair > 0
+
+
+def without_contacts(mx: mjx.Model) -> mjx.Model:
+    """The same model with contacts disabled (its data has no contact slots)."""
+    return mx.replace(opt=mx.opt.replace(disableflags=mx.opt.disableflags | mjx.DisableBit.CONTACT))
 
 
 def hand_kinematics(

@@ -62,6 +62,7 @@ def plan_references(
     chunk: int = 64,
     nominal_cfg: RobotConfig | None = None,
     hand_b: str = "servo",
+    retry: bool = True,
 ) -> tuple[br.Reference, np.ndarray, dict[str, float]]:
     """Plans (leading axes (n, 2)), converged flags (n, 2) and timings [s].
 
@@ -119,10 +120,16 @@ def plan_references(
             t_first, t_rest = (dt, t_rest) if start == 0 else (t_first, t_rest + dt)
             keep = min(size, m - start)
             parts.append(jax.tree.map(lambda a, k=keep: np.asarray(a)[:k], part))
-        sol = jax.tree.map(lambda *a: np.concatenate(a), *parts)
+        sol = jax.tree.map(lambda *a: jnp.asarray(np.concatenate(a)), *parts)
         n_chunks = -(-m // size)
         timed = (n_chunks - 1) * size if n_chunks > 1 else size
         t_solve = (t_rest if m > size else t_first) / timed
+        # Plans that did not converge: again from the straight line, then from the nearest
+        # converged plan (trajopt.retry_failures); their time is spread over all plans.
+        t1 = time.perf_counter()
+        sol, stage = trajopt.retry_failures(batch, sol, options) if retry else (sol, None)
+        t_retry = time.perf_counter() - t1
+        t_solve += t_retry / m
         conv = np.asarray(sol.converged).reshape(n, 2)
         t = np.asarray(sol.t)[0]
         x = np.asarray(sol.x).reshape(n, 2, num_nodes, 4)
@@ -133,6 +140,8 @@ def plan_references(
         "first_chunk_s": t_first,  # includes the compile
         "per_trajectory_ms": 1e3 * t_solve,  # chunks after the first (or the first alone)
         "chunk": float(size),
+        "retry_s": t_retry,  # retries of the plans that did not converge (compiles included)
+        "retried_ok": float(np.sum(stage > 0)) if stage is not None else 0.0,
     }
     return ref, conv, timings
 

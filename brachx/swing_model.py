@@ -50,7 +50,9 @@ RELEASE_HOLD = 0.15
 RELEASE_END = 0.3
 
 
-def derive_swing_spec(full_xml: str, fuse: bool = True, hand_b: str = "rigid") -> mujoco.MjSpec:
+def derive_swing_spec(
+    full_xml: str, fuse: bool = True, hand_b: str = "rigid", old_bar_contact: bool = False
+) -> mujoco.MjSpec:
     """MjSpec of the 2-DOF swing model derived from the full model's MJCF text.
 
     ``fuse=False`` keeps the unfused 37-body tree (the same dynamics, slower).
@@ -74,7 +76,15 @@ def derive_swing_spec(full_xml: str, fuse: bool = True, hand_b: str = "rigid") -
       tilt servo (:func:`controls`).  The simplified model of this mode is
       the point-mass one plus the servo's reaction
       (:func:`brachx.dynamics.servo_reaction`).
+
+    ``old_bar_contact`` (servo mode only) keeps one contact: hand B's palm
+    against the bar it starts on (an explicit pair; every other contact stays
+    off).  In the full model the released palm strikes that bar about 0.03 s
+    into the swing (about 40 N for a few ms, 0.26 N s with the release
+    motion), which is the largest remaining difference between the two models.
     """
+    if old_bar_contact and hand_b != "servo":
+        raise ValueError("old_bar_contact needs hand_b = 'servo'")
     if hand_b not in HAND_B_MODES:
         raise ValueError(f"hand_b = {hand_b!r}: choose one of {HAND_B_MODES}")
     if hand_b == "upright" and not fuse:
@@ -98,7 +108,36 @@ def derive_swing_spec(full_xml: str, fuse: bool = True, hand_b: str = "rigid") -
     spec.add_key(name="start", qpos=list(cfg_q))
     if fuse:
         _fuse_rigid_bodies(spec, point_mass_subtree="hand_b" if hand_b == "upright" else None)
+    if old_bar_contact:
+        _old_bar_pair(spec)
     return spec
+
+
+def _old_bar_pair(spec: mujoco.MjSpec) -> None:
+    """Enable contacts for exactly one pair: hand B's palm and the bar nearest to its grasp
+    point in the start posture (MJX supports capsule-box)."""
+    m = spec.compile()
+    d = mujoco.MjData(m)
+    d.qpos[:] = m.key_qpos[0]
+    mujoco.mj_kinematics(m, d)
+    grasp = d.site("grasp_b").xpos
+    bars = [m.geom(i) for i in range(m.ngeom) if m.geom(i).name.startswith("bar")]
+    bar = min(bars, key=lambda b: np.linalg.norm(d.geom_xpos[b.id] - grasp))
+    palm = m.geom("b_palm")
+    for g in spec.geoms:
+        g.contype, g.conaffinity = 0, 0
+    spec.option.disableflags &= ~int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
+    # The pair gets what MuJoCo's mixing gives the two geoms in the full model (both have
+    # the same solref/solimp there; friction: the larger of each).
+    slide, spin, roll = np.maximum(bar.friction, palm.friction)
+    spec.add_pair(
+        geomname1=bar.name,
+        geomname2=palm.name,
+        condim=int(max(bar.condim[0], palm.condim[0])),
+        friction=[slide, slide, spin, roll, roll],
+        solref=bar.solref,
+        solimp=bar.solimp,
+    )
 
 
 def _fuse_rigid_bodies(spec: mujoco.MjSpec, point_mass_subtree: str | None = None) -> None:
@@ -236,10 +275,14 @@ def _start_from_xml(spec: mujoco.MjSpec) -> tuple[float, float]:
     return (-q1, -q2)
 
 
-def build_swing_model(cfg: RobotConfig | None = None, hand_b: str = "rigid") -> mujoco.MjModel:
+def build_swing_model(
+    cfg: RobotConfig | None = None, hand_b: str = "rigid", old_bar_contact: bool = False
+) -> mujoco.MjModel:
     """Compiled swing model (nq = 2: q1 = wrist_a, q2 = elbow; one actuator; ``"servo"``:
-    nq = 3 with wrist_b and its motor); see ``hand_b`` in :func:`derive_swing_spec`."""
-    return derive_swing_spec(model.mjcf_xml(cfg or default_robot()), hand_b=hand_b).compile()
+    nq = 3 with wrist_b and its motor); see ``hand_b`` and ``old_bar_contact`` in
+    :func:`derive_swing_spec`."""
+    xml = model.mjcf_xml(cfg or default_robot())
+    return derive_swing_spec(xml, hand_b=hand_b, old_bar_contact=old_bar_contact).compile()
 
 
 def _in_subtree(m: mujoco.MjModel, b: int, root: int) -> bool:

@@ -118,6 +118,16 @@ def render(
         lambda c: ev.fmt_rate(ind(c)["swing_success"]),
         lambda p: f"{100 * p['success']:.0f}%",
     )
+    for s in scales:
+        if s == 1.0:
+            continue
+        add(
+            f"grasp success at {s:g}x the ranges (robot and angles)",
+            lambda c, s=s: ev.fmt_rate(
+                results[c]["cells"][f"robot_and_angles_{s:g}x"]["swing_success"]
+            ),
+            lambda p: "-",
+        )
     for s in recovery:
         add(
             f"recovery: success at {s:g}x start-angle range",

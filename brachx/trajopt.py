@@ -900,6 +900,19 @@ def solve_batch_with_retries(
         sol = batch_solver(options)(problems)
     else:
         sol = batch_solver_warm(options)(problems, *warm)
+    return retry_failures(
+        problems, sol, options, retry_line=warm is not None, retry_iterations=retry_iterations
+    )
+
+
+def retry_failures(
+    problems: Problem,
+    sol: Solution,
+    options: SolverOptions,
+    retry_line: bool = True,
+    retry_iterations: int = 1000,
+) -> tuple[Solution, np.ndarray]:
+    """Stages 2 and 3 of :func:`solve_batch_with_retries` for an already solved batch."""
     conv = np.asarray(sol.converged)
     stage = np.where(conv, 0, -1)
     retry = dataclasses.replace(
@@ -917,7 +930,7 @@ def solve_batch_with_retries(
         return sol, stage
 
     failed = np.flatnonzero(stage < 0)
-    if failed.size and (warm is not None or retry != options):
+    if failed.size and (retry_line or retry != options):
         sub = _take_padded(problems, failed, _bucket(failed.size))
         sol, stage = merge(sol, batch_solver(retry)(sub), failed, stage, 1)
     failed = np.flatnonzero(stage < 0)

@@ -8,6 +8,7 @@ are in docs/gail.md.  The three tiny training runs share one compiled program
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import sys
 
@@ -187,3 +188,31 @@ def test_shipped_policy_loads_and_acts():
     obs = jnp.asarray([[0.0, -np.pi / 4, -np.pi / 2, 0.0, 0.0], [0.4, 0.0, 0.0, 3.0, 5.0]])
     tau = np.asarray(jax.jit(jax.vmap(p))(obs))
     assert tau.shape == (2, 1) and np.all(np.isfinite(tau)) and np.all(np.abs(tau) <= 12.0)
+
+
+def test_old_bar_contact_strikes_and_the_window_hands_over_the_state():
+    """With ``old_bar_contact`` the released palm strikes its old bar early in the swing
+    (the trajectory departs from the contact-free model by 0.1 s), and simulating the contact
+    only for ``contact_time`` gives the same swing as simulating it throughout (the state is
+    handed to the contact-free model unchanged, and nothing touches that bar later)."""
+    env = gail_env.EnvSettings(horizon=0.4, swing_time=0.32, contact_time=0.12)
+    free = gail_env.build_pool(1, 0, env.sim_dt, 0.0, 0.0)
+    contact = gail_env.build_pool(1, 0, env.sim_dt, 0.0, 0.0, old_bar_contact=True)
+    assert not gail_env.has_contacts(free.mx) and gail_env.has_contacts(contact.mx)
+    x0 = jnp.concatenate([free.q_start[0], jnp.zeros(2)])
+    noise = jnp.zeros((env.num_steps, 1))
+
+    def act(obs, eps):  # flexing the elbow first drives the palm into the old bar
+        return jnp.where(obs[0] < 0.06, -1.5, 0.5)[None]
+
+    def run(pool, e):
+        mx = gail_env.select(pool, jnp.zeros((), jnp.int32))
+        return jax.jit(lambda m: gail_env.rollout(m, x0, act, noise, e, pool.hand_site))(mx)
+
+    r_free = run(free, env)
+    r_window = run(contact, env)
+    r_all = run(contact, dataclasses.replace(env, contact_time=env.horizon))
+    k = int(round(0.1 / env.control_dt))
+    gap = float(jnp.max(jnp.abs(r_free["obs"][k, 1:3] - r_window["obs"][k, 1:3])))
+    assert gap > np.radians(0.5), gap  # the strike changes the swing
+    np.testing.assert_allclose(r_window["obs"], r_all["obs"], atol=1e-4)
