@@ -112,10 +112,6 @@ def layout(m: mujoco.MjModel) -> Layout:
     )
 
 
-def _wrap(a: jax.Array) -> jax.Array:
-    return jnp.mod(a + jnp.pi, 2 * jnp.pi) - jnp.pi
-
-
 def holding_frame(lay: Layout, qpos: jax.Array, qvel: jax.Array, holding: jax.Array):
     """(q (2,), dq (2,)) in the frame of the holding hand, and the hand tilts (2,) and rates."""
     rot, drot = qpos[lay.root[2]], qvel[lay.root[2]]
@@ -126,13 +122,13 @@ def holding_frame(lay: Layout, qpos: jax.Array, qvel: jax.Array, holding: jax.Ar
     link2, dlink2 = link1 + e, dlink1 + de
     q_a = jnp.stack([link1, e])
     dq_a = jnp.stack([dlink1, de])
-    q_b = jnp.stack([_wrap(link2 + jnp.pi), -e])
+    q_b = jnp.stack([swing_model.wrap_angle(link2 + jnp.pi), -e])
     dq_b = jnp.stack([dlink2, -de])
     hold_b = holding == 1
     q = jnp.where(hold_b, q_b, q_a)
     dq = jnp.where(hold_b, dq_b, dq_a)
     # World tilt of each hand about -y (0 = upright, fingers up).
-    tilt = jnp.stack([rot, _wrap(link2 + jnp.pi + wb)])
+    tilt = jnp.stack([rot, swing_model.wrap_angle(link2 + jnp.pi + wb)])
     dtilt = jnp.stack([drot, dlink2 + dwb])
     return q, dq, tilt, dtilt
 
@@ -220,11 +216,9 @@ def control(
     # bar (swing_model.release_tilt, the same profile as the swing model's servo); the
     # holding wrist is passive.
     target = jnp.where(cs.phase == SWING, swing_model.release_tilt(cs.t_swing, g.release_tilt), 0.0)
-    servo = g.wrist_kp * (target - tilt[s]) - g.wrist_kd * dtilt[s]
+    servo = swing_model.wrist_servo(tilt[s], dtilt[s], target, g.wrist_kp, g.wrist_kd)
     # Torque on wrist_a turns link 1 against hand A, so hand A's tilt needs the opposite sign.
-    tau_wrist_s = jnp.where(s == 0, -servo, servo)
-    lim = swing_model.WRIST_LIMIT
-    tau_wrist = jnp.zeros(2).at[s].set(jnp.clip(tau_wrist_s, -lim, lim))
+    tau_wrist = jnp.zeros(2).at[s].set(jnp.where(s == 0, -servo, servo))
 
     fq = qpos[lay.finger_q]
     fd = qvel[lay.finger_d]

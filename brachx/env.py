@@ -50,7 +50,7 @@ import numpy as np
 from mujoco import mjx
 
 from brachx import brachiation as br
-from brachx import grasp, model
+from brachx import grasp, model, swing_model
 from brachx.config import RobotConfig, default_robot
 
 # Failure causes (SwingStats.cause); OK also means "not decided yet" for pending swings.
@@ -210,7 +210,7 @@ class BrachiationEnv:
         q1, q2 = params.q0[0], params.q0[1]
         qpos = self.qpos_template
         qpos = qpos.at[lay.wrist[0]].set(q1).at[lay.elbow].set(q2)
-        qpos = qpos.at[lay.wrist[1]].set(br._wrap(-jnp.pi - (q1 + q2)))
+        qpos = qpos.at[lay.wrist[1]].set(swing_model.wrap_angle(-jnp.pi - (q1 + q2)))
         data = mjx.forward(params.mx, mjx.make_data(params.mx).replace(qpos=qpos))
         cs = br.initial_state(self.first_bar + 1)
         n = self.spec.max_swings
@@ -325,7 +325,7 @@ class BrachiationEnv:
         chk_live = ch.active & ch.settled & live
         d_chk = jnp.linalg.norm(xz - self.bar_xz[ch.bar], axis=-1)
         slip = jnp.linalg.norm(xz - ch.xz0, axis=-1)
-        roll = jnp.abs(br._wrap(tilt - ch.roll0))
+        roll = jnp.abs(swing_model.wrap_angle(tilt - ch.roll0))
         z2 = jnp.zeros(2)
         st = st._replace(
             offset=st.offset.at[j].max(jnp.where(chk_live, d_chk, z2)),

@@ -299,13 +299,13 @@ def build_dataset(settings: ExpertSettings, base: RobotConfig | None = None) -> 
                 f" {trajopt.report(nominal_sol)}"
             )
         guess = (nominal_sol.x, nominal_sol.u)
-    if settings.retry:
-        sol, stage = trajopt.solve_batch_with_retries(problems, options, guess)
-    elif guess is not None:
+    if guess is not None:
         sol = trajopt.batch_solver_warm(options)(problems, *guess)
-        stage = np.where(np.asarray(sol.converged), 0, -1)
     else:
         sol = trajopt.batch_solver(options)(problems)
+    if settings.retry:
+        sol, stage = trajopt.retry_failures(problems, sol, options, retry_line=guess is not None)
+    else:
         stage = np.where(np.asarray(sol.converged), 0, -1)
     sol = jax.block_until_ready(sol)
     timings["solve (compile + run)"] = time.perf_counter() - t0

@@ -381,8 +381,21 @@ def params_for(
 # ---------------------------------------------------------------------------
 
 
-def _wrap(a):
+def wrap_angle(a: jax.Array) -> jax.Array:
+    """Angle(s) [rad] wrapped to [-pi, pi)."""
     return jnp.mod(a + jnp.pi, 2 * jnp.pi) - jnp.pi
+
+
+def wrist_servo(
+    tilt: jax.Array,
+    rate: jax.Array,
+    target: jax.Array,
+    kp: jax.Array | float = WRIST_KP,
+    kd: jax.Array | float = WRIST_KD,
+) -> jax.Array:
+    """Swinging-wrist torque [N m] driving the hand's world tilt [rad] to ``target``, clipped
+    to +-WRIST_LIMIT (the law of the full model's controller and of the servo swing model)."""
+    return jnp.clip(kp * (target - tilt) - kd * rate, -WRIST_LIMIT, WRIST_LIMIT)
 
 
 def full_state(nq: int, q: jax.Array, dq: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -392,7 +405,7 @@ def full_state(nq: int, q: jax.Array, dq: jax.Array) -> tuple[jax.Array, jax.Arr
     """
     if nq == 2:
         return q, dq
-    q3 = _wrap(-jnp.pi - (q[0] + q[1]))
+    q3 = wrap_angle(-jnp.pi - (q[0] + q[1]))
     return jnp.concatenate([q, q3[None]]), jnp.concatenate([dq, -(dq[0] + dq[1])[None]])
 
 
@@ -414,8 +427,6 @@ def controls(qpos: jax.Array, qvel: jax.Array, elbow: jax.Array, t: jax.Array) -
     (tracking :func:`release_tilt` at time ``t`` [s] into the swing)."""
     if qpos.shape[-1] == 2:
         return elbow
-    tilt = _wrap(qpos[0] + qpos[1] + qpos[2] + jnp.pi)
-    rate = qvel[0] + qvel[1] + qvel[2]
-    target = release_tilt(t)
-    servo = jnp.clip(WRIST_KP * (target - tilt) - WRIST_KD * rate, -WRIST_LIMIT, WRIST_LIMIT)
+    tilt = wrap_angle(qpos[0] + qpos[1] + qpos[2] + jnp.pi)
+    servo = wrist_servo(tilt, qvel[0] + qvel[1] + qvel[2], release_tilt(t))
     return jnp.concatenate([elbow, servo[None].astype(elbow.dtype)])

@@ -1152,6 +1152,8 @@ def load_solution(path: str | Path) -> tuple[Problem, dict]:
 
 def main(argv: list[str] | None = None) -> int:
     """Solve the nominal problem (or a variant), print the report, write the npz."""
+    from brachx import swing_model  # noqa: PLC0415
+
     ap = argparse.ArgumentParser(prog="python -m brachx.trajopt", description=main.__doc__)
     ap.add_argument("--N", type=int, default=DEFAULT_NUM_NODES, help="collocation nodes")
     ap.add_argument("--T", type=float, default=DEFAULT_HORIZON, help="horizon [s]")
@@ -1161,7 +1163,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--float32", action="store_true", help="solve in float32")
     ap.add_argument(
         "--hand_b",
-        choices=("rigid", "upright", "servo"),
+        choices=swing_model.HAND_B_MODES,
         default="rigid",
         help="swing model of the swinging hand (servo: as the full model moves it)",
     )
