@@ -272,9 +272,10 @@ def build_dataset(settings: ExpertSettings, base: RobotConfig | None = None) -> 
     params = [swing_model.acrobot_params(m) for m in models]
     bounds = [boundary_states(c, pert.angle_offset[i]) for i, c in enumerate(cfgs)]
     limit = settings.torque_limit or base.elbow_torque_limit
+    release = swing_model.release_floor(settings.hand_b)
     problems = trajopt.stack_problems(
         [
-            trajopt.make_problem(p, x0, xf, settings.horizon, limit)
+            trajopt.make_problem(p, x0, xf, settings.horizon, limit, release=release)
             for p, (x0, xf) in zip(params, bounds, strict=True)
         ]
     )

@@ -75,6 +75,7 @@ def plan_references(
     rest in the IK posture that puts the swinging hand on the next bar.
     """
     n = len(cfgs)
+    release = swing_model.release_floor(hand_b)  # the released hand backs off its old bar
     t0 = time.perf_counter()
     with enable_x64():
         problems = []
@@ -85,7 +86,9 @@ def plan_references(
                 x0 = trajopt.rest_state(tuple(start))
                 xf = trajopt.rest_state(model.target_posture(rc))
                 limit = u_max or rc.elbow_torque_limit
-                problems.append(trajopt.make_problem(params, x0, xf, horizon, limit))
+                problems.append(
+                    trajopt.make_problem(params, x0, xf, horizon, limit, release=release)
+                )
         batch = trajopt.stack_problems(problems)
         t_build = time.perf_counter() - t0
         options = trajopt.SolverOptions(num_nodes=num_nodes, max_iterations=max_iterations)
@@ -98,6 +101,7 @@ def plan_references(
             trajopt.rest_state(model.target_posture(base)),
             horizon,
             u_max or base.elbow_torque_limit,
+            release=release,
         )
         guess = trajopt.single_solver(options)(nominal)
         if not bool(guess.converged):

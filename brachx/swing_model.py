@@ -48,6 +48,14 @@ RELEASE_TILT = 0.5236  # 30 deg
 RELEASE_RAMP = 0.05
 RELEASE_HOLD = 0.15
 RELEASE_END = 0.3
+# Release floor of the swing plans (trajopt ``Problem.release_torque/release_time``): the
+# elbow torque is at least RELEASE_TORQUE [N m] at the nodes up to RELEASE_TIME [s].  The
+# unconstrained optimum starts with about -1.4 N m, which lifts the released hand by ~5 mm
+# into its old bar (the palm lies against it); +1 N m for 40 ms lets the hand drop and back
+# off first.  Measured with PD tracking in the servo swing model with the palm-bar contact,
+# nominal robot: old-bar impulse 0.78 N s without the floor, 0 with it (docs/trajopt.md).
+RELEASE_TORQUE = 1.0
+RELEASE_TIME = 0.04
 
 
 def derive_swing_spec(
@@ -407,6 +415,14 @@ def full_state(nq: int, q: jax.Array, dq: jax.Array) -> tuple[jax.Array, jax.Arr
         return q, dq
     q3 = wrap_angle(-jnp.pi - (q[0] + q[1]))
     return jnp.concatenate([q, q3[None]]), jnp.concatenate([dq, -(dq[0] + dq[1])[None]])
+
+
+def release_floor(hand_b: str) -> tuple[float, float]:
+    """(u_r [N m], t_r [s]) of the swing plans for ``hand_b``: the servo model (the full
+    model's hand) gets the release floor, the simpler models none (0, 0)."""
+    if hand_b not in HAND_B_MODES:
+        raise ValueError(f"hand_b = {hand_b!r} is not one of {HAND_B_MODES}")
+    return (RELEASE_TORQUE, RELEASE_TIME) if hand_b == "servo" else (0.0, 0.0)
 
 
 def release_tilt(

@@ -6,6 +6,7 @@ The nonlinear program, exactly as Eq. (6) of the paper::
     s.t.        x_{k+1} - x_k - dt/2 (f_k + f_{k+1}) = 0      k = 1 .. N-1
                 x_1 = x0,  x_N = xF
                 u_min <= u_k <= u_max                           k = 1 .. N
+                u_k >= u_r                            t_k <= t_r  (release, below)
 
 with ``t_k = (k - 1) T / (N - 1)``, ``dt = T / (N - 1)`` and ``f`` the simplified
 acrobot model :func:`brachx.dynamics.forward_dynamics`.
@@ -16,7 +17,16 @@ Shapes (one problem; a batch adds a leading axis to every leaf)::
     U  (N, 1)   elbow torque at the nodes [N m]
     t  (N,)     node times [s]
     c  (4 N + 4,)  equality constraints: defects (N-1, 4) raveled, then x_1 - x0, x_N - xF
-    g  (2 N,)   bound constraints g <= 0: U - u_max, then u_min - U
+    g  (2 N,)   bound constraints g <= 0: U - u_max, then lo - U
+
+Release floor (beyond the paper): ``lo_k = max(u_min, u_r)`` at the nodes with
+``t_k <= t_r`` (``Problem.release_torque``, ``Problem.release_time``), else
+``u_min``; ``t_r = 0`` turns it off.  In the full model the released hand's palm
+lies against the bar it has just left, and the paper's unconstrained optimum
+swings it into that bar (its first elbow torques are negative and lift the hand
+by ~5 mm); a short positive elbow torque lets the hand drop and back away first
+(docs/trajopt.md has the measurement).  It is a bound like the others, so the
+solver below is unchanged.
 
 As in trajax, the optimal-control problem is two pure functions,
 :func:`dynamics` ``(x, u, t, params)`` and :func:`cost` ``(x, u, t, params)``;
@@ -141,6 +151,8 @@ class Problem(NamedTuple):
     u_min: jax.Array  # () lower torque bound [N m]
     u_max: jax.Array  # () upper torque bound [N m]
     horizon: jax.Array  # () T, duration of the swing [s]
+    release_torque: jax.Array  # () u_r: lower torque bound at the nodes t_k <= t_r [N m]
+    release_time: jax.Array  # () t_r: end of the release floor; 0 = none [s]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -187,7 +199,7 @@ class Solution(NamedTuple):
     objective: jax.Array  # () J of Eq. (4) [N^2 m^2 s]
     max_defect: jax.Array  # () max |x_{k+1} - x_k - dt/2 (f_k + f_{k+1})| [rad, rad/s]
     max_boundary: jax.Array  # () max |x_1 - x0|, |x_N - xF| [rad, rad/s]
-    max_bound_violation: jax.Array  # () max(0, u - u_max, u_min - u) [N m]
+    max_bound_violation: jax.Array  # () max(0, u - u_max, lo - u) [N m]
     stationarity: jax.Array  # () |grad_z Lagrangian|_inf with (lam, nu) at the last check [-]
     iterations: jax.Array  # () int: Newton steps and multiplier updates taken [-]
     outer_iterations: jax.Array  # () int: multiplier updates [-]
@@ -234,9 +246,18 @@ def equality_constraints(x: jax.Array, u: jax.Array, problem: Problem) -> jax.Ar
     return jnp.concatenate([defects(x, u, problem).ravel(), x[0] - problem.x0, x[-1] - problem.xf])
 
 
+def lower_bounds(problem: Problem, num_nodes: int) -> jax.Array:
+    """lo (N,) [N m]: ``max(u_min, u_r)`` at the release nodes ``t_k <= t_r``, else ``u_min``."""
+    t = node_times(problem.horizon, num_nodes)
+    slack = 1e-6 * problem.horizon  # t_r on a node counts that node
+    release = (problem.release_time > 0) & (t <= problem.release_time + slack)
+    return jnp.where(release, jnp.maximum(problem.u_min, problem.release_torque), problem.u_min)
+
+
 def bound_constraints(u: jax.Array, problem: Problem) -> jax.Array:
-    """g (2N,) <= 0: U - u_max, then u_min - U [N m]."""
-    return jnp.concatenate([u[:, 0] - problem.u_max, problem.u_min - u[:, 0]])
+    """g (2N,) <= 0: U - u_max, then lo - U [N m] (:func:`lower_bounds`)."""
+    lo = lower_bounds(problem, u.shape[0])
+    return jnp.concatenate([u[:, 0] - problem.u_max, lo - u[:, 0]])
 
 
 def augmented_lagrangian(
@@ -774,10 +795,17 @@ def make_problem(
     u_max: float,
     u_min: float | None = None,
     dtype: jnp.dtype | None = None,
+    release: tuple[float, float] = (0.0, 0.0),
 ) -> Problem:
-    """One :class:`Problem` from concrete values (checked; ``u_min`` defaults to -u_max)."""
+    """One :class:`Problem` from concrete values (checked; ``u_min`` defaults to -u_max).
+
+    ``release = (u_r [N m], t_r [s])``: the release floor ``u_k >= u_r`` for
+    ``t_k <= t_r`` (module docstring); ``t_r = 0`` is none.  See
+    :func:`brachx.swing_model.release_floor` for the one the full model needs.
+    """
     u_min = -u_max if u_min is None else u_min
     check_request(3, float(horizon), float(u_min), float(u_max))
+    check_release(release, float(horizon), float(u_min), float(u_max))
     x0, xf = np.asarray(x0, np.float64), np.asarray(xf, np.float64)
     if x0.shape != (4,) or xf.shape != (4,) or not np.all(np.isfinite(np.r_[x0, xf])):
         raise TrajoptInputError(f"did not converge: x0 and xF must be finite (4,), got {x0}, {xf}")
@@ -790,7 +818,25 @@ def make_problem(
         u_min=cast(u_min),
         u_max=cast(u_max),
         horizon=cast(horizon),
+        release_torque=cast(release[0]),
+        release_time=cast(release[1]),
     )
+
+
+def check_release(release: tuple[float, float], horizon: float, u_min: float, u_max: float) -> None:
+    """Raise :class:`TrajoptInputError` for a release floor outside the bounds or the swing."""
+    u_r, t_r = (float(v) for v in release)
+    if not (math.isfinite(u_r) and math.isfinite(t_r)):
+        raise TrajoptInputError(f"did not converge: release floor {release!r} must be finite")
+    if not 0.0 <= t_r < horizon:
+        raise TrajoptInputError(
+            f"did not converge: release time t_r = {t_r} s must be in [0, T = {horizon} s)"
+        )
+    if t_r > 0 and not u_min <= u_r <= u_max:
+        raise TrajoptInputError(
+            f"did not converge: release torque u_r = {u_r} N m must lie in the torque bounds"
+            f" [{u_min}, {u_max}] N m"
+        )
 
 
 def rest_state(q: tuple[float, float]) -> np.ndarray:
@@ -804,13 +850,15 @@ def default_problem(
     u_max: float | None = None,
     dtype=None,
     hand_b: str = "rigid",
+    release: tuple[float, float] | None = None,
 ) -> Problem:
     """Rest at the start posture to rest at the target posture of ``cfg`` (paper Sec. 4.2).
 
     For the default robot: (-45 deg, -90 deg) -> (+45 deg, +90 deg).  ``u_max``
     defaults to ``cfg.elbow_torque_limit``; the parameters are read from the
     compiled swing model of ``cfg`` (``hand_b``: see
-    :func:`brachx.swing_model.derive_swing_spec`).
+    :func:`brachx.swing_model.derive_swing_spec`).  ``release`` (u_r, t_r) defaults
+    to :func:`brachx.swing_model.release_floor` of ``hand_b``.
     """
     from brachx import model, swing_model  # noqa: PLC0415  (MuJoCo only when building)
     from brachx.config import default_robot  # noqa: PLC0415
@@ -823,6 +871,7 @@ def default_problem(
         horizon,
         cfg.elbow_torque_limit if u_max is None else u_max,
         dtype=dtype,
+        release=swing_model.release_floor(hand_b) if release is None else release,
     )
 
 
@@ -955,9 +1004,9 @@ def single_solver(options: SolverOptions) -> Callable[[Problem], Solution]:
 
 def solve_checked(problem: Problem, options: SolverOptions = DEFAULT_OPTIONS) -> Solution:
     """:func:`solve` after :func:`check_request` on the concrete problem (for scripts)."""
-    check_request(
-        options.num_nodes, float(problem.horizon), float(problem.u_min), float(problem.u_max)
-    )
+    lims = (float(problem.horizon), float(problem.u_min), float(problem.u_max))
+    check_request(options.num_nodes, *lims)
+    check_release((float(problem.release_torque), float(problem.release_time)), *lims)
     return single_solver(options)(problem)
 
 
@@ -979,7 +1028,7 @@ def cost_sensitivity(problem: Problem, sol: Solution) -> Problem:
 
     J* = J(z*) and, with the multipliers (lam, nu) fixed at their optimal values,
     dJ*/dp = d/dp [J + lam . c + nu . g](z*, p).  The result is a :class:`Problem`
-    pytree of gradients (params, x0, xf, u_min, u_max, horizon).
+    pytree of gradients (params, x0, xf, u_min, u_max, horizon, release_torque, release_time).
     """
 
     def lagrangian(pr: Problem) -> jax.Array:
@@ -1031,8 +1080,8 @@ def solve_reference(
     jac = jax.jit(jax.jacfwd(lambda z: equality_constraints(*split(z), pr)))
     x_init, u_init = initial_guess(pr, n) if init is None else init
     z0 = np.asarray(np.concatenate([np.asarray(x_init), np.asarray(u_init)], 1).ravel())
-    lo, hi = float(pr.u_min), float(pr.u_max)
-    bounds = ([(None, None)] * STATE_DIM + [(lo, hi)]) * n
+    lo, hi = np.asarray(lower_bounds(pr, n)), float(pr.u_max)
+    bounds = [b for k in range(n) for b in [(None, None)] * STATE_DIM + [(float(lo[k]), hi)]]
     for f in (obj, grad, con, jac):  # compile outside the timed region
         jax.block_until_ready(f(z0))
     eq = {"type": "eq", "fun": lambda z: np.asarray(con(z)), "jac": lambda z: np.asarray(jac(z))}
@@ -1088,8 +1137,9 @@ def save_solution(path: str | Path, problem: Problem, sol: Solution) -> Path:
     """Write one solution as .npz (schema in docs/trajopt.md).
 
     Keys: t (N,) [s]; x (N, 4) [rad, rad/s]; u (N, 1) [N m]; x0, xF (4,);
-    T [s]; N; u_min, u_max [N m]; objective [N^2 m^2 s]; max_defect;
-    max_boundary; max_bound_violation [N m]; converged; iterations;
+    T [s]; N; u_min, u_max [N m]; release_torque [N m], release_time [s];
+    objective [N^2 m^2 s]; max_defect; max_boundary; max_bound_violation [N m];
+    converged; iterations;
     param_<name> for every AcrobotParams field and param_names / param_units
     (SI units, see :data:`PARAM_UNITS`).
     """
@@ -1115,6 +1165,8 @@ def _savez(fh, problem: Problem, sol: Solution, params: dict) -> None:
         N=np.asarray(sol.t.shape[0]),
         u_min=np.asarray(problem.u_min),
         u_max=np.asarray(problem.u_max),
+        release_torque=np.asarray(problem.release_torque),
+        release_time=np.asarray(problem.release_time),
         objective=np.asarray(sol.objective),
         max_defect=np.asarray(sol.max_defect),
         max_boundary=np.asarray(sol.max_boundary),
@@ -1141,12 +1193,16 @@ def load_solution(path: str | Path) -> tuple[Problem, dict]:
         u_min=jnp.asarray(data["u_min"]),
         u_max=jnp.asarray(data["u_max"]),
         horizon=jnp.asarray(data["T"]),
+        # files written before the release floor existed had none
+        release_torque=jnp.asarray(data.get("release_torque", np.zeros_like(data["u_max"]))),
+        release_time=jnp.asarray(data.get("release_time", np.zeros_like(data["T"]))),
     )
     return problem, data
 
 
 # ---------------------------------------------------------------------------
-# Command line: python -m brachx.trajopt [--N 41] [--T 0.8] [--u_max 12] [--hand_b M] [--out F]
+# Command line: python -m brachx.trajopt [--N 41] [--T 0.8] [--u_max 12] [--hand_b M]
+#               [--release_torque U --release_time T] [--out F]
 # ---------------------------------------------------------------------------
 
 
@@ -1167,6 +1223,13 @@ def main(argv: list[str] | None = None) -> int:
         default="rigid",
         help="swing model of the swinging hand (servo: as the full model moves it)",
     )
+    ap.add_argument("--release_torque", type=float, default=None, help="release floor u_r [N m]")
+    ap.add_argument(
+        "--release_time",
+        type=float,
+        default=None,
+        help="release floor t_r [s]; both default to swing_model.release_floor(hand_b)",
+    )
     args = ap.parse_args(argv)
     if not args.float32:
         enable_float64()
@@ -1175,7 +1238,14 @@ def main(argv: list[str] | None = None) -> int:
     cfg = default_robot()
     try:
         check_request(args.N, args.T, -(args.u_max or 1.0), args.u_max or 1.0)
-        problem = default_problem(cfg, horizon=args.T, u_max=args.u_max, hand_b=args.hand_b)
+        u_r, t_r = swing_model.release_floor(args.hand_b)
+        release = (
+            u_r if args.release_torque is None else args.release_torque,
+            t_r if args.release_time is None else args.release_time,
+        )
+        problem = default_problem(
+            cfg, horizon=args.T, u_max=args.u_max, hand_b=args.hand_b, release=release
+        )
         if args.target_deg is not None:
             problem = problem._replace(
                 xf=jnp.asarray(rest_state(np.radians(args.target_deg)), problem.xf.dtype)

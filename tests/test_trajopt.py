@@ -254,3 +254,79 @@ def test_failed_problems_are_retried_and_true_failures_kept():
     np.testing.assert_allclose(sol.objective[0], line.objective[0], rtol=1e-8)
     assert "did not converge" in trajopt.report(jax.tree.map(lambda a: a[2], sol))
     assert float(sol.max_defect[2]) > 1e-3  # the violation is reported, not hidden
+
+
+def _servo_nominal(release=None) -> trajopt.Problem:
+    return trajopt.default_problem(default_robot(), hand_b="servo", release=release)
+
+
+def test_release_floor_holds_and_matches_slsqp():
+    """The release floor is a per-node lower bound: it binds at the release nodes only,
+    costs torque (J rises) and the solution equals SLSQP's with the same bounds."""
+    u_r, t_r = swing_model.release_floor("servo")
+    assert u_r > 0 and t_r > 0 and swing_model.release_floor("rigid") == (0.0, 0.0)
+    floored, free = _servo_nominal(), _servo_nominal(release=(0.0, 0.0))
+    lo = np.asarray(trajopt.lower_bounds(floored, N))
+    t = np.asarray(trajopt.node_times(floored.horizon, N))
+    np.testing.assert_array_equal(lo, np.where(t <= t_r + 1e-9, u_r, -12.0))
+    sol = _solve([floored, free])
+    assert bool(sol.converged.all())
+    u = np.asarray(sol.u[:, :, 0])
+    assert (u[0, t <= t_r + 1e-9] >= u_r - 1e-9).all()
+    assert (u[1, :2] < 0).all()  # the unconstrained optimum starts with a negative torque
+    assert float(sol.objective[0]) > float(sol.objective[1])
+    ref = trajopt.solve_reference(floored, N, method="SLSQP")
+    assert ref["max_defect"] <= 1e-6, ref["message"]
+    assert abs(float(sol.objective[0]) - ref["objective"]) <= 5e-3 * ref["objective"]
+    assert ref["u"][: int((t <= t_r + 1e-9).sum()), 0].min() >= u_r - 1e-6
+
+
+def test_bad_release_floors_are_refused():
+    p = _nominal().params
+    for release, word in (
+        ((1.0, 0.8), "release time"),
+        ((1.0, -0.1), "release time"),
+        ((20.0, 0.04), "release torque"),
+        ((float("nan"), 0.04), "finite"),
+    ):
+        with pytest.raises(trajopt.TrajoptInputError, match=word):
+            trajopt.make_problem(p, np.zeros(4), np.zeros(4), 0.8, 12.0, release=release)
+    with pytest.raises(ValueError, match="hand_b"):
+        swing_model.release_floor("claw")
+
+
+def test_release_floor_keeps_the_released_palm_off_its_old_bar():
+    """PD tracking (Eq. 7) of the servo plan in the servo swing model with the palm-bar
+    contact: without the floor the released hand strikes its old bar, with it never."""
+    from brachx import brachiation as br
+
+    m = swing_model.build_swing_model(default_robot(), "servo", old_bar_contact=True)
+    gains = br.default_gains()
+    ctl = jax.jit(swing_model.controls)
+    pd = jax.jit(br.pd_elbow)
+    impulse = []
+    for problem in (_servo_nominal(), _servo_nominal(release=(0.0, 0.0))):
+        sol = trajopt.solve_checked(problem, trajopt.SolverOptions(num_nodes=41))
+        assert bool(sol.converged)
+        f32 = lambda a: jnp.asarray(np.asarray(a), jnp.float32)  # noqa: E731
+        ref = br.Reference(
+            t=f32(sol.t), q=f32(sol.x[:, :2]), dq=f32(sol.x[:, 2:]), u=f32(sol.u[:, 0])
+        )
+        d = mujoco.MjData(m)
+        d.qpos[:] = m.key_qpos[0]
+        mujoco.mj_forward(m, d)
+        total, f6 = 0.0, np.zeros(6)
+        for _ in range(int(0.3 / m.opt.timestep)):
+            q_des, dq_des = br.reference_at(ref, jnp.float32(d.time))
+            q, dq = jnp.asarray(d.qpos[:2], jnp.float32), jnp.asarray(d.qvel[:2], jnp.float32)
+            u = pd(q, dq, q_des, dq_des, gains)
+            d.ctrl[:] = np.asarray(
+                ctl(jnp.asarray(d.qpos), jnp.asarray(d.qvel), u[None], jnp.float32(d.time))
+            )
+            mujoco.mj_step(m, d)
+            for i in range(d.ncon):
+                mujoco.mj_contactForce(m, d, i, f6)
+                total += f6[0] * m.opt.timestep
+        impulse.append(total)
+    assert impulse[0] == 0.0, impulse
+    assert impulse[1] > 0.1, impulse
