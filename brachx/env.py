@@ -206,11 +206,7 @@ class BrachiationEnv:
     def reset(self, rng: jax.Array, params: EnvParams, gains: br.Gains) -> State:
         """Start of an episode: hand A holds bar ``first_bar`` at arm angles ``params.q0``."""
         del rng  # start states are inputs (params.q0); kept for the usual signature
-        lay = self.lay
-        q1, q2 = params.q0[0], params.q0[1]
-        qpos = self.qpos_template
-        qpos = qpos.at[lay.wrist[0]].set(q1).at[lay.elbow].set(q2)
-        qpos = qpos.at[lay.wrist[1]].set(swing_model.wrap_angle(-jnp.pi - (q1 + q2)))
+        qpos = start_qpos(self.lay, self.qpos_template, params.q0)
         data = mjx.forward(params.mx, mjx.make_data(params.mx).replace(qpos=qpos))
         cs = br.initial_state(self.first_bar + 1)
         n = self.spec.max_swings
@@ -428,6 +424,37 @@ def steps_for(n_swings: int, gains: br.Gains, spec: EnvSpec, dt: float, margin: 
     cycle = float(gains.swing_time) + float(gains.hold_time) + float(gains.release_time)
     seconds = n_swings * (cycle + margin) + spec.check_time + 0.05
     return int(np.ceil(seconds / dt))
+
+
+def start_qpos(lay: br.Layout, template: jax.Array, q0: jax.Array) -> jax.Array:
+    """Full-model qpos at the start of an episode: ``template`` (hand A closed on its bar)
+    with the arm at ``q0 = (q1, q2)`` [rad] and hand B upright (:func:`swing_model.full_state`).
+    """
+    q0 = jnp.asarray(q0)
+    upright = swing_model.full_state(3, q0, jnp.zeros_like(q0))[0][2]
+    qpos = jnp.asarray(template)
+    qpos = qpos.at[lay.wrist[0]].set(q0[0]).at[lay.elbow].set(q0[1])
+    return qpos.at[lay.wrist[1]].set(upright.astype(qpos.dtype))
+
+
+def seat_old_bar(m: mujoco.MjModel, cfg: RobotConfig, q0: np.ndarray) -> np.ndarray:
+    """Move the bar that hand B has just let go of into hand B at the start posture ``q0``.
+
+    An episode starts the moment hand B lets go of its old bar (bar ``first_bar - 1``).
+    With perturbed lengths or start angles, hand B's grasp point is up to several cm away
+    from that bar's nominal place, and 2 cm inside it for almost half of the in-distribution
+    draws (a state no robot can be in).  The bar is therefore placed where hand B held it:
+    its axis through the grasp point ``grasp_b`` (x, z) at ``q0``.  The other bars keep the
+    row's spacing.  Changes ``m.geom_pos`` in place; returns the bar's new (x, z) [m].
+    """
+    d = mujoco.MjData(m)
+    lay = br.layout(m)
+    d.qpos[:] = np.asarray(start_qpos(lay, jnp.asarray(m.key_qpos[0]), jnp.asarray(q0)))
+    mujoco.mj_kinematics(m, d)
+    xz = d.site("grasp_b").xpos[[0, 2]].copy()
+    bar = m.geom(f"bar{cfg.first_bar - 1}").id
+    m.geom_pos[bar, 0], m.geom_pos[bar, 2] = xz
+    return xz
 
 
 def start_angles(cfg: RobotConfig, angle_offset: np.ndarray | None = None) -> np.ndarray:

@@ -174,7 +174,7 @@ class Runner:
         angles_only = bool(c.angles_only) if angles_only is None else angles_only
         ranges = ev.Ranges(perturb_robot=not angles_only)
         cfgs, q0, _ = ev.sample_robots(int(c.episodes), scale, int(c.seed), self.base, ranges)
-        mx, axes, m0 = ev.robot_batch(cfgs, self.always)
+        mx, axes, m0 = ev.robot_batch(cfgs, self.always, q0)
         env = self.env(m0)
         info: dict[str, Any] = {}
         n = len(cfgs)

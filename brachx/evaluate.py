@@ -97,14 +97,19 @@ def perturbed_fields(base: RobotConfig | None = None) -> tuple[str, ...]:
 
 
 def robot_batch(
-    cfgs: list[RobotConfig], always: tuple[str, ...] = ()
+    cfgs: list[RobotConfig], always: tuple[str, ...] = (), q0: np.ndarray | None = None
 ) -> tuple[Any, Any, mujoco.MjModel]:
     """(batched mjx.Model, its vmap in_axes, the first robot's MjModel).
 
     Pass ``always = perturbed_fields()`` to give every perturbation size the
-    same in_axes, so that one compiled rollout serves them all.
+    same in_axes, so that one compiled rollout serves them all.  With the start
+    angles ``q0`` (n, 2) each robot's old bar is seated in its hand B
+    (:func:`brachx.env.seat_old_bar`).
     """
     models = [model.build_full_model(c) for c in cfgs]
+    if q0 is not None:
+        for m, c, q in zip(models, cfgs, q0, strict=True):
+            E.seat_old_bar(m, c, q)
     mx, axes = experts.batched_mjx_model(models, always)
     return mx, axes, models[0]
 

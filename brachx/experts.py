@@ -106,7 +106,7 @@ class ExpertSettings:
     torque_limit: float = 0.0  # NLP bound [N m]; 0 = RobotConfig.elbow_torque_limit
     kp: float = 60.0  # Eq. (7) proportional gain [N m / rad]
     kd: float = 3.0  # Eq. (7) derivative gain [N m s / rad]
-    max_iterations: int = 150  # solver iterations [-]
+    max_iterations: int = 400  # solver iterations (the approach wedge needs ~180) [-]
     warm_start: bool = True  # start every perturbed NLP from the nominal robot's solution
     retry: bool = True  # re-solve failures from the line, then from the nearest solved problem
     hand_b: str = "servo"  # swinging hand in the swing model: "servo", "upright" or "rigid"
@@ -273,9 +273,12 @@ def build_dataset(settings: ExpertSettings, base: RobotConfig | None = None) -> 
     bounds = [boundary_states(c, pert.angle_offset[i]) for i, c in enumerate(cfgs)]
     limit = settings.torque_limit or base.elbow_torque_limit
     release = swing_model.release_floor(settings.hand_b)
+    approach = swing_model.approach_side(settings.hand_b)
     problems = trajopt.stack_problems(
         [
-            trajopt.make_problem(p, x0, xf, settings.horizon, limit, release=release)
+            trajopt.make_problem(
+                p, x0, xf, settings.horizon, limit, release=release, approach=approach
+            )
             for p, (x0, xf) in zip(params, bounds, strict=True)
         ]
     )

@@ -58,7 +58,7 @@ def plan_references(
     horizon: float = trajopt.DEFAULT_HORIZON,
     num_nodes: int = trajopt.DEFAULT_NUM_NODES,
     u_max: float | None = None,
-    max_iterations: int = 150,
+    max_iterations: int = 400,  # the approach wedge needs about 180 on the nominal robot
     chunk: int = 64,
     nominal_cfg: RobotConfig | None = None,
     hand_b: str = "servo",
@@ -76,6 +76,7 @@ def plan_references(
     """
     n = len(cfgs)
     release = swing_model.release_floor(hand_b)  # the released hand backs off its old bar
+    approach = swing_model.approach_side(hand_b)  # the catching hand rises on the near side
     t0 = time.perf_counter()
     with enable_x64():
         problems = []
@@ -87,7 +88,9 @@ def plan_references(
                 xf = trajopt.rest_state(model.target_posture(rc))
                 limit = u_max or rc.elbow_torque_limit
                 problems.append(
-                    trajopt.make_problem(params, x0, xf, horizon, limit, release=release)
+                    trajopt.make_problem(
+                        params, x0, xf, horizon, limit, release=release, approach=approach
+                    )
                 )
         batch = trajopt.stack_problems(problems)
         t_build = time.perf_counter() - t0
@@ -102,6 +105,7 @@ def plan_references(
             horizon,
             u_max or base.elbow_torque_limit,
             release=release,
+            approach=approach,
         )
         guess = trajopt.single_solver(options)(nominal)
         if not bool(guess.converged):

@@ -56,6 +56,15 @@ RELEASE_END = 0.3
 # nominal robot: old-bar impulse 0.78 N s without the floor, 0 with it (docs/trajopt.md).
 RELEASE_TORQUE = 1.0
 RELEASE_TIME = 0.04
+# Approach wedge of the swing plans (trajopt ``Problem.approach_*``): over the last
+# APPROACH_TIME [s] the catching hand's grasp point stays on the near side of its target bar,
+# at most APPROACH_MARGIN [m] past it at the bar's height and APPROACH_SLOPE [m/m] farther on
+# the near side per metre below it.  The open hand rises to the bar from below with its
+# fingers up along the bar's near side, 2 mm from it when centred; plans that overshoot and
+# come back, or rise straight under it, strike the bar with the fingertips (docs/trajopt.md).
+APPROACH_TIME = 0.3
+APPROACH_MARGIN = 0.0
+APPROACH_SLOPE = 0.2
 
 
 def derive_swing_spec(
@@ -423,6 +432,16 @@ def release_floor(hand_b: str) -> tuple[float, float]:
     if hand_b not in HAND_B_MODES:
         raise ValueError(f"hand_b = {hand_b!r} is not one of {HAND_B_MODES}")
     return (RELEASE_TORQUE, RELEASE_TIME) if hand_b == "servo" else (0.0, 0.0)
+
+
+def approach_side(hand_b: str) -> tuple[float, float, float]:
+    """(t_a [s], m_a [m], s_a [-]) of the swing plans for ``hand_b``: the servo model (the
+    full model's hand) gets the approach wedge, the simpler models none (0, 0, 0)."""
+    if hand_b not in HAND_B_MODES:
+        raise ValueError(f"hand_b = {hand_b!r} is not one of {HAND_B_MODES}")
+    if hand_b != "servo":
+        return (0.0, 0.0, 0.0)
+    return (APPROACH_TIME, APPROACH_MARGIN, APPROACH_SLOPE)
 
 
 def release_tilt(

@@ -7,6 +7,7 @@ The nonlinear program, exactly as Eq. (6) of the paper::
                 x_1 = x0,  x_N = xF
                 u_min <= u_k <= u_max                           k = 1 .. N
                 u_k >= u_r                            t_k <= t_r  (release, below)
+                dx_h(q_k) <= m_a + s_a dz_h(q_k)      t_k >= T - t_a  (approach, below)
 
 with ``t_k = (k - 1) T / (N - 1)``, ``dt = T / (N - 1)`` and ``f`` the simplified
 acrobot model :func:`brachx.dynamics.forward_dynamics`.
@@ -17,7 +18,7 @@ Shapes (one problem; a batch adds a leading axis to every leaf)::
     U  (N, 1)   elbow torque at the nodes [N m]
     t  (N,)     node times [s]
     c  (4 N + 4,)  equality constraints: defects (N-1, 4) raveled, then x_1 - x0, x_N - xF
-    g  (2 N,)   bound constraints g <= 0: U - u_max, then lo - U
+    g  (3 N,)   inequality constraints g <= 0: U - u_max, then lo - U, then the approach
 
 Release floor (beyond the paper): ``lo_k = max(u_min, u_r)`` at the nodes with
 ``t_k <= t_r`` (``Problem.release_torque``, ``Problem.release_time``), else
@@ -25,8 +26,19 @@ Release floor (beyond the paper): ``lo_k = max(u_min, u_r)`` at the nodes with
 lies against the bar it has just left, and the paper's unconstrained optimum
 swings it into that bar (its first elbow torques are negative and lift the hand
 by ~5 mm); a short positive elbow torque lets the hand drop and back away first
-(docs/trajopt.md has the measurement).  It is a bound like the others, so the
-solver below is unchanged.
+(docs/trajopt.md has the measurement).  It is a bound like the others.
+
+Approach side (beyond the paper): over the last ``t_a = Problem.approach_time``
+seconds the swinging hand's grasp point stays in a wedge on the near side of its
+target: with ``x_h(q) = l1 sin q1 + l2 sin(q1 + q2)``, ``z_h(q) = -l1 cos q1 -
+l2 cos(q1 + q2)`` and ``dx_h, dz_h`` their offsets from the target posture qF,
+``dx_h <= m_a + s_a dz_h`` (``approach_margin``, ``approach_slope``; ``dz_h < 0``
+below the bar, so the deeper the hand, the farther on the near side it must be;
+``t_a = 0`` turns it off).  The hand rises to the bar from below with its open
+fingers pointing up along the bar's near side; a plan that overshoots past the
+bar and comes back (robots with short links do, by up to 9 cm) drives the
+fingertips into the bar from underneath.  It enters the PHR term like the bounds,
+with its gradient and exact curvature in the node blocks of the Hessian.
 
 As in trajax, the optimal-control problem is two pure functions,
 :func:`dynamics` ``(x, u, t, params)`` and :func:`cost` ``(x, u, t, params)``;
@@ -153,6 +165,9 @@ class Problem(NamedTuple):
     horizon: jax.Array  # () T, duration of the swing [s]
     release_torque: jax.Array  # () u_r: lower torque bound at the nodes t_k <= t_r [N m]
     release_time: jax.Array  # () t_r: end of the release floor; 0 = none [s]
+    approach_time: jax.Array  # () t_a: approach-side window before T; 0 = none [s]
+    approach_margin: jax.Array  # () m_a: allowed overshoot of the hand past its target [m]
+    approach_slope: jax.Array  # () s_a: near-side offset per metre below the target [-]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -200,12 +215,13 @@ class Solution(NamedTuple):
     max_defect: jax.Array  # () max |x_{k+1} - x_k - dt/2 (f_k + f_{k+1})| [rad, rad/s]
     max_boundary: jax.Array  # () max |x_1 - x0|, |x_N - xF| [rad, rad/s]
     max_bound_violation: jax.Array  # () max(0, u - u_max, lo - u) [N m]
+    max_path_violation: jax.Array  # () max(0, approach constraint) [m]
     stationarity: jax.Array  # () |grad_z Lagrangian|_inf with (lam, nu) at the last check [-]
     iterations: jax.Array  # () int: Newton steps and multiplier updates taken [-]
     outer_iterations: jax.Array  # () int: multiplier updates [-]
     converged: jax.Array  # () bool
     lam: jax.Array  # (4N+4,) equality multipliers (the dual variable y)
-    nu: jax.Array  # (2N,) bound multipliers max(0, nu + rho g) >= 0
+    nu: jax.Array  # (3N,) inequality multipliers max(0, nu + rho g) >= 0
     penalty: jax.Array  # () final rho [-]
 
 
@@ -260,6 +276,53 @@ def bound_constraints(u: jax.Array, problem: Problem) -> jax.Array:
     return jnp.concatenate([u[:, 0] - problem.u_max, lo - u[:, 0]])
 
 
+def hand_xz(q: jax.Array, params: AcrobotParams) -> jax.Array:
+    """(..., 2) position (x, z) of the swinging grasp point from the pivot [m] for q (..., 2)."""
+    q1, q12 = q[..., 0], q[..., 0] + q[..., 1]
+    x = params.length1 * jnp.sin(q1) + params.length2 * jnp.sin(q12)
+    z = -params.length1 * jnp.cos(q1) - params.length2 * jnp.cos(q12)
+    return jnp.stack([x, z], axis=-1)
+
+
+def approach_window(problem: Problem, num_nodes: int) -> jax.Array:
+    """(N,) bool: the nodes ``t_k >= T - t_a`` of the approach-side constraint."""
+    t = node_times(problem.horizon, num_nodes)
+    slack = 1e-6 * problem.horizon
+    start = problem.horizon - problem.approach_time
+    return (problem.approach_time > 0) & (t >= start - slack)
+
+
+def approach_constraints(x: jax.Array, problem: Problem) -> jax.Array:
+    """(N,) <= 0: ``dx_h - m_a - s_a dz_h`` in the window, -1 (inactive) elsewhere [m]."""
+    d = hand_xz(x[:, :2], problem.params) - hand_xz(problem.xf[:2], problem.params)
+    value = d[:, 0] - problem.approach_margin - problem.approach_slope * d[:, 1]
+    return jnp.where(approach_window(problem, x.shape[0]), value, -1.0)
+
+
+def _approach_derivatives(w: jax.Array, problem: Problem) -> tuple[jax.Array, jax.Array]:
+    """Gradient (N, 5) and Hessian (N, 5, 5) of the approach constraints in w (closed form)."""
+    n = w.shape[0]
+    p = problem.params
+    q1, q12 = w[:, 0], w[:, 0] + w[:, 1]
+    c1, c12 = p.length1 * jnp.cos(q1), p.length2 * jnp.cos(q12)
+    s1, s12 = p.length1 * jnp.sin(q1), p.length2 * jnp.sin(q12)
+    k = problem.approach_slope
+    on = approach_window(problem, n).astype(w.dtype)
+    # g = x_h - k z_h + const: dx_h/dq = (c1 + c12, c12), dz_h/dq = (s1 + s12, s12)
+    g1, g2 = c1 + c12 - k * (s1 + s12), c12 - k * s12
+    h11, h22 = -s1 - s12 - k * (c1 + c12), -s12 - k * c12
+    grad = jnp.zeros_like(w).at[:, 0].set(g1).at[:, 1].set(g2) * on[:, None]
+    hess = jnp.zeros((n, NODE_DIM, NODE_DIM), w.dtype)
+    hess = hess.at[:, 0, 0].set(h11).at[:, 0, 1].set(h22).at[:, 1, 0].set(h22)
+    hess = hess.at[:, 1, 1].set(h22)
+    return grad, hess * on[:, None, None]
+
+
+def inequality_constraints(x: jax.Array, u: jax.Array, problem: Problem) -> jax.Array:
+    """g (3N,) <= 0: the torque bounds (:func:`bound_constraints`), then the approach."""
+    return jnp.concatenate([bound_constraints(u, problem), approach_constraints(x, problem)])
+
+
 def augmented_lagrangian(
     x: jax.Array,
     u: jax.Array,
@@ -270,7 +333,7 @@ def augmented_lagrangian(
 ) -> jax.Array:
     """PHR augmented Lagrangian L_A (scalar) for X (N, 4), U (N, 1)."""
     c = equality_constraints(x, u, problem)
-    g = bound_constraints(u, problem)
+    g = inequality_constraints(x, u, problem)
     phr = jnp.sum(jnp.maximum(0.0, nu + rho * g) ** 2 - nu**2) / (2.0 * rho)
     return objective(x, u, problem) + lam @ c + 0.5 * rho * (c @ c) + phr
 
@@ -335,7 +398,7 @@ def _lagrangian_from(
     u = w[:, STATE_DIM:]
     n = w.shape[0]
     c = _constraints_from(w, fw, problem)
-    g = bound_constraints(u, problem)
+    g = inequality_constraints(w[:, :STATE_DIM], u, problem)
     dt = problem.horizon / (n - 1)
     obj = jnp.sum(trapezoid_weights(n, w.dtype) * u[:, 0] ** 2) * dt
     phr = jnp.sum(jnp.maximum(0.0, nu + rho * g) ** 2 - nu**2) / (2.0 * rho)
@@ -357,7 +420,7 @@ def _gradient(
     lam_t: jax.Array,
     nu_t: jax.Array,
 ) -> jax.Array:
-    """grad_w L_A (N, 5) given the multiplier estimates lam~ = lam + rho c, nu~."""
+    """grad_w L_A (N, 5) given the multiplier estimates lam~ = lam + rho c, nu~ (3N,)."""
     n = w.shape[0]
     dt = problem.horizon / (n - 1)
     lam_def = lam_t[: 4 * (n - 1)].reshape(n - 1, STATE_DIM)
@@ -366,7 +429,8 @@ def _gradient(
     grad = grad.at[1:].add(jnp.einsum("kij,ki->kj", b, lam_def))
     grad = grad.at[0, :STATE_DIM].add(lam_t[4 * (n - 1) : 4 * n])
     grad = grad.at[-1, :STATE_DIM].add(lam_t[4 * n :])
-    grad_u = 2.0 * trapezoid_weights(n, w.dtype) * dt * w[:, STATE_DIM] + nu_t[:n] - nu_t[n:]
+    grad_u = 2.0 * trapezoid_weights(n, w.dtype) * dt * w[:, STATE_DIM] + nu_t[:n] - nu_t[n : 2 * n]
+    grad = grad + nu_t[2 * n :, None] * _approach_derivatives(w, problem)[0]
     return grad.at[:, STATE_DIM].add(grad_u)
 
 
@@ -377,6 +441,7 @@ def _hessian_blocks(
     problem: Problem,
     active: jax.Array,
     rho: jax.Array,
+    path: jax.Array | None = None,
 ) -> tuple[jax.Array, jax.Array]:
     """Generalised Hessian of L_A as block-tridiagonal blocks.
 
@@ -386,6 +451,8 @@ def _hessian_blocks(
         equality multipliers (``lam + rho c`` gives the exact Hessian of L_A).
       active: (N,) number of active PHR bound terms at each node (0 or 1).
       rho: () penalty.
+      path: (N, 5, 5) the approach constraints' node blocks
+        (:func:`_path_hessian`), or None.
 
     Returns:
       diag (N, 5, 5) and upper (N-1, 5, 5), upper[k] = d^2 L_A / dw_k dw_{k+1}.
@@ -403,7 +470,21 @@ def _hessian_blocks(
     e_u = jnp.zeros((NODE_DIM, NODE_DIM), dtype).at[STATE_DIM, STATE_DIM].set(1.0)
     # Each node enters its defects as -dt/2 f(w_k).
     diag = -0.5 * dt * curv + rho * gn + u_diag[:, None, None] * e_u
+    if path is not None:
+        diag = diag + path
     return diag, upper
+
+
+def _path_hessian(w: jax.Array, problem: Problem, nu: jax.Array, rho: jax.Array) -> jax.Array:
+    """(N, 5, 5) generalised Hessian of the approach terms of the PHR penalty:
+    ``rho grad g grad g^T + nu~ Hess g`` where ``nu~ = max(0, nu + rho g) > 0``."""
+    n = w.shape[0]
+    g = approach_constraints(w[:, :STATE_DIM], problem)
+    nu_t = jnp.maximum(0.0, nu[2 * n :] + rho * g)
+    on = (nu[2 * n :] + rho * g > 0).astype(w.dtype)
+    grad, hess = _approach_derivatives(w, problem)
+    outer = jnp.einsum("ki,kj->kij", grad, grad)
+    return rho * on[:, None, None] * outer + nu_t[:, None, None] * hess
 
 
 def _cholesky_small(a: jax.Array) -> jax.Array:
@@ -532,7 +613,7 @@ class _State(NamedTuple):
     y: jax.Array  # (4N+4,) equality multipliers (the dual variable of the inner problem)
     fw: jax.Array  # (N, 4) f at w (valid after the first iteration)
     lam: jax.Array  # (4N+4,) multiplier estimate lam_e of the outer iteration
-    nu: jax.Array  # (2N,) bound multiplier estimate
+    nu: jax.Array  # (3N,) inequality multiplier estimate
     rho: jax.Array  # () penalty
     damping: jax.Array  # ()
     inner_tol: jax.Array  # ()
@@ -613,7 +694,7 @@ def solve(
         f_w, jac = _node_jacobians(s.w, problem)
         a, b = _defect_jacobians(jac, problem)
         c = _constraints_from(s.w, f_w, problem)
-        g_b = bound_constraints(s.w[:, STATE_DIM:], problem)
+        g_b = inequality_constraints(s.w[:, :STATE_DIM], s.w[:, STATE_DIM:], problem)
         # KKT residual of the NLP with the multipliers (y, max(0, nu + rho g)).
         nu_t = jnp.maximum(0.0, s.nu + s.rho * g_b)
         kkt = jnp.max(jnp.abs(_gradient(s.w, a, b, problem, s.y, nu_t)))
@@ -641,12 +722,13 @@ def solve(
         # dy = rho (c + Jc dw) + lam - y.
         nu_t = jnp.maximum(0.0, nu + rho * g_b)
         grad_la = _gradient(s.w, a, b, problem, lam + rho * c, nu_t)
-        active = (nu + rho * g_b > 0).reshape(2, n).sum(0).astype(dtype)
+        active = (nu + rho * g_b > 0)[: 2 * n].reshape(2, n).sum(0).astype(dtype)
         # The constraint curvature is weighted by the dual variable y.  Exact Newton on
         # M would weight it by 2 lam - y + 2 rho c, which equals y at the inner solution
         # but is large and makes the Hessian badly indefinite far from feasibility.
         curv = _node_curvature(s.w, node_weights(y, n), problem)
-        diag, upper = _hessian_blocks(a, b, curv, problem, active, rho)
+        path = _path_hessian(s.w, problem, nu, rho)
+        diag, upper = _hessian_blocks(a, b, curv, problem, active, rho, path)
         dw, ok, damping = _damped_newton_step(diag, upper, grad_la, s.damping, options)
         dy = rho * (c + _constraint_jvp(a, b, dw)) + lam - y
         # Directional derivative of M along (dw, dy).
@@ -720,7 +802,7 @@ def solve(
         y=jnp.zeros((4 * n + 4,), dtype),
         fw=jnp.zeros((n, STATE_DIM), dtype),
         lam=jnp.zeros((4 * n + 4,), dtype),
-        nu=jnp.zeros((2 * n,), dtype),
+        nu=jnp.zeros((3 * n,), dtype),
         rho=jnp.asarray(options.penalty_init, dtype),
         damping=jnp.asarray(options.damping_init, dtype),
         inner_tol=jnp.asarray(options.inner_tol_init, dtype),
@@ -739,12 +821,14 @@ def _summarise(s: _State, problem: Problem, n: int, tol_c: float) -> Solution:
     """Solution from the final state."""
     x, u = s.w[:, :STATE_DIM], s.w[:, STATE_DIM:]
     c = _constraints_from(s.w, s.fw, problem)
-    g_b = bound_constraints(u, problem)
+    g_b = inequality_constraints(x, u, problem)
     max_def = jnp.max(jnp.abs(c[: 4 * (n - 1)]))
     max_bnd = jnp.max(jnp.abs(c[4 * (n - 1) :]))
-    viol = jnp.max(jnp.maximum(0.0, g_b))
+    viol = jnp.max(jnp.maximum(0.0, g_b[: 2 * n]))
+    path_viol = jnp.max(jnp.maximum(0.0, g_b[2 * n :]))
     finite = jnp.all(jnp.isfinite(s.w)) & jnp.all(jnp.isfinite(s.fw))
-    converged = s.done & finite & (max_def <= tol_c) & (max_bnd <= tol_c) & (viol <= tol_c)
+    converged = s.done & finite & (max_def <= tol_c) & (max_bnd <= tol_c)
+    converged &= (viol <= tol_c) & (path_viol <= tol_c)
     dt = problem.horizon / (n - 1)
     return Solution(
         t=node_times(problem.horizon, n),
@@ -754,6 +838,7 @@ def _summarise(s: _State, problem: Problem, n: int, tol_c: float) -> Solution:
         max_defect=max_def,
         max_boundary=max_bnd,
         max_bound_violation=viol,
+        max_path_violation=path_viol,
         stationarity=s.kkt,
         iterations=s.iterations,
         outer_iterations=s.outer,
@@ -796,16 +881,20 @@ def make_problem(
     u_min: float | None = None,
     dtype: jnp.dtype | None = None,
     release: tuple[float, float] = (0.0, 0.0),
+    approach: tuple[float, float, float] = (0.0, 0.0, 0.0),
 ) -> Problem:
     """One :class:`Problem` from concrete values (checked; ``u_min`` defaults to -u_max).
 
     ``release = (u_r [N m], t_r [s])``: the release floor ``u_k >= u_r`` for
-    ``t_k <= t_r`` (module docstring); ``t_r = 0`` is none.  See
-    :func:`brachx.swing_model.release_floor` for the one the full model needs.
+    ``t_k <= t_r``; ``approach = (t_a [s], m_a [m], s_a [-])``: the approach wedge over
+    the last t_a (module docstring); a zero time turns either off.  See
+    :func:`brachx.swing_model.release_floor` and :func:`brachx.swing_model.approach_side`
+    for the ones the full model needs.
     """
     u_min = -u_max if u_min is None else u_min
     check_request(3, float(horizon), float(u_min), float(u_max))
     check_release(release, float(horizon), float(u_min), float(u_max))
+    check_approach(approach, float(horizon))
     x0, xf = np.asarray(x0, np.float64), np.asarray(xf, np.float64)
     if x0.shape != (4,) or xf.shape != (4,) or not np.all(np.isfinite(np.r_[x0, xf])):
         raise TrajoptInputError(f"did not converge: x0 and xF must be finite (4,), got {x0}, {xf}")
@@ -820,6 +909,9 @@ def make_problem(
         horizon=cast(horizon),
         release_torque=cast(release[0]),
         release_time=cast(release[1]),
+        approach_time=cast(approach[0]),
+        approach_margin=cast(approach[1]),
+        approach_slope=cast(approach[2]),
     )
 
 
@@ -839,6 +931,23 @@ def check_release(release: tuple[float, float], horizon: float, u_min: float, u_
         )
 
 
+def check_approach(approach: tuple[float, float, float], horizon: float) -> None:
+    """Raise :class:`TrajoptInputError` for an approach wedge outside the swing."""
+    if len(approach) != 3:
+        raise TrajoptInputError(f"did not converge: approach {approach!r} must be (t_a, m_a, s_a)")
+    t_a, m_a, s_a = (float(v) for v in approach)
+    if not (math.isfinite(t_a) and math.isfinite(m_a) and math.isfinite(s_a)):
+        raise TrajoptInputError(f"did not converge: approach {approach!r} must be finite")
+    if not 0.0 <= t_a < horizon:
+        raise TrajoptInputError(
+            f"did not converge: approach time t_a = {t_a} s must be in [0, T = {horizon} s)"
+        )
+    if m_a < 0:
+        raise TrajoptInputError(f"did not converge: approach margin m_a = {m_a} m must be >= 0")
+    if s_a < 0:
+        raise TrajoptInputError(f"did not converge: approach slope s_a = {s_a} must be >= 0")
+
+
 def rest_state(q: tuple[float, float]) -> np.ndarray:
     """State (4,) at rest at joint angles q = (q1, q2) [rad]."""
     return np.array([q[0], q[1], 0.0, 0.0])
@@ -851,14 +960,16 @@ def default_problem(
     dtype=None,
     hand_b: str = "rigid",
     release: tuple[float, float] | None = None,
+    approach: tuple[float, float, float] | None = None,
 ) -> Problem:
     """Rest at the start posture to rest at the target posture of ``cfg`` (paper Sec. 4.2).
 
     For the default robot: (-45 deg, -90 deg) -> (+45 deg, +90 deg).  ``u_max``
     defaults to ``cfg.elbow_torque_limit``; the parameters are read from the
     compiled swing model of ``cfg`` (``hand_b``: see
-    :func:`brachx.swing_model.derive_swing_spec`).  ``release`` (u_r, t_r) defaults
-    to :func:`brachx.swing_model.release_floor` of ``hand_b``.
+    :func:`brachx.swing_model.derive_swing_spec`).  ``release`` (u_r, t_r) and
+    ``approach`` (t_a, m_a, s_a) default to :func:`brachx.swing_model.release_floor` and
+    :func:`brachx.swing_model.approach_side` of ``hand_b``.
     """
     from brachx import model, swing_model  # noqa: PLC0415  (MuJoCo only when building)
     from brachx.config import default_robot  # noqa: PLC0415
@@ -872,6 +983,7 @@ def default_problem(
         cfg.elbow_torque_limit if u_max is None else u_max,
         dtype=dtype,
         release=swing_model.release_floor(hand_b) if release is None else release,
+        approach=swing_model.approach_side(hand_b) if approach is None else approach,
     )
 
 
@@ -1007,6 +1119,8 @@ def solve_checked(problem: Problem, options: SolverOptions = DEFAULT_OPTIONS) ->
     lims = (float(problem.horizon), float(problem.u_min), float(problem.u_max))
     check_request(options.num_nodes, *lims)
     check_release((float(problem.release_torque), float(problem.release_time)), *lims)
+    approach = (problem.approach_time, problem.approach_margin, problem.approach_slope)
+    check_approach(tuple(float(v) for v in approach), lims[0])
     return single_solver(options)(problem)
 
 
@@ -1016,6 +1130,7 @@ def report(sol: Solution) -> str:
         f"J = {float(sol.objective):.6g} N^2 m^2 s, max|defect| = {float(sol.max_defect):.2e},"
         f" max|boundary| = {float(sol.max_boundary):.2e},"
         f" bound violation = {float(sol.max_bound_violation):.2e} N m,"
+        f" approach violation = {float(sol.max_path_violation):.2e} m,"
         f" stationarity = {float(sol.stationarity):.2e}, iterations = {int(sol.iterations)}"
     )
     if bool(sol.converged):
@@ -1028,14 +1143,15 @@ def cost_sensitivity(problem: Problem, sol: Solution) -> Problem:
 
     J* = J(z*) and, with the multipliers (lam, nu) fixed at their optimal values,
     dJ*/dp = d/dp [J + lam . c + nu . g](z*, p).  The result is a :class:`Problem`
-    pytree of gradients (params, x0, xf, u_min, u_max, horizon, release_torque, release_time).
+    pytree of gradients (params, x0, xf, u_min, u_max, horizon, and the release and
+    approach settings).
     """
 
     def lagrangian(pr: Problem) -> jax.Array:
         return (
             objective(sol.x, sol.u, pr)
             + sol.lam @ equality_constraints(sol.x, sol.u, pr)
-            + sol.nu @ bound_constraints(sol.u, pr)
+            + sol.nu @ inequality_constraints(sol.x, sol.u, pr)
         )
 
     return jax.grad(lagrangian)(problem)
@@ -1085,21 +1201,35 @@ def solve_reference(
     for f in (obj, grad, con, jac):  # compile outside the timed region
         jax.block_until_ready(f(z0))
     eq = {"type": "eq", "fun": lambda z: np.asarray(con(z)), "jac": lambda z: np.asarray(jac(z))}
+    window = np.asarray(approach_window(pr, n))
+    app = jax.jit(lambda z: -approach_constraints(split(z)[0], pr)[window])  # scipy: >= 0
+    app_jac = jax.jit(jax.jacfwd(lambda z: -approach_constraints(split(z)[0], pr)[window]))
+    ineq = {"type": "ineq", "fun": lambda z: np.asarray(app(z))}
+    ineq["jac"] = lambda z: np.asarray(app_jac(z))
+    extra = [ineq] if window.any() else []
     t0 = time.perf_counter()
     if method == "SLSQP":
         res = scipy.optimize.minimize(
             lambda z: float(obj(z)),
             z0,
             jac=lambda z: np.asarray(grad(z)),
-            constraints=[eq],
+            constraints=[eq, *extra],
             bounds=bounds,
             method="SLSQP",
             options={"maxiter": maxiter, "ftol": 1e-12},
         )
     else:
-        nlc = scipy.optimize.NonlinearConstraint(
-            lambda z: np.asarray(con(z)), 0.0, 0.0, jac=lambda z: np.asarray(jac(z))
-        )
+        nlc = [
+            scipy.optimize.NonlinearConstraint(
+                lambda z: np.asarray(con(z)), 0.0, 0.0, jac=lambda z: np.asarray(jac(z))
+            )
+        ]
+        if window.any():
+            nlc.append(
+                scipy.optimize.NonlinearConstraint(
+                    lambda z: np.asarray(app(z)), 0.0, np.inf, jac=lambda z: np.asarray(app_jac(z))
+                )
+            )
         res = scipy.optimize.minimize(
             lambda z: float(obj(z)),
             z0,
@@ -1121,6 +1251,7 @@ def solve_reference(
         "objective": float(obj(res.x)),
         "max_defect": float(np.abs(c[: 4 * (n - 1)]).max()),
         "max_boundary": float(np.abs(c[4 * (n - 1) :]).max()),
+        "max_path_violation": float(max(0.0, -np.asarray(app(res.x)).min(initial=0.0))),
         "success": bool(res.success),
         "message": str(res.message),
         "iterations": int(getattr(res, "nit", -1)),
@@ -1138,6 +1269,7 @@ def save_solution(path: str | Path, problem: Problem, sol: Solution) -> Path:
 
     Keys: t (N,) [s]; x (N, 4) [rad, rad/s]; u (N, 1) [N m]; x0, xF (4,);
     T [s]; N; u_min, u_max [N m]; release_torque [N m], release_time [s];
+    approach_time [s], approach_margin [m], approach_slope [-];
     objective [N^2 m^2 s]; max_defect; max_boundary; max_bound_violation [N m];
     converged; iterations;
     param_<name> for every AcrobotParams field and param_names / param_units
@@ -1167,10 +1299,14 @@ def _savez(fh, problem: Problem, sol: Solution, params: dict) -> None:
         u_max=np.asarray(problem.u_max),
         release_torque=np.asarray(problem.release_torque),
         release_time=np.asarray(problem.release_time),
+        approach_time=np.asarray(problem.approach_time),
+        approach_margin=np.asarray(problem.approach_margin),
+        approach_slope=np.asarray(problem.approach_slope),
         objective=np.asarray(sol.objective),
         max_defect=np.asarray(sol.max_defect),
         max_boundary=np.asarray(sol.max_boundary),
         max_bound_violation=np.asarray(sol.max_bound_violation),
+        max_path_violation=np.asarray(sol.max_path_violation),
         converged=np.asarray(sol.converged),
         iterations=np.asarray(sol.iterations),
         param_names=np.asarray(list(PARAM_UNITS)),
@@ -1196,6 +1332,9 @@ def load_solution(path: str | Path) -> tuple[Problem, dict]:
         # files written before the release floor existed had none
         release_torque=jnp.asarray(data.get("release_torque", np.zeros_like(data["u_max"]))),
         release_time=jnp.asarray(data.get("release_time", np.zeros_like(data["T"]))),
+        approach_time=jnp.asarray(data.get("approach_time", np.zeros_like(data["T"]))),
+        approach_margin=jnp.asarray(data.get("approach_margin", np.zeros_like(data["T"]))),
+        approach_slope=jnp.asarray(data.get("approach_slope", np.zeros_like(data["T"]))),
     )
     return problem, data
 
@@ -1218,6 +1357,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=str, default="", help="write the solution here (.npz)")
     ap.add_argument("--float32", action="store_true", help="solve in float32")
     ap.add_argument(
+        "--max_iterations", type=int, default=400, help="solver iterations (servo: ~180 needed)"
+    )
+    ap.add_argument(
         "--hand_b",
         choices=swing_model.HAND_B_MODES,
         default="rigid",
@@ -1229,6 +1371,19 @@ def main(argv: list[str] | None = None) -> int:
         type=float,
         default=None,
         help="release floor t_r [s]; both default to swing_model.release_floor(hand_b)",
+    )
+    ap.add_argument("--approach_time", type=float, default=None, help="approach window t_a [s]")
+    ap.add_argument(
+        "--approach_margin",
+        type=float,
+        default=None,
+        help="approach overshoot m_a [m]",
+    )
+    ap.add_argument(
+        "--approach_slope",
+        type=float,
+        default=None,
+        help="approach wedge s_a [-]; the three default to swing_model.approach_side(hand_b)",
     )
     args = ap.parse_args(argv)
     if not args.float32:
@@ -1243,14 +1398,26 @@ def main(argv: list[str] | None = None) -> int:
             u_r if args.release_torque is None else args.release_torque,
             t_r if args.release_time is None else args.release_time,
         )
+        given = (args.approach_time, args.approach_margin, args.approach_slope)
+        approach = tuple(
+            d if v is None else v
+            for d, v in zip(swing_model.approach_side(args.hand_b), given, strict=True)
+        )
         problem = default_problem(
-            cfg, horizon=args.T, u_max=args.u_max, hand_b=args.hand_b, release=release
+            cfg,
+            horizon=args.T,
+            u_max=args.u_max,
+            hand_b=args.hand_b,
+            release=release,
+            approach=approach,
         )
         if args.target_deg is not None:
             problem = problem._replace(
                 xf=jnp.asarray(rest_state(np.radians(args.target_deg)), problem.xf.dtype)
             )
-        sol = solve_checked(problem, SolverOptions(num_nodes=args.N))
+        sol = solve_checked(
+            problem, SolverOptions(num_nodes=args.N, max_iterations=args.max_iterations)
+        )
     except (TrajoptInputError, ValueError) as err:
         print(f"trajopt: {err}", file=sys.stderr)
         return 1

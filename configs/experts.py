@@ -17,7 +17,7 @@ def get_config() -> ml_collections.ConfigDict:
     c.torque_limit = 0.0  # NLP torque bound [N m]; 0 = RobotConfig.elbow_torque_limit
     c.kp = 60.0  # PD proportional gain of Eq. (7) [N m / rad]
     c.kd = 3.0  # PD derivative gain of Eq. (7) [N m s / rad]
-    c.max_iterations = 150  # augmented-Lagrangian solver iterations [-]
+    c.max_iterations = 400  # solver iterations (the servo model's approach wedge needs ~180) [-]
     c.warm_start = True  # start every perturbed NLP from the nominal solution (else a line)
     c.retry = True  # re-solve failures from the line, then from the nearest converged problem
     # swing model's swinging hand: "servo" (on its servoed wrist, as in the full model),

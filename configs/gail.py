@@ -5,8 +5,7 @@
 Defaults are the recommended run (paper networks and loop plus a behaviour-cloning
 warm start and an arrival bonus).  The plain paper version:
 ``--config.bc_steps=0 --config.bc_coef=0 --config.arrival_weight=0 --config.energy_weight=0
---config.curriculum_epochs=0 --config.noise_corr_time=0 "--config.start_speed_low=(0,0)"
-"--config.start_speed_high=(0,0)"``.  See docs/gail.md.
+--config.curriculum_epochs=0 --config.noise_corr_time=0``.  See docs/gail.md.
 """
 
 import ml_collections
@@ -32,11 +31,12 @@ def get_config() -> ml_collections.ConfigDict:
     c.mass_range = 0.2  # link masses x U(1 - r, 1 + r) [-]
     c.length_range = 0.03  # link lengths + U(-r, r) [m]
     c.angle_range_deg = 10.0  # initial (q1, q2) + U(-r, r), redrawn every epoch [deg]
-    # start velocities (q1, q2) ~ U(low, high), x the curriculum scale: the kick of the old
-    # hand's release in the full model (its palm strikes the old bar at about 0.03 s, which
-    # leaves the arm about (-1.5, +2.4) rad/s off the contact-free swing at 0.1 s); 0 = paper
-    c.start_speed_low = (-1.8, 0.0)  # [rad/s]
-    c.start_speed_high = (0.0, 1.8)  # [rad/s]
+    # start velocities (q1, q2) ~ U(low, high), x the curriculum scale; 0 = paper.  Session 3
+    # used (-1.8, 0)-(0, 1.8) to stand for the released palm's strike on its old bar; the
+    # plans' release floor removed that strike, and with it the kicks made training collapse
+    # (docs/gail.md), so they are off
+    c.start_speed_low = (0.0, 0.0)  # [rad/s]
+    c.start_speed_high = (0.0, 0.0)  # [rad/s]
     c.curriculum_epochs = 150  # perturbations grow linearly to full size over these epochs; 0 = off
     c.curriculum_start = 0.3  # perturbation size at epoch 0 when the curriculum is on [-]
     # --- training model -------------------------------------------------------------------

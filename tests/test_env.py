@@ -111,3 +111,31 @@ def test_mjx_episode_agrees_with_mujoco_c(batch):
     err = np.abs(q_mjx[:, arm] - q_c[:, arm]).max(axis=0)
     assert np.all(err < 0.05), f"MJX vs C arm angles differ by up to {err} rad"
     assert br.HOLD in {p[0] for p in phases}  # C caught the bar too
+
+
+def test_old_bar_is_seated_in_the_released_hand():
+    """Perturbed lengths and start angles put hand B inside its nominal old bar for many
+    draws; seated where hand B let go, no start touches it (and the bar holds the hand)."""
+    import mujoco
+
+    from brachx import brachiation as br
+    from brachx import evaluate, grasp, model
+
+    base = default_robot()
+    cfgs, q0, _ = evaluate.sample_robots(24, 2.0, 0, base)
+    template = jnp.asarray(grasp.closed_start_qpos(base))
+    inside = {False: 0, True: 0}
+    for cfg, q in zip(cfgs, q0, strict=True):
+        for seat in (False, True):
+            m = model.build_full_model(cfg)
+            if seat:
+                xz = E.seat_old_bar(m, cfg, q)
+            d = mujoco.MjData(m)
+            d.qpos[:] = np.asarray(E.start_qpos(br.layout(m), template, jnp.asarray(q)))
+            mujoco.mj_forward(m, d)
+            old = m.geom(f"bar{cfg.first_bar - 1}").id
+            depth = [d.contact[k].dist for k in range(d.ncon) if old in d.contact[k].geom[:2]]
+            inside[seat] += bool(depth) and min(depth) < -1e-3
+            if seat:
+                np.testing.assert_allclose(d.site("grasp_b").xpos[[0, 2]], xz, atol=1e-9)
+    assert inside[False] >= 5 and inside[True] == 0, inside

@@ -26,6 +26,13 @@ def _nominal() -> trajopt.Problem:
     return trajopt.default_problem(default_robot())
 
 
+def _servo_nominal(release=None, approach=None) -> trajopt.Problem:
+    """The servo-model problem (release floor and approach wedge unless given)."""
+    return trajopt.default_problem(
+        default_robot(), hand_b="servo", release=release, approach=approach
+    )
+
+
 def _solve(problems: list[trajopt.Problem], options=OPTS) -> trajopt.Solution:
     """Solve up to BATCH problems in one fixed-shape batch (padded with the nominal)."""
     padded = problems + [_nominal()] * (BATCH - len(problems))
@@ -80,24 +87,29 @@ def test_nlp_gradients_match_finite_differences():
 
 
 def test_structured_gradient_hessian_and_solve_match_dense():
-    pr = _nominal()._replace(u_max=jnp.asarray(0.5), u_min=jnp.asarray(-0.5))
-    n = 5
+    # Servo robot with the release floor and the approach wedge over most nodes.
+    pr = _servo_nominal()._replace(u_max=jnp.asarray(0.5), u_min=jnp.asarray(-0.5))
+    pr = pr._replace(release_torque=jnp.asarray(0.2), approach_time=jnp.asarray(0.5))
+    n = 7
     x, u, rng = _random_point(n, seed=3)
     w = jnp.concatenate([x, u], 1)
     lam = jnp.asarray(rng.normal(size=4 * n + 4))
-    nu = jnp.abs(jnp.asarray(rng.normal(size=2 * n)))
+    nu = jnp.abs(jnp.asarray(rng.normal(size=3 * n)))
     rho = 3.0
     la = lambda w: trajopt.augmented_lagrangian(w[:, :4], w[:, 4:], pr, lam, nu, rho)  # noqa: E731
     f_w, jac = trajopt._node_jacobians(w, pr)
     a, b = trajopt._defect_jacobians(jac, pr)
     c = trajopt._constraints_from(w, f_w, pr)
-    g_b = trajopt.bound_constraints(w[:, 4:], pr)
+    g_b = trajopt.inequality_constraints(w[:, :4], w[:, 4:], pr)
+    on = np.asarray(nu + rho * g_b > 0)
+    assert on[2 * n :].any() and not on[2 * n :].all()  # some approach terms active, some not
     lam_t, nu_t = lam + rho * c, jnp.maximum(0.0, nu + rho * g_b)
     grad = trajopt._gradient(w, a, b, pr, lam_t, nu_t)
     np.testing.assert_allclose(grad, jax.grad(la)(w), rtol=1e-11, atol=1e-10)
-    active = (nu + rho * g_b > 0).reshape(2, n).sum(0).astype(w.dtype)
+    active = (nu + rho * g_b > 0)[: 2 * n].reshape(2, n).sum(0).astype(w.dtype)
     curv = trajopt._node_curvature(w, trajopt.node_weights(lam_t, n), pr)
-    diag, upper = trajopt._hessian_blocks(a, b, curv, pr, active, rho)
+    path = trajopt._path_hessian(w, pr, nu, rho)
+    diag, upper = trajopt._hessian_blocks(a, b, curv, pr, active, rho, path)
     dense = np.zeros((5 * n, 5 * n))
     for k in range(n):
         dense[5 * k : 5 * k + 5, 5 * k : 5 * k + 5] = diag[k]
@@ -256,16 +268,13 @@ def test_failed_problems_are_retried_and_true_failures_kept():
     assert float(sol.max_defect[2]) > 1e-3  # the violation is reported, not hidden
 
 
-def _servo_nominal(release=None) -> trajopt.Problem:
-    return trajopt.default_problem(default_robot(), hand_b="servo", release=release)
-
-
 def test_release_floor_holds_and_matches_slsqp():
     """The release floor is a per-node lower bound: it binds at the release nodes only,
     costs torque (J rises) and the solution equals SLSQP's with the same bounds."""
     u_r, t_r = swing_model.release_floor("servo")
     assert u_r > 0 and t_r > 0 and swing_model.release_floor("rigid") == (0.0, 0.0)
-    floored, free = _servo_nominal(), _servo_nominal(release=(0.0, 0.0))
+    off = (0.0, 0.0, 0.0)  # the release floor alone (the wedge has its own test)
+    floored, free = _servo_nominal(approach=off), _servo_nominal(release=(0.0, 0.0), approach=off)
     lo = np.asarray(trajopt.lower_bounds(floored, N))
     t = np.asarray(trajopt.node_times(floored.horizon, N))
     np.testing.assert_array_equal(lo, np.where(t <= t_r + 1e-9, u_r, -12.0))
@@ -305,7 +314,8 @@ def test_release_floor_keeps_the_released_palm_off_its_old_bar():
     ctl = jax.jit(swing_model.controls)
     pd = jax.jit(br.pd_elbow)
     impulse = []
-    for problem in (_servo_nominal(), _servo_nominal(release=(0.0, 0.0))):
+    off = (0.0, 0.0, 0.0)
+    for problem in (_servo_nominal(approach=off), _servo_nominal(release=(0.0, 0.0), approach=off)):
         sol = trajopt.solve_checked(problem, trajopt.SolverOptions(num_nodes=41))
         assert bool(sol.converged)
         f32 = lambda a: jnp.asarray(np.asarray(a), jnp.float32)  # noqa: E731
@@ -330,3 +340,52 @@ def test_release_floor_keeps_the_released_palm_off_its_old_bar():
         impulse.append(total)
     assert impulse[0] == 0.0, impulse
     assert impulse[1] > 0.1, impulse
+
+
+def test_approach_wedge_keeps_the_hand_on_the_near_side_and_matches_slsqp():
+    """A short-armed robot whose unconstrained plan overshoots its bar by 9 cm and comes
+    back: with the wedge its hand stays on the near side, deeper below the bar farther."""
+    from brachx import evaluate, model
+
+    cfgs, q0, _ = evaluate.sample_robots(8, 1.0, 0)  # robot 6: links -2.4 / -1.6 cm
+    cfg = cfgs[6]
+    x0, xf = trajopt.rest_state(tuple(q0[6])), trajopt.rest_state(model.target_posture(cfg))
+    params = swing_model.params_for(cfg, hand_b="servo")
+    wedge = swing_model.approach_side("servo")
+    release = swing_model.release_floor("servo")
+    problems = [
+        trajopt.make_problem(params, x0, xf, 0.8, 12.0, release=release, approach=wedge),
+        trajopt.make_problem(params, x0, xf, 0.8, 12.0, release=release),
+    ]
+    sol = _solve(problems, trajopt.SolverOptions(num_nodes=N, max_iterations=1000))
+    assert bool(sol.converged.all()), trajopt.report(jax.tree.map(lambda a: a[0], sol))
+    window = np.asarray(trajopt.approach_window(problems[0], N))
+    t = np.asarray(trajopt.node_times(problems[0].horizon, N))
+    np.testing.assert_array_equal(window, t >= 0.5 - 1e-9)
+    d = [
+        np.asarray(trajopt.hand_xz(sol.x[i, :, :2], params) - trajopt.hand_xz(xf[:2], params))
+        for i in range(2)
+    ]
+    t_a, m_a, s_a = wedge
+    assert (d[0][window, 0] <= m_a + s_a * d[0][window, 1] + 1e-8).all()
+    assert d[1][window, 0].max() > 0.05  # without it the hand passes the bar by > 5 cm
+    assert float(sol.max_path_violation[0]) <= 1e-8
+    # From the line SLSQP stops in a worse local optimum (J 4.4); started at ours it must
+    # stay there if ours satisfies its optimality conditions.
+    init = (np.asarray(sol.x[0]) + 1e-3, np.asarray(sol.u[0]) + 1e-2)
+    ref = trajopt.solve_reference(problems[0], N, method="SLSQP", init=init)
+    assert ref["max_defect"] <= 1e-6 and ref["max_path_violation"] <= 1e-6, ref["message"]
+    assert abs(float(sol.objective[0]) - ref["objective"]) <= 5e-3 * ref["objective"]
+
+
+def test_bad_approach_wedges_are_refused():
+    p = _nominal().params
+    for approach, word in (
+        ((0.8, 0.0, 0.2), "approach time"),
+        ((0.3, -0.01, 0.2), "margin"),
+        ((0.3, 0.0, -1.0), "slope"),
+        ((0.3, 0.0), "must be"),
+        ((float("inf"), 0.0, 0.2), "finite"),
+    ):
+        with pytest.raises(trajopt.TrajoptInputError, match=word):
+            trajopt.make_problem(p, np.zeros(4), np.zeros(4), 0.8, 12.0, approach=approach)
