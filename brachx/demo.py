@@ -48,9 +48,10 @@ def solve_nominal(out: Path) -> str:
     from brachx.config import default_robot
 
     with enable_x64():
-        problem = trajopt.default_problem(default_robot())
+        # the servo swing model with the release floor and approach wedge, as the plans
+        problem = trajopt.default_problem(default_robot(), hand_b="servo")
         t0 = time.perf_counter()
-        sol = trajopt.solve_checked(problem)
+        sol = trajopt.solve_checked(problem, trajopt.SolverOptions(max_iterations=400))
         seconds = time.perf_counter() - t0
         path = trajopt.save_solution(out / "nominal.npz", problem, sol)
         return f"{trajopt.report(sol)} ({seconds:.1f} s incl. compile) -> {path}"

@@ -28,7 +28,11 @@ _LABEL = {"pd": "PD (re-planned)", "pd_nominal": "PD (nominal plan)", "gail": "G
 
 
 def label(ctrl: str) -> str:
-    return _LABEL.get(ctrl) or f"GAIL ({Path(ctrl[5:]).name})"
+    """Column name; ``gail@DIR`` is named by DIR (by its run folder for ``RUN/policy``)."""
+    if ctrl in _LABEL:
+        return _LABEL[ctrl]
+    path = Path(ctrl[5:])
+    return f"GAIL ({path.parent.name if path.name == 'policy' else path.name})"
 
 
 def mode(ctrl: str) -> str:
@@ -55,8 +59,8 @@ def _nominal_solve_seconds() -> float:
     from brachx.config import default_robot
 
     with enable_x64():
-        prob = trajopt.default_problem(default_robot())
-        solver = trajopt.single_solver(trajopt.SolverOptions())
+        prob = trajopt.default_problem(default_robot(), hand_b="servo")  # the shipped plan's
+        solver = trajopt.single_solver(trajopt.SolverOptions(max_iterations=400))
         jax.block_until_ready(solver(prob))
         t0 = time.perf_counter()
         for _ in range(3):
