@@ -1013,7 +1013,13 @@ def batch_solver_guesses(
     return jax.jit(jax.vmap(lambda p, x, u: solve(p, options, (x, u))))
 
 
-RETRY_STAGES = ("first attempt", "straight-line start", "nearest converged neighbour")
+RETRY_STAGES = (
+    "first attempt",
+    "straight-line start",
+    "nearest converged neighbour",
+    "straight line, stiff penalty",
+)
+STIFF_PENALTY = 1e4  # rho_0 of the last retry stage [-]
 
 
 def _bucket(n: int) -> int:
@@ -1046,7 +1052,11 @@ def solve_batch_with_retries(
     1. every problem from ``warm`` (X (N, 4), U (N, 1), shared), or from the straight line;
     2. the failures again from the straight line, with ``retry_iterations``;
     3. the remaining failures from the solution of the nearest converged problem
-       (standardised distance over boundary states and robot parameters).
+       (standardised distance over boundary states and robot parameters);
+    4. the rest from the straight line with a stiff first penalty (``STIFF_PENALTY``).
+       With the approach wedge, the failures of stages 1-3 are slow multiplier updates
+       at rho_0 = 1000: all 22 of a 256-episode PD batch converged at rho_0 = 1e4 in
+       31-321 iterations, while 3000 iterations at 1000 solved 3.
 
     Retries run only the few failures, so they get a larger iteration budget: the
     problems that fail are mostly slow, not impossible (of the K = 70 experts, two
@@ -1073,7 +1083,7 @@ def retry_failures(
     retry_line: bool = True,
     retry_iterations: int = 1000,
 ) -> tuple[Solution, np.ndarray]:
-    """Stages 2 and 3 of :func:`solve_batch_with_retries` for an already solved batch."""
+    """Stages 2-4 of :func:`solve_batch_with_retries` for an already solved batch."""
     conv = np.asarray(sol.converged)
     stage = np.where(conv, 0, -1)
     retry = dataclasses.replace(
@@ -1105,6 +1115,11 @@ def retry_failures(
         donor = np.concatenate([donor, np.full(size - donor.size, donor[0])])
         again = batch_solver_guesses(retry)(sub, sol.x[donor], sol.u[donor])
         sol, stage = merge(sol, again, failed, stage, 2)
+    failed = np.flatnonzero(stage < 0)
+    if failed.size:
+        stiff = dataclasses.replace(retry, penalty_init=max(STIFF_PENALTY, options.penalty_init))
+        sub = _take_padded(problems, failed, _bucket(failed.size))
+        sol, stage = merge(sol, batch_solver(stiff)(sub), failed, stage, 3)
     return sol, stage
 
 
