@@ -1408,15 +1408,18 @@ def main(argv: list[str] | None = None) -> int:
     cfg = default_robot()
     try:
         check_request(args.N, args.T, -(args.u_max or 1.0), args.u_max or 1.0)
-        u_r, t_r = swing_model.release_floor(args.hand_b)
-        release = (
-            u_r if args.release_torque is None else args.release_torque,
-            t_r if args.release_time is None else args.release_time,
+
+        def given_or(defaults: tuple[float, ...], *flags: float | None) -> tuple[float, ...]:
+            return tuple(d if v is None else v for d, v in zip(defaults, flags, strict=True))
+
+        release = given_or(
+            swing_model.release_floor(args.hand_b), args.release_torque, args.release_time
         )
-        given = (args.approach_time, args.approach_margin, args.approach_slope)
-        approach = tuple(
-            d if v is None else v
-            for d, v in zip(swing_model.approach_side(args.hand_b), given, strict=True)
+        approach = given_or(
+            swing_model.approach_side(args.hand_b),
+            args.approach_time,
+            args.approach_margin,
+            args.approach_slope,
         )
         problem = default_problem(
             cfg,
