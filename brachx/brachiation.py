@@ -282,15 +282,15 @@ def c_episode(
 ):
     """An episode in MuJoCo C (the controller jitted once); returns (qpos (T, nq), phases).
 
-    ``swing_fn(obs (5,)) -> elbow torque`` is the swing policy (:func:`pd_swing`
-    or a learned one), see :func:`observe`.
+    ``swing_fn(obs (5,), holding ()) -> elbow torque`` is the swing policy
+    (:func:`pd_swing` or a learned one), see :func:`observe`.
     """
     lay = layout(m)
     sites, bar_xz = sites_and_bars(m)
     dt = float(m.opt.timestep)
 
     def ctrl_step(cs, qpos, qvel, gp):
-        tau = swing_fn(observe(lay, cs, qpos, qvel))
+        tau = swing_fn(observe(lay, cs, qpos, qvel), cs.holding)
         return control(lay, gains, grasp_fn, cs, qpos, qvel, gp, bar_xz, dt, tau)
 
     step_ctrl = jax.jit(ctrl_step)

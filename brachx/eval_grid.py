@@ -100,24 +100,52 @@ def swing_inference_seconds(policy, steps: int, repeats: int = 20) -> float:
     return (time.perf_counter() - t0) / repeats
 
 
-def gail_swing(checkpoint: str, kd: float | jax.Array = 2.0):
-    """The GAIL policy of ``checkpoint`` as a swing policy ``obs (5,) -> elbow torque`` [N m].
+def gail_policy(checkpoint: str, kd: float | jax.Array = 2.0):
+    """The GAIL policy of ``checkpoint`` as ``policy(context, obs (5,), holding) -> torque``.
 
-    The policy was trained on swings up to its horizon (1.0 s); past that,
-    during the hold, the elbow is only damped (``-kd * dq2``): the two hands
-    on their bars fix the posture.
+    ``context`` (4,) is the robot's :func:`brachx.gail_env.robot_context` for a
+    policy with robot inputs (``policy.needs_context``; turned to the holding
+    frame here); a policy with the paper's 5-D input ignores it.  The policy
+    was trained on swings up to its horizon (1.0 s); past that, during the
+    hold, the elbow is only damped (``-kd * dq2``): the two hands on their
+    bars fix the posture.
     """
-    from brachx import gail
+    from brachx import gail, gail_env
 
     pol = gail.load_policy(checkpoint)
     horizon = float(getattr(pol, "horizon", 0.0) or 1.0)
+    n_ctx = len(pol.context)
 
-    def policy(obs: jax.Array, holding: jax.Array | None = None) -> jax.Array:
-        del holding
-        tau = jnp.reshape(pol(obs), ())
+    def policy(context: Any, obs: jax.Array, holding: jax.Array | None = None) -> jax.Array:
+        x = obs
+        if n_ctx:
+            h = jnp.int32(0) if holding is None else holding
+            x = jnp.concatenate([obs, gail_env.holding_context(jnp.asarray(context), h)])
+        tau = jnp.reshape(pol(x), ())
         return jnp.where(obs[0] <= horizon, tau, -kd * obs[4])
 
+    policy.needs_context = bool(n_ctx)
     return policy
+
+
+def gail_context(policy, cfgs: list) -> np.ndarray | None:
+    """Per-episode parameters of a :func:`gail_policy`: the robots' contexts (n, 4) or None."""
+    from brachx import gail_env
+
+    if not getattr(policy, "needs_context", False):
+        return None
+    return np.stack([gail_env.robot_context(c) for c in cfgs])
+
+
+def gail_swing(checkpoint: str, kd: float | jax.Array = 2.0, cfg=None):
+    """The GAIL policy of ``checkpoint`` for one robot ``cfg`` (default: the nominal robot) as
+    ``swing_fn(obs (5,), holding) -> elbow torque`` [N m] (see :func:`gail_policy`)."""
+    from brachx import gail_env
+    from brachx.config import default_robot
+
+    pol = gail_policy(checkpoint, kd)
+    ctx = jnp.asarray(gail_env.robot_context(cfg or default_robot()))
+    return lambda obs, holding=None: pol(ctx, obs, holding)
 
 
 class Runner:
@@ -159,11 +187,10 @@ class Runner:
         return self._env
 
     def gail(self, controller: str = "gail"):
-        """A GAIL policy as ``policy(pp, obs, holding)`` (see :func:`gail_swing`)."""
+        """A GAIL policy as ``policy(pp, obs, holding)`` (see :func:`gail_policy`)."""
         if controller not in self._gail:
             ckpt = controller[5:] if controller.startswith("gail@") else self.config.gail_checkpoint
-            pol = gail_swing(ckpt, self.gains.kd)
-            self._gail[controller] = lambda pp, obs, holding: pol(obs)
+            self._gail[controller] = gail_policy(ckpt, self.gains.kd)
         return self._gail[controller]
 
     def cell(
@@ -191,7 +218,9 @@ class Runner:
                 self._pd = planning.pd_policy(self.gains)
             policy, pp, pp_axes = self._pd, refs, 0
         else:
-            policy, pp, pp_axes = self.gail(controller), None, None
+            policy = self.gail(controller)
+            pp = gail_context(policy, cfgs)
+            pp_axes = None if pp is None else 0
             conv = np.ones((n, 2), bool)
         res, timings = ev.run(
             env,

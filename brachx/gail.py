@@ -3,6 +3,7 @@
 Policy (generator), paper: MLP 2 x 128 ReLU, Gaussian torques::
 
     z     = (obs - obs_mean) / obs_std              obs (5,) = [t, q1, q2, dq1, dq2]
+                                                    or (9,) = [..., l1, l2, m1, m2]
     mu    = torque_scale * MLP_pi(z)                (1,) [N m]
     a     ~ N(mu, exp(log_std)^2)                   log_std (1,) learned, state independent
     tau   = clip(a, -12, 12)                        applied elbow torque [N m]
@@ -30,8 +31,14 @@ an extra policy loss (``bc_coef``); temporally correlated AR(1) exploration
 noise (``noise_corr_time``; REINFORCE then uses the conditional Gaussian
 pi(a_t | s_t, s_(t-1), a_(t-1)), so the estimator stays unbiased); a curriculum
 on the perturbation size (``curriculum_epochs``; 0 = full size from the start).
+Robot inputs (``robot_inputs``): the policy and the discriminator also see
+the robot's link lengths [m] and masses [kg] (:data:`brachx.gail_env.CONTEXT_NAMES`,
+holding frame), the numbers from which PD's per-robot plan is solved; the
+paper's 5-D input cannot tell a robot with +3 cm arms from one with -3 cm, whose
+goal postures differ by more than the catch tolerates.
 The plain paper version is ``bc_steps = bc_coef = arrival_weight =
-noise_corr_time = 0``; the measured effect of each is in docs/gail.md.
+noise_corr_time = 0`` and ``robot_inputs = False``; the measured effect of each
+is in docs/gail.md.
 
 Training, per epoch (one ``lax.scan`` step): draw N robots from the pool and
 initial angles, roll out N stochastic swings in MJX (:mod:`brachx.gail_env`),
@@ -75,15 +82,16 @@ import optax
 from flax import struct
 
 from brachx import cli, experts, gail_env
-from brachx.gail_env import OBS_DIM, EnvSettings, RobotPool
+from brachx.gail_env import CONTEXT_DIM, CONTEXT_NAMES, OBS_DIM, EnvSettings, RobotPool
 
 FORMAT = "brachx.gail_policy"
 VERSION = 1
 META = "meta.json"
 STATE = "state"
 OBS_NAMES = ("t", "q1", "q2", "dq1", "dq2")
-# Floors of the normalisation statistics: t, q [s | rad], dq [rad/s], torque [N m].
-STD_FLOOR = np.array([0.05, 0.05, 0.05, 0.2, 0.2])
+# Floors of the normalisation statistics: t, q [s | rad], dq [rad/s], then the robot
+# context l1, l2 [m], m1, m2 [kg].
+STD_FLOOR = np.array([0.05, 0.05, 0.05, 0.2, 0.2, 0.005, 0.005, 0.02, 0.02])
 TORQUE_SCALE_FLOOR = 0.5
 REMAKE = "python -m brachx.gail --workdir out/gail --config.checkpoint_dir=checkpoints/gail"
 
@@ -109,20 +117,28 @@ class MLP(nn.Module):
 
 @struct.dataclass(eq=False)  # identity hash, so ``jax.jit(policy)`` works
 class GailPolicy:
-    """The trained policy; ``policy(obs (..., 5)) -> tau (..., 1)`` [N m], mean, clipped.
+    """The trained policy; ``policy(obs (..., D)) -> tau (..., 1)`` [N m], mean, clipped.
 
     obs = [t since the swing began [s], q1, q2 [rad], dq1, dq2 [rad/s]] in the
-    holding-hand frame.  A pytree (sizes static): pass it through ``jit`` /
+    holding-hand frame, followed by the robot context ``context`` (names, e.g.
+    ``("l1", "l2", "m1", "m2")``, holding frame; empty for the paper's input):
+    D = :attr:`in_dim`.  A pytree (sizes static): pass it through ``jit`` /
     ``vmap`` or jit it itself.  Computes in float32 whatever the x64 flag says.
     """
 
     params: Any  # flax params of MLP(hidden, 1)
-    obs_mean: jax.Array  # (5,)
-    obs_std: jax.Array  # (5,)
+    obs_mean: jax.Array  # (D,)
+    obs_std: jax.Array  # (D,)
     log_std: jax.Array  # (1,) exploration noise used in training [log N m]
     hidden: tuple[int, ...] = struct.field(pytree_node=False, default=(128, 128))
     torque_scale: float = struct.field(pytree_node=False, default=1.0)  # [N m]
     torque_limit: float = struct.field(pytree_node=False, default=12.0)  # [N m]
+    context: tuple[str, ...] = struct.field(pytree_node=False, default=())  # extra inputs
+
+    @property
+    def in_dim(self) -> int:
+        """Input size D = 5 + len(context)."""
+        return OBS_DIM + len(self.context)
 
     def mean(self, obs: jax.Array) -> jax.Array:
         """Unclipped mean torque (..., 1) [N m]."""
@@ -190,6 +206,17 @@ class Settings:
     bc_coef: float = 1.0
     curriculum_epochs: int = 0
     curriculum_start: float = 0.3
+    robot_inputs: bool = True
+
+    @property
+    def context(self) -> tuple[str, ...]:
+        """Names of the robot inputs appended to [t, q, dq] (empty: the paper's input)."""
+        return CONTEXT_NAMES if self.robot_inputs else ()
+
+    @property
+    def obs_dim(self) -> int:
+        """Policy and discriminator state size [-]."""
+        return OBS_DIM + len(self.context)
 
     @property
     def env(self) -> EnvSettings:
@@ -240,16 +267,27 @@ class Settings:
 class ExpertPairs(NamedTuple):
     """Expert (state, torque) pairs and the normalisation derived from them."""
 
-    obs: jax.Array  # (E, 5)
+    obs: jax.Array  # (E, D)
     torque: jax.Array  # (E, 1) [N m]
-    obs_mean: jax.Array  # (5,)
-    obs_std: jax.Array  # (5,)
+    obs_mean: jax.Array  # (D,)
+    obs_std: jax.Array  # (D,)
     torque_scale: float  # [N m]
 
 
-def expert_pairs(data: experts.ExpertData) -> ExpertPairs:
-    """Every (state, torque) pair of every converged expert trajectory (2 ms rows)."""
-    obs = np.asarray(data.states[:, :-1], np.float64).reshape(-1, OBS_DIM)
+def expert_pairs(data: experts.ExpertData, robot_inputs: bool = False) -> ExpertPairs:
+    """Every (state, torque) pair of every converged expert trajectory (2 ms rows).
+
+    ``robot_inputs``: each state gets its robot's context [l1, l2, m1, m2]
+    (``link_length``, ``link_mass`` of the dataset) appended, D = 9; else D = 5.
+    """
+    states = np.asarray(data.states[:, :-1], np.float64)  # (K, S, 5)
+    if robot_inputs:
+        a = data.arrays
+        ctx = np.concatenate([a["link_length"], a["link_mass"]], axis=1).astype(np.float64)
+        ctx = np.broadcast_to(ctx[:, None, :], (*states.shape[:2], CONTEXT_DIM))
+        states = np.concatenate([states, ctx], axis=2)
+    dim = states.shape[2]
+    obs = states.reshape(-1, dim)
     tau = np.asarray(data.torques, np.float64).reshape(-1, 1)
     keep = np.all(np.isfinite(obs), axis=1) & np.isfinite(tau[:, 0])
     obs, tau = obs[keep], tau[keep]
@@ -259,7 +297,7 @@ def expert_pairs(data: experts.ExpertData) -> ExpertPairs:
         obs=jnp.asarray(obs, jnp.float32),
         torque=jnp.asarray(tau, jnp.float32),
         obs_mean=jnp.asarray(obs.mean(0), jnp.float32),
-        obs_std=jnp.asarray(np.maximum(obs.std(0), STD_FLOOR), jnp.float32),
+        obs_std=jnp.asarray(np.maximum(obs.std(0), STD_FLOOR[:dim]), jnp.float32),
         torque_scale=float(max(tau.std(), TORQUE_SCALE_FLOOR)),
     )
 
@@ -312,6 +350,12 @@ def make_trainer(s: Settings, pool: RobotPool, expert: ExpertPairs) -> Trainer:
     pi_opt = optax.adam(s.policy_lr)
     d_opt = optax.adam(s.disc_lr)
     mean_o, std_o, t_scale = expert.obs_mean, expert.obs_std, expert.torque_scale
+    dim = s.obs_dim
+    if expert.obs.shape[1] != dim:
+        raise ValueError(
+            f"expert states have {expert.obs.shape[1]} inputs, robot_inputs = {s.robot_inputs}"
+            f" needs {dim}: build them with expert_pairs(data, robot_inputs={s.robot_inputs})"
+        )
     angle_range = np.radians(s.angle_range_deg)
     n_exp = expert.obs.shape[0]
     # exploration noise n_t = rho n_(t-1) + sqrt(1 - rho^2) sigma xi_t (AR(1), marginal std sigma)
@@ -337,11 +381,12 @@ def make_trainer(s: Settings, pool: RobotPool, expert: ExpertPairs) -> Trainer:
             tuple(s.hidden),
             t_scale,
             float(s.torque_limit),
+            s.context,
         )
 
     def init(rng: jax.Array) -> TrainState:
         k_pi, k_d, k_bc = jax.random.split(rng, 3)
-        z = jnp.zeros((1, OBS_DIM))
+        z = jnp.zeros((1, dim))
         pi = {
             "mlp": pi_net.init(k_pi, z)["params"],
             "log_std": jnp.full((1,), np.log(s.init_std), jnp.float32),
@@ -364,7 +409,7 @@ def make_trainer(s: Settings, pool: RobotPool, expert: ExpertPairs) -> Trainer:
                 bc_step, (pi["mlp"], bc_opt.init(pi["mlp"])), jax.random.split(k_bc, s.bc_steps)
             )
             pi = pi | {"mlp": mlp}
-        dp = d_net.init(k_d, jnp.zeros((1, OBS_DIM + 1)))["params"]
+        dp = d_net.init(k_d, jnp.zeros((1, dim + 1)))["params"]
         return TrainState(pi, pi_opt.init(pi), dp, d_opt.init(dp), jnp.zeros((), jnp.int32))
 
     def curriculum(epoch: jax.Array) -> jax.Array:
@@ -399,8 +444,9 @@ def make_trainer(s: Settings, pool: RobotPool, expert: ExpertPairs) -> Trainer:
         def act(obs, eps):
             return pi_mean(pi, obs) + sd * eps
 
-        one = lambda m, x, e: gail_env.rollout(m, x, act, e, env, pool.hand_site)  # noqa: E731
-        rec = jax.vmap(one, in_axes=(pool.in_axes, 0, 0))(mx, x0, noise)
+        ctx = pool.context[idx][:, : dim - OBS_DIM]  # (n, 4) or (n, 0)
+        one = lambda m, x, e, c: gail_env.rollout(m, x, act, e, env, pool.hand_site, c)  # noqa: E731
+        rec = jax.vmap(one, in_axes=(pool.in_axes, 0, 0, 0))(mx, x0, noise, ctx)
         met = jax.vmap(lambda r: gail_env.swing_metrics(r, pool.target_xz, env))(rec)
         return rec, met
 
@@ -410,7 +456,7 @@ def make_trainer(s: Settings, pool: RobotPool, expert: ExpertPairs) -> Trainer:
         scale = curriculum(state.epoch)
         rec, met = rollouts(state.pi, k_roll, scale, s.num_envs)
         obs, act, tau = rec["obs"], rec["action"], rec["torque"]  # (N, S, .)
-        p_obs = obs[:, :n_gail].reshape(-1, OBS_DIM)
+        p_obs = obs[:, :n_gail].reshape(-1, dim)
         p_tau = tau[:, :n_gail].reshape(-1, 1)
         n_pol = p_obs.shape[0]
 
@@ -456,8 +502,8 @@ def make_trainer(s: Settings, pool: RobotPool, expert: ExpertPairs) -> Trainer:
         adv = adv / (adv.std() + 1e-6)
         # the previous step's (obs, action): the AR(1) noise makes pi(a_t | s_t, s_(t-1), a_(t-1))
         prev = lambda x: jnp.concatenate([x[:, :1], x[:, :-1]], axis=1)  # noqa: E731
-        f_obs, f_act, f_adv = obs.reshape(-1, OBS_DIM), act.reshape(-1, 1), adv.reshape(-1)
-        f_pobs, f_pact = prev(obs).reshape(-1, OBS_DIM), prev(act).reshape(-1, 1)
+        f_obs, f_act, f_adv = obs.reshape(-1, dim), act.reshape(-1, 1), adv.reshape(-1)
+        f_pobs, f_pact = prev(obs).reshape(-1, dim), prev(act).reshape(-1, 1)
         f_first = jnp.tile(jnp.arange(n_steps) == 0, obs.shape[0])
         ok = jnp.all(jnp.isfinite(f_obs), axis=1) & jnp.isfinite(f_act[:, 0])
         ok &= jnp.all(jnp.isfinite(f_pobs), axis=1) & jnp.isfinite(f_pact[:, 0])
@@ -532,7 +578,7 @@ def make_train(
     """
     s = config if isinstance(config, Settings) else Settings.from_config(config)
     pool = pool or build_pool(s)
-    expert = expert or expert_pairs(experts.load_experts(_experts_path(config)))
+    expert = expert or expert_pairs(experts.load_experts(_experts_path(config)), s.robot_inputs)
     tr = make_trainer(s, pool, expert)
 
     def train(rng: jax.Array) -> tuple[TrainState, dict[str, jax.Array]]:
@@ -584,21 +630,26 @@ def evaluate(
 
     in_axes, site = pool.in_axes, pool.hand_site
 
+    if policy.context not in ((), CONTEXT_NAMES):
+        raise ValueError(f"policy inputs {policy.context!r}: this pool provides {CONTEXT_NAMES}")
+    n_ctx = len(policy.context)
+
     @jax.jit
-    def run(policy, mx_all, q_start, magnitude, target_xz, rng):
+    def run(policy, mx_all, q_start, magnitude, target_xz, context, rng):
         # the pool's arrays are arguments (not constants), so another pool of the
         # same size reuses the compiled program (persistent cache)
         p = pool._replace(mx=mx_all, q_start=q_start, magnitude=magnitude, target_xz=target_xz)
         idx, x0 = gail_env.sample_starts(rng, p, n, jnp.ones(()), ang)
         mx = gail_env.select(p, idx)
         noise = jnp.zeros((n, env.num_steps, 1))
-        one = lambda m, x, e: gail_env.rollout(  # noqa: E731
-            m, x, lambda o, _: policy(o), e, env, site
+        one = lambda m, x, e, c: gail_env.rollout(  # noqa: E731
+            m, x, lambda o, _: policy(o), e, env, site, c
         )
-        rec = jax.vmap(one, in_axes=(in_axes, 0, 0))(mx, x0, noise)
+        ctx = context[idx][:, :n_ctx]
+        rec = jax.vmap(one, in_axes=(in_axes, 0, 0, 0))(mx, x0, noise, ctx)
         return jax.vmap(lambda r: gail_env.swing_metrics(r, target_xz, env))(rec)
 
-    m = run(policy, pool.mx, pool.q_start, pool.magnitude, pool.target_xz, rng)
+    m = run(policy, pool.mx, pool.q_start, pool.magnitude, pool.target_xz, pool.context, rng)
     m = jax.tree.map(np.asarray, m)
     ok = m["success"]
     return {
@@ -624,11 +675,16 @@ def policy_meta(p: GailPolicy, info: dict | None = None) -> dict:
         "format": FORMAT,
         "version": VERSION,
         "hidden": list(p.hidden),
-        "in_dim": OBS_DIM,
+        "in_dim": p.in_dim,
         "out_dim": 1,
-        "inputs": "[t since the swing began (s), q1, q2 (rad), dq1, dq2 (rad/s)], holding hand",
+        "inputs": "[t since the swing began (s), q1, q2 (rad), dq1, dq2 (rad/s)], holding hand"
+        + (
+            ", then link lengths l1, l2 (m) and masses m1, m2 (kg), holding hand first"
+            if p.context
+            else ""
+        ),
         "outputs": "elbow torque (N m): torque_scale * MLP((obs - obs_mean) / obs_std), clipped",
-        "obs_names": list(OBS_NAMES),
+        "obs_names": list(OBS_NAMES) + list(p.context),
         "obs_mean": [float(v) for v in np.asarray(p.obs_mean)],
         "obs_std": [float(v) for v in np.asarray(p.obs_std)],
         "torque_scale": p.torque_scale,
@@ -659,7 +715,15 @@ def _check_meta(meta: Any, where: Path) -> dict:
             f"incompatible GAIL checkpoint at {where}: version {meta.get('version')!r},"
             f" this brachx reads version {VERSION}"
         )
-    if meta.get("in_dim") != OBS_DIM or meta.get("out_dim") != 1:
+    names = meta.get("obs_names", list(OBS_NAMES))
+    if not isinstance(names, list) or tuple(names[:OBS_DIM]) != OBS_NAMES:
+        raise CheckpointError(f"incompatible GAIL checkpoint at {where}: inputs {names!r}")
+    if tuple(names[OBS_DIM:]) not in ((), CONTEXT_NAMES):
+        raise CheckpointError(
+            f"incompatible GAIL checkpoint at {where}: robot inputs {names[OBS_DIM:]!r},"
+            f" this brachx knows {list(CONTEXT_NAMES)}"
+        )
+    if meta.get("in_dim") != len(names) or meta.get("out_dim") != 1:
         raise CheckpointError(f"incompatible GAIL checkpoint at {where}: wrong input/output size")
     hidden = meta.get("hidden")
     if not (
@@ -669,11 +733,11 @@ def _check_meta(meta: Any, where: Path) -> dict:
     return meta
 
 
-def _abstract_policy(hidden: tuple[int, ...]) -> dict[str, Any]:
+def _abstract_policy(hidden: tuple[int, ...], in_dim: int = OBS_DIM) -> dict[str, Any]:
     params = jax.eval_shape(
-        lambda: MLP(hidden).init(jax.random.key(0), jnp.zeros((1, OBS_DIM)))["params"]
+        lambda: MLP(hidden).init(jax.random.key(0), jnp.zeros((1, in_dim)))["params"]
     )
-    v = jax.ShapeDtypeStruct((OBS_DIM,), jnp.float32)
+    v = jax.ShapeDtypeStruct((in_dim,), jnp.float32)
     return {
         "params": params,
         "obs_mean": v,
@@ -691,11 +755,14 @@ def _from_arrays(arr: dict, meta: dict) -> GailPolicy:
         tuple(meta["hidden"]),
         float(meta["torque_scale"]),
         float(meta["torque_limit"]),
+        tuple(meta.get("obs_names", OBS_NAMES)[OBS_DIM:]),
     )
 
 
 def load_policy(path: str | os.PathLike) -> GailPolicy:
-    """The policy at ``path``: ``policy(obs (..., 5)) -> tau (..., 1)`` [N m], jittable.
+    """The policy at ``path``: ``policy(obs (..., D)) -> tau (..., 1)`` [N m], jittable.
+
+    D = ``policy.in_dim``: 5, or 9 for a policy with robot inputs (``policy.context``).
 
     ``path`` is an exported policy (``meta.json`` + ``state/``) or a training
     checkpoint directory (``<workdir>/checkpoints``; its latest step is used).
@@ -716,7 +783,8 @@ def load_policy(path: str | os.PathLike) -> GailPolicy:
             raise CheckpointError(f"incomplete GAIL checkpoint at {path}: {STATE}/ missing")
         try:
             with ocp.StandardCheckpointer() as ck:
-                arr = ck.restore(path / STATE, _abstract_policy(tuple(meta["hidden"])))
+                abstract = _abstract_policy(tuple(meta["hidden"]), meta["in_dim"])
+                arr = ck.restore(path / STATE, abstract)
         except Exception as err:  # Orbax raises many types; all mean "does not fit"
             first = (str(err).strip().splitlines() or [""])[0]
             raise CheckpointError(
@@ -734,7 +802,7 @@ def load_policy(path: str | os.PathLike) -> GailPolicy:
     arr = mgr.restore(
         step,
         args=ocp.args.Composite(
-            policy=ocp.args.StandardRestore(_abstract_policy(tuple(meta["hidden"])))
+            policy=ocp.args.StandardRestore(_abstract_policy(tuple(meta["hidden"]), meta["in_dim"]))
         ),
     )["policy"]
     return _from_arrays(arr, meta)
@@ -799,7 +867,7 @@ class _Run(NamedTuple):
 def _compiled_run(s: Settings, experts_file: str, every: int) -> _Run:
     """Pool, experts, trainer and the jitted chunks of a run; cached so that a run resumed in
     the same process (or the same settings trained again) builds and compiles nothing twice."""
-    expert = expert_pairs(experts.load_experts(experts_file))
+    expert = expert_pairs(experts.load_experts(experts_file), s.robot_inputs)
     pool = build_pool(s)
     tr = make_trainer(s, pool, expert)
 

@@ -3,6 +3,7 @@
 Shapes (one environment; ``jax.vmap`` for batches)::
 
     obs   (5,)  [t, q1, q2, dq1, dq2]  t since the swing began [s], rad, rad/s
+          (5+4,) with the robot context appended: [..., l1, l2 [m], m1, m2 [kg]]
     tau   (1,)  elbow torque [N m], clipped to +-torque_limit before it is applied
     x0    (4,)  initial [q1, q2, dq1, dq2]
 
@@ -41,6 +42,25 @@ from brachx.config import RobotConfig, default_robot
 from brachx.sim import make_data
 
 OBS_DIM = 5  # [t, q1, q2, dq1, dq2]
+# Robot context (beyond the paper's input): what PD's per-robot plan knows and a policy over
+# [t, q, dq] cannot.  The target bar sits at a fixed spacing, so with link lengths +-3 cm the
+# goal posture differs from robot to robot by more than the catch tolerates (docs/gail.md).
+# Holding frame: link 1 is the holding hand's link (see :func:`holding_context`).
+CONTEXT_NAMES = ("l1", "l2", "m1", "m2")  # link lengths [m], link masses [kg] (RobotConfig)
+CONTEXT_DIM = len(CONTEXT_NAMES)
+
+
+def robot_context(cfg: RobotConfig) -> np.ndarray:
+    """(4,) [link_length1, link_length2 [m], link_mass1, link_mass2 [kg]] of ``cfg``."""
+    return np.array(
+        [cfg.link_length1, cfg.link_length2, cfg.link_mass1, cfg.link_mass2], np.float32
+    )
+
+
+def holding_context(context: jax.Array, holding: jax.Array) -> jax.Array:
+    """``context`` (..., 4) in the holding frame: links swapped while hand B (1) holds."""
+    swapped = context[..., jnp.array([1, 0, 3, 2])]
+    return jnp.where(jnp.asarray(holding) == 1, swapped, context)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -82,6 +102,7 @@ class RobotPool(NamedTuple):
     magnitude: jax.Array  # (P,) max |normalised perturbation| of mass and length, in [0, 1]
     mass_scale: np.ndarray  # (P, 2) [-]
     length_offset: np.ndarray  # (P, 2) [m]
+    context: jax.Array  # (P, 4) robot context, :func:`robot_context` of each robot
     hand_site: int  # site id of grasp_b
     target_xz: jax.Array  # (2,) target bar axis (x, z) [m]
     build_s: float  # wall time of the build [s]
@@ -113,9 +134,10 @@ def build_pool(
         length_offset=np.concatenate([np.zeros((1, 2)), pert.length_offset[1:]]),
         angle_offset=np.zeros((size, 2)),
     )
-    models, q_start = [], []
+    models, q_start, context = [], [], []
     for i in range(size):
         cfg = experts.perturbed_robot(base, pert, i)
+        context.append(robot_context(cfg))
         # The swinging hand on its servoed wrist, as in the full model.
         m = swing_model.build_swing_model(cfg, hand_b=HAND_B, old_bar_contact=old_bar_contact)
         m.opt.timestep = sim_dt
@@ -136,6 +158,7 @@ def build_pool(
         magnitude=jnp.asarray(norm.max(axis=1), jnp.float32),
         mass_scale=pert.mass_scale,
         length_offset=pert.length_offset,
+        context=jnp.asarray(np.stack(context), jnp.float32),
         hand_site=int(models[0].site("grasp_b").id),
         target_xz=jnp.asarray([base.spacing, base.bar_height], jnp.float32),
         build_s=time.perf_counter() - t0,
@@ -171,23 +194,27 @@ def rollout(
     noise: jax.Array,
     s: EnvSettings,
     hand_site: int,
+    context: jax.Array | None = None,
 ) -> dict[str, jax.Array]:
-    """One swing of one robot under ``act(obs (5,), noise (1,)) -> a (1,)`` (pure; vmap it).
+    """One swing of one robot under ``act(obs (D,), noise (1,)) -> a (1,)`` (pure; vmap it).
 
     ``noise`` (num_steps, 1) is handed to ``act`` step by step (exploration).
+    ``context`` (C,) (e.g. :func:`robot_context`) is appended to every obs: D = 5 + C.
     Returns, per control step k = 0..num_steps-1 (obs at the start of the step):
-    ``obs`` (S, 5), ``action`` (S, 1) unclipped, ``torque`` (S, 1) applied,
+    ``obs`` (S, D), ``action`` (S, 1) unclipped, ``torque`` (S, 1) applied,
     ``hand`` (S, 2) grasp-point x-z after the step [m], ``work`` (S,) |tau dq2| dt [J],
     ``hand0`` (2,) grasp-point x-z at the start, ``finite`` () no NaN anywhere.
     """
     d0 = make_data(mx, *swing_model.full_state(mx.nq, x0[:2], x0[2:]))
     dt = s.control_dt
     lim = s.torque_limit
+    ctx = jnp.zeros((0,), jnp.float32) if context is None else jnp.asarray(context, jnp.float32)
 
     def make_body(m: mjx.Model):
         def body(d: mjx.Data, xs):
             k, eps = xs
-            obs = jnp.concatenate([(k * dt)[None], d.qpos[:2], d.qvel[:2]]).astype(jnp.float32)
+            x = jnp.concatenate([(k * dt)[None], d.qpos[:2], d.qvel[:2]]).astype(jnp.float32)
+            obs = jnp.concatenate([x, ctx])
             a = act(obs, eps)
             tau = jnp.clip(a, -lim, lim)
 

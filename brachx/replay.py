@@ -11,7 +11,7 @@ swing controller (paper Eq. 7) and writes into ``DIR``:
 * ``replay.json``: what was run and what was written.
 
 The pieces are separate so another swing controller plugs in:
-:func:`run_episode` takes any ``swing_fn(obs (5,)) -> elbow torque`` (see
+:func:`run_episode` takes any ``swing_fn(obs (5,), holding) -> elbow torque`` (see
 :func:`brachx.brachiation.observe`), and :func:`write_outputs` takes any
 trajectory.  With no OpenGL backend the plots are still written and the video
 step fails with a one-line message (exit 3); ``--no-video`` skips it.
@@ -93,7 +93,7 @@ def run_episode(
 ) -> Trajectory:
     """``seconds`` of brachiation in MuJoCo C from hand A's closed grip on bar ``first_bar``.
 
-    ``swing_fn(obs (5,)) -> elbow torque [N m]`` defaults to the PD tracker of
+    ``swing_fn(obs (5,), holding) -> elbow torque [N m]`` defaults to the PD tracker of
     ``ref`` (default: the shipped reference) with ``gains`` (default gains).
     """
     from brachx import brachiation, grasp
@@ -234,7 +234,7 @@ def run(
     if swing == "gail":
         from brachx import eval_grid
 
-        swing_fn = eval_grid.gail_swing(str(gail_checkpoint or DEFAULT_GAIL))
+        swing_fn = eval_grid.gail_swing(str(gail_checkpoint or DEFAULT_GAIL), cfg=cfg)
     m = model.build_full_model(cfg)
     t0 = time.perf_counter()
     traj = run_episode(m, cfg, seconds, grasp_fn, swing_fn=swing_fn, ref=ref)

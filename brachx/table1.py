@@ -21,6 +21,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+import jax.numpy as jnp
+
 from brachx import eval_grid
 from brachx import evaluate as ev
 
@@ -86,8 +88,10 @@ def compute_seconds(runner: eval_grid.Runner, ctrl: str, cells: dict[str, Any]) 
     if ctrl == "pd_nominal":
         return _nominal_solve_seconds()
     steps = int(round(float(runner.gains.swing_time) / 0.002))
-    pol = runner.gail(ctrl)  # policy(pp, obs, holding)
-    return eval_grid.swing_inference_seconds(lambda obs, h: pol(None, obs, h), steps)
+    pol = runner.gail(ctrl)  # policy(context, obs, holding)
+    ctx = eval_grid.gail_context(pol, [runner.base])
+    ctx = None if ctx is None else jnp.asarray(ctx[0])
+    return eval_grid.swing_inference_seconds(lambda obs, h: pol(ctx, obs, h), steps)
 
 
 def _fmt_s(x: float) -> str:

@@ -2,10 +2,11 @@
 
 ``python train.py --config=configs/gail.py --workdir=DIR`` (or ``python -m brachx.gail``).
 
-Defaults are the recommended run (paper networks and loop plus a behaviour-cloning
-warm start and an arrival bonus).  The plain paper version:
-``--config.bc_steps=0 --config.bc_coef=0 --config.arrival_weight=0 --config.energy_weight=0
---config.curriculum_epochs=0 --config.noise_corr_time=0``.  See docs/gail.md.
+Defaults are the recommended run (paper networks and loop plus robot inputs, a
+behaviour-cloning warm start and an arrival bonus).  The plain paper version:
+``--config.robot_inputs=False --config.bc_steps=0 --config.bc_coef=0
+--config.arrival_weight=0 --config.energy_weight=0 --config.curriculum_epochs=0
+--config.noise_corr_time=0``.  See docs/gail.md.
 """
 
 import ml_collections
@@ -52,6 +53,9 @@ def get_config() -> ml_collections.ConfigDict:
     c.success_early = 0.2  # catch window (and arrival bonus) opens at T - this [s]
     # --- networks (paper: two hidden layers of 128, ReLU, Gaussian output) ---------------
     c.hidden = (128, 128)  # policy hidden widths [-]
+    # policy and discriminator also see the robot's link lengths and masses (input 9-D, not
+    # the paper's 5-D [t, q, dq]); False = paper
+    c.robot_inputs = True
     c.disc_hidden = (128, 128)  # discriminator hidden widths [-]
     c.init_std = 0.1  # initial exploration std of the torque [N m]
     c.noise_corr_time = 0.1  # exploration noise is AR(1) with this correlation time; 0 = white [s]

@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 
 from brachx import experts, gail, gail_env, model
+from brachx.config import default_robot
 
 sys.path.insert(0, str(model.REPO_ROOT / "configs"))
 import gail as gail_config  # noqa: E402  (configs/gail.py)
@@ -54,7 +55,8 @@ def tiny_config(**over):
 
 @pytest.fixture(scope="module")
 def expert_data():
-    return gail.expert_pairs(experts.load_experts(gail_env.default_experts_path()))
+    """The shipped experts as 9-D pairs (with the robot inputs, as in the default config)."""
+    return gail.expert_pairs(experts.load_experts(gail_env.default_experts_path()), True)
 
 
 def test_config_is_gail_job():
@@ -89,16 +91,96 @@ def test_behaviour_cloning_fits_expert_torques(expert_data):
     pool = gail_env.build_pool(1, 0, s.sim_dt, 0.0, 0.0)
     tr = gail.make_trainer(s, pool, expert_data)
     policy = tr.policy(jax.jit(tr.init)(jax.random.key(0)))
+    assert policy.context == gail_env.CONTEXT_NAMES and policy.in_dim == 9
     mu = np.asarray(jax.jit(policy.mean)(expert_data.obs))
     y = np.asarray(expert_data.torque)
     assert np.mean((mu - y) ** 2) < 0.25 * y.var()
 
 
-def _random_policy(hidden=(128, 128)) -> gail.GailPolicy:
+def test_robot_inputs_reach_experts_pool_and_rollout():
+    """The context columns are each expert's own robot, the pool's are its robots', and the
+    rollout appends them to every observation; the paper's input stays 5-D."""
+    data = experts.load_experts(gail_env.default_experts_path())
+    e9 = gail.expert_pairs(data, robot_inputs=True)
+    e5 = gail.expert_pairs(data, robot_inputs=False)
+    assert e9.obs.shape[1] == 9 and e5.obs.shape[1] == 5
+    np.testing.assert_array_equal(np.asarray(e9.obs[:, :5]), np.asarray(e5.obs))
+    steps = data.states.shape[1] - 1
+    want = np.concatenate([data.arrays["link_length"], data.arrays["link_mass"]], axis=1)
+    got = np.asarray(e9.obs[::steps, 5:])  # the first pair of every expert
+    np.testing.assert_allclose(got, want, rtol=1e-6)
+    assert np.all(np.asarray(e9.obs_std[5:7]) >= 0.005)  # floors keep z finite
+
+    pool = gail_env.build_pool(3, 0, 0.004, 0.2, 0.03)
+    np.testing.assert_allclose(
+        np.asarray(pool.context[0]), gail_env.robot_context(default_robot()), rtol=1e-6
+    )
+    assert len(np.unique(np.asarray(pool.context[:, 0]))) == 3  # perturbed lengths differ
+    env = gail_env.EnvSettings(horizon=0.08, swing_time=0.08)
+    mx = gail_env.select(pool, jnp.asarray(1))
+    x0 = jnp.concatenate([pool.q_start[1], jnp.zeros(2)])
+    noise = jnp.zeros((env.num_steps, 1))
+    rec = gail_env.rollout(
+        mx, x0, lambda o, e: jnp.zeros(1), noise, env, pool.hand_site, pool.context[1]
+    )
+    assert rec["obs"].shape == (env.num_steps, 9)
+    np.testing.assert_array_equal(
+        np.asarray(rec["obs"][:, 5:]), np.broadcast_to(np.asarray(pool.context[1]), (10, 4))
+    )
+
+    s = gail.Settings.from_config(tiny_config())
+    with pytest.raises(ValueError, match="robot_inputs = True needs 9"):
+        gail.make_trainer(s, pool, e5)
+
+
+def test_holding_context_swaps_the_links_while_hand_b_holds():
+    c = jnp.asarray([0.31, 0.29, 0.5, 0.4])
+    np.testing.assert_array_equal(np.asarray(gail_env.holding_context(c, 0)), np.asarray(c))
+    np.testing.assert_array_equal(
+        np.asarray(gail_env.holding_context(c, jnp.int32(1))), np.asarray(c)[[1, 0, 3, 2]]
+    )
+
+
+def _random_policy(hidden=(128, 128), context=(), torque_scale=8.0) -> gail.GailPolicy:
     k1, k2 = jax.random.split(jax.random.key(3))
-    params = gail.MLP(hidden).init(k1, jnp.zeros((1, 5)))["params"]
-    mean = jax.random.normal(k2, (5,))
-    return gail.GailPolicy(params, mean, jnp.ones(5) * 0.5, jnp.zeros(1), hidden, 8.0, 12.0)
+    d = 5 + len(context)
+    params = gail.MLP(hidden).init(k1, jnp.zeros((1, d)))["params"]
+    mean = jax.random.normal(k2, (d,))
+    return gail.GailPolicy(
+        params, mean, jnp.ones(d) * 0.5, jnp.zeros(1), hidden, torque_scale, 12.0, tuple(context)
+    )
+
+
+def test_robot_input_policy_round_trip_and_full_model_wrapper(tmp_path):
+    """A 9-D policy keeps its input names through save/load; the full-model wrapper feeds it
+    the episode's robot in the holding frame, and a policy with unknown inputs is refused."""
+    from brachx import eval_grid
+
+    p = _random_policy(context=gail_env.CONTEXT_NAMES, torque_scale=0.1)  # never clipped
+    gail.save_policy(tmp_path / "pol", p)
+    q = gail.load_policy(tmp_path / "pol")
+    assert q.context == gail_env.CONTEXT_NAMES and q.in_dim == 9
+    obs9 = jax.random.normal(jax.random.key(6), (16, 9))
+    np.testing.assert_array_equal(np.asarray(jax.vmap(p)(obs9)), np.asarray(jax.vmap(q)(obs9)))
+
+    pol = eval_grid.gail_policy(str(tmp_path / "pol"))
+    assert pol.needs_context
+    obs = jnp.asarray([0.3, -0.5, -1.2, 1.0, 2.0])
+    ca, cb = jnp.asarray([0.30, 0.30, 0.45, 0.45]), jnp.asarray([0.33, 0.27, 0.55, 0.36])
+    ta, tb = float(pol(ca, obs, jnp.int32(0))), float(pol(cb, obs, jnp.int32(0)))
+    assert ta != tb  # the robot changes the torque
+    assert float(q(jnp.concatenate([obs, cb]))[0]) == pytest.approx(tb, abs=1e-6)
+    swapped = jnp.asarray([0.27, 0.33, 0.36, 0.55])
+    assert float(pol(swapped, obs, jnp.int32(1))) == pytest.approx(tb, abs=1e-6)
+    cfgs = [default_robot(), default_robot().replace(link_length1=0.32)]
+    np.testing.assert_allclose(eval_grid.gail_context(pol, cfgs)[1, 0], 0.32, rtol=1e-6)
+
+    meta = json.loads((tmp_path / "pol" / "meta.json").read_text())
+    assert meta["obs_names"][5:] == list(gail_env.CONTEXT_NAMES) and meta["in_dim"] == 9
+    meta["obs_names"][5] = "wingspan"
+    (tmp_path / "pol" / "meta.json").write_text(json.dumps(meta))
+    with pytest.raises(gail.CheckpointError, match="robot inputs"):
+        gail.load_policy(tmp_path / "pol")
 
 
 def test_policy_round_trip_jit_vmap_and_clip(tmp_path):
@@ -159,7 +241,9 @@ def test_resumed_run_equals_uninterrupted_run(tmp_path):
 
     # the training checkpoint directory loads as a policy too (its latest step)
     pc = gail.load_policy(tmp_path / "a" / "checkpoints")
-    obs = jnp.asarray([[0.1, -0.7, -1.5, 0.5, 1.0]])
+    ctx = gail_env.robot_context(default_robot())
+    obs = jnp.asarray([[0.1, -0.7, -1.5, 0.5, 1.0, *ctx]])
+    assert pa.in_dim == 9
     np.testing.assert_array_equal(np.asarray(pc(obs)), np.asarray(pa(obs)))
     for name in ("curves.png", "summary.json", "metrics.csv"):
         assert (tmp_path / "a" / name).is_file()
