@@ -207,6 +207,16 @@ class Settings:
     curriculum_epochs: int = 0
     curriculum_start: float = 0.3
     robot_inputs: bool = True
+    dagger_rounds: int = 0
+    dagger_envs: int = 1024
+    dagger_steps: int = 500
+    dagger_coef: float = 0.0
+    dagger_loop_envs: int = 256
+
+    @property
+    def uses_dagger(self) -> bool:
+        """Whether the run needs the experts' robots and feedback law (DAgger)."""
+        return self.dagger_rounds > 0 or self.dagger_coef > 0
 
     @property
     def context(self) -> tuple[str, ...]:
@@ -256,6 +266,16 @@ class Settings:
             raise ValueError(f"reward_type {self.reward_type!r}: choose 'softplus' or 'logit'")
         if self.horizon < self.swing_time or self.env.num_steps < 2:
             raise ValueError("horizon must be >= swing_time and hold >= 2 control steps")
+        if self.dagger_rounds < 0 or self.dagger_steps < 0 or self.dagger_coef < 0:
+            raise ValueError(
+                f"dagger_rounds = {self.dagger_rounds}, dagger_steps = {self.dagger_steps} and"
+                f" dagger_coef = {self.dagger_coef} must be >= 0"
+            )
+        if self.uses_dagger and (self.dagger_envs < 1 or self.dagger_loop_envs < 1):
+            raise ValueError(
+                f"dagger_envs = {self.dagger_envs} and dagger_loop_envs ="
+                f" {self.dagger_loop_envs} must be >= 1"
+            )
         lo, hi = self.start_speed_low, self.start_speed_high
         if len(lo) != 2 or len(hi) != 2 or any(a > b for a, b in zip(lo, hi, strict=True)):
             raise ValueError(
@@ -302,6 +322,18 @@ def expert_pairs(data: experts.ExpertData, robot_inputs: bool = False) -> Expert
     )
 
 
+class Dagger(NamedTuple):
+    """What DAgger relabelling needs: the experts' robots and their feedback law."""
+
+    pool: RobotPool  # robot k = expert k, starting where it started
+    law: gail_env.ExpertLaw
+
+
+def make_dagger(s: Settings, data: experts.ExpertData) -> Dagger:
+    """The :class:`Dagger` of a loaded (converged-only) expert dataset."""
+    return Dagger(gail_env.expert_pool(data, s.sim_dt), gail_env.expert_law(data, s.torque_limit))
+
+
 class TrainState(NamedTuple):
     """Everything a resumed run needs (a pytree of arrays)."""
 
@@ -339,8 +371,15 @@ def discounted_returns(r: jax.Array, gamma: float) -> jax.Array:
     return jnp.moveaxis(g, 0, -1)
 
 
-def make_trainer(s: Settings, pool: RobotPool, expert: ExpertPairs) -> Trainer:
-    """Build the pure init/epoch functions of a run over ``pool`` and ``expert``."""
+def make_trainer(
+    s: Settings, pool: RobotPool, expert: ExpertPairs, dagger: Dagger | None = None
+) -> Trainer:
+    """Build the pure init/epoch functions of a run over ``pool`` and ``expert``.
+
+    ``dagger`` (:func:`make_dagger`) is needed when ``s.uses_dagger``.
+    """
+    if s.uses_dagger and dagger is None:
+        raise ValueError("dagger_rounds / dagger_coef > 0 need make_trainer(..., dagger=...)")
     env = s.env
     n_steps = env.num_steps
     n_gail = int(np.ceil(s.swing_time / env.control_dt - 1e-9))  # steps with t < T
@@ -384,6 +423,89 @@ def make_trainer(s: Settings, pool: RobotPool, expert: ExpertPairs) -> Trainer:
             s.context,
         )
 
+    def exploration(key, n):
+        """AR(1) exploration noise (n, n_steps, 1), marginal N(0, 1)."""
+        xi = jax.random.normal(key, (n_steps, n, 1))
+
+        def ar1(z, x):
+            z = rho * z + c_rho * x
+            return z, z
+
+        _, z = jax.lax.scan(ar1, xi[0], xi[1:])
+        z = jnp.concatenate([xi[:1], z], axis=0)  # z_0 ~ N(0, 1): stationary from the start
+        return jnp.moveaxis(z, 0, 1)
+
+    def expert_rollouts(pi, key, n):
+        """n stochastic swings of the policy on expert robots from the experts' starts, and the
+        experts' torques in the visited states: (obs (n*S, D), labels (n*S, 1), ok (n*S,))."""
+        dg = dagger
+        k_idx, k_noise = jax.random.split(key)
+        j = jax.random.randint(k_idx, (n,), 0, dg.pool.q_start.shape[0])
+        x0 = jnp.concatenate([dg.pool.q_start[j], jnp.zeros((n, 2))], axis=1)
+        mx = gail_env.select(dg.pool, j)
+        sd = jnp.exp(log_std(pi))
+        act = lambda obs, eps: pi_mean(pi, obs) + sd * eps  # noqa: E731
+        one = lambda m, x, e, c: gail_env.rollout(m, x, act, e, env, dg.pool.hand_site, c)  # noqa: E731
+        ctx = dg.pool.context[j][:, : dim - OBS_DIM]
+        rec = jax.vmap(one, in_axes=(dg.pool.in_axes, 0, 0, 0))(
+            mx, x0, exploration(k_noise, n), ctx
+        )
+        lab = jax.vmap(jax.vmap(lambda k, o: gail_env.expert_torque(dg.law, k, o), (None, 0)))(
+            j, rec["obs"]
+        )
+        obs = rec["obs"].reshape(-1, dim)
+        lab = lab.reshape(-1, 1)
+        ok = jnp.all(jnp.isfinite(obs), axis=1) & jnp.isfinite(lab[:, 0])
+        return jnp.where(ok[:, None], obs, 0.0), jnp.where(ok[:, None], lab, 0.0), ok
+
+    def dagger_warm_start(pi, key):
+        """``dagger_rounds`` rounds: roll out, label with the experts' law, aggregate, and fit
+        the mean torque on the aggregate plus the expert pairs (``dagger_steps`` Adam steps)."""
+        n_round = s.dagger_envs * n_steps
+        size = s.dagger_rounds * n_round
+        opt = optax.adam(s.bc_lr)
+        half = max(1, s.bc_batch // 2)
+
+        def fit_loss(mlp, o, y, w, ie):
+            mu = pi_mean({"mlp": mlp}, o)
+            mu_e = pi_mean({"mlp": mlp}, expert.obs[ie])
+            d = jnp.sum(w * (mu[:, 0] - y[:, 0]) ** 2) / jnp.maximum(jnp.sum(w), 1.0)
+            return d + jnp.mean((mu_e - expert.torque[ie]) ** 2)
+
+        def one_round(carry, xs):
+            mlp, st, b_obs, b_lab, b_ok = carry
+            r, k = xs
+            k_roll, k_fit = jax.random.split(k)
+            o, y, ok = expert_rollouts(pi | {"mlp": mlp}, k_roll, s.dagger_envs)
+            start = r * n_round
+            b_obs = jax.lax.dynamic_update_slice(b_obs, o, (start, 0))
+            b_lab = jax.lax.dynamic_update_slice(b_lab, y, (start, 0))
+            b_ok = jax.lax.dynamic_update_slice(b_ok, ok.astype(jnp.float32), (start,))
+            filled = start + n_round
+
+            def step(c, kk):
+                mlp, st = c
+                k1, k2 = jax.random.split(kk)
+                i = jax.random.randint(k1, (half,), 0, filled)
+                ie = jax.random.randint(k2, (half,), 0, n_exp)
+                v, g = jax.value_and_grad(fit_loss)(mlp, b_obs[i], b_lab[i], b_ok[i], ie)
+                up, st = opt.update(g, st, mlp)
+                return (optax.apply_updates(mlp, up), st), v
+
+            (mlp, st), v = jax.lax.scan(step, (mlp, st), jax.random.split(k_fit, s.dagger_steps))
+            return (mlp, st, b_obs, b_lab, b_ok), v[-1]
+
+        carry = (
+            pi["mlp"],
+            opt.init(pi["mlp"]),
+            jnp.zeros((size, dim), jnp.float32),
+            jnp.zeros((size, 1), jnp.float32),
+            jnp.zeros((size,), jnp.float32),
+        )
+        xs = (jnp.arange(s.dagger_rounds), jax.random.split(key, s.dagger_rounds))
+        (mlp, *_), _ = jax.lax.scan(one_round, carry, xs)
+        return pi | {"mlp": mlp}
+
     def init(rng: jax.Array) -> TrainState:
         k_pi, k_d, k_bc = jax.random.split(rng, 3)
         z = jnp.zeros((1, dim))
@@ -409,6 +531,8 @@ def make_trainer(s: Settings, pool: RobotPool, expert: ExpertPairs) -> Trainer:
                 bc_step, (pi["mlp"], bc_opt.init(pi["mlp"])), jax.random.split(k_bc, s.bc_steps)
             )
             pi = pi | {"mlp": mlp}
+        if s.dagger_rounds > 0:
+            pi = dagger_warm_start(pi, jax.random.fold_in(k_bc, 1))
         dp = d_net.init(k_d, jnp.zeros((1, dim + 1)))["params"]
         return TrainState(pi, pi_opt.init(pi), dp, d_opt.init(dp), jnp.zeros((), jnp.int32))
 
@@ -430,15 +554,7 @@ def make_trainer(s: Settings, pool: RobotPool, expert: ExpertPairs) -> Trainer:
         )
         x0 = x0.at[:, 2:].add(scale * speed)
         mx = gail_env.select(pool, idx)
-        xi = jax.random.normal(k_noise, (n_steps, n, 1))
-
-        def ar1(z, x):
-            z = rho * z + c_rho * x
-            return z, z
-
-        _, z = jax.lax.scan(ar1, xi[0], xi[1:])
-        z = jnp.concatenate([xi[:1], z], axis=0)  # z_0 ~ N(0, 1): stationary from the start
-        noise = jnp.moveaxis(z, 0, 1) if stochastic else jnp.zeros((n, n_steps, 1))
+        noise = exploration(k_noise, n) if stochastic else jnp.zeros((n, n_steps, 1))
         sd = jnp.exp(log_std(pi))
 
         def act(obs, eps):
@@ -455,6 +571,11 @@ def make_trainer(s: Settings, pool: RobotPool, expert: ExpertPairs) -> Trainer:
         k_roll, k_disc, k_pg = jax.random.split(key, 3)
         scale = curriculum(state.epoch)
         rec, met = rollouts(state.pi, k_roll, scale, s.num_envs)
+        if s.dagger_coef > 0:  # on-policy states of expert robots, labelled by their experts
+            dg_obs, dg_lab, dg_ok = expert_rollouts(
+                state.pi, jax.random.fold_in(k_roll, 7), s.dagger_loop_envs
+            )
+            n_dg = dg_obs.shape[0]
         obs, act, tau = rec["obs"], rec["action"], rec["torque"]  # (N, S, .)
         p_obs = obs[:, :n_gail].reshape(-1, dim)
         p_tau = tau[:, :n_gail].reshape(-1, 1)
@@ -520,6 +641,11 @@ def make_trainer(s: Settings, pool: RobotPool, expert: ExpertPairs) -> Trainer:
             k_i, k_b = jax.random.split(k)
             i = jax.random.randint(k_i, (pg_batch,), 0, n_all)
             ib = jax.random.randint(k_b, (s.bc_batch,), 0, n_exp)
+            idg = (
+                jax.random.randint(jax.random.fold_in(k_b, 1), (s.bc_batch,), 0, n_dg)
+                if (s.dagger_coef > 0)
+                else None
+            )
 
             def loss(pi):
                 ls = log_std(pi)
@@ -536,6 +662,10 @@ def make_trainer(s: Settings, pool: RobotPool, expert: ExpertPairs) -> Trainer:
                 if s.bc_coef > 0:  # keep the policy near the experts' torques
                     mu_e = pi_mean(pi, expert.obs[ib])
                     pg = pg + s.bc_coef * jnp.mean(((mu_e - expert.torque[ib]) / t_scale) ** 2)
+                if s.dagger_coef > 0:  # ... and near their torques in the policy's own states
+                    w = dg_ok[idg].astype(jnp.float32)
+                    e2 = ((pi_mean(pi, dg_obs[idg])[:, 0] - dg_lab[idg, 0]) / t_scale) ** 2
+                    pg = pg + s.dagger_coef * jnp.sum(w * e2) / jnp.maximum(jnp.sum(w), 1.0)
                 return pg
 
             v, gr = jax.value_and_grad(loss)(pi)
@@ -578,8 +708,10 @@ def make_train(
     """
     s = config if isinstance(config, Settings) else Settings.from_config(config)
     pool = pool or build_pool(s)
-    expert = expert or expert_pairs(experts.load_experts(_experts_path(config)), s.robot_inputs)
-    tr = make_trainer(s, pool, expert)
+    data = experts.load_experts(_experts_path(config))
+    expert = expert or expert_pairs(data, s.robot_inputs)
+    dagger = make_dagger(s, data) if s.uses_dagger else None
+    tr = make_trainer(s, pool, expert, dagger)
 
     def train(rng: jax.Array) -> tuple[TrainState, dict[str, jax.Array]]:
         state = tr.init(rng)
@@ -622,8 +754,10 @@ def evaluate(
 ) -> dict[str, float]:
     """Deterministic (mean-torque) swings of ``n`` robots drawn from ``pool`` in the training model.
 
-    Returns success rate, mean closest approach [m], mean energy [J] over the
-    horizon, mean energy up to the catch [J], and mean catch time [s].
+    Returns success rate, mean and median closest approach [m], the fraction
+    that comes within 3 cm of the bar axis (the precision a catch in the full
+    model needs), mean energy [J] over the horizon, mean energy up to the
+    catch [J], and mean catch time [s].
     """
     env = s.env
     ang = np.radians(s.angle_range_deg if angle_range_deg is None else angle_range_deg)
@@ -655,6 +789,8 @@ def evaluate(
     return {
         "success": float(ok.mean()),
         "min_dist": float(np.mean(np.minimum(m["min_dist"], 10.0))),
+        "min_dist_median": float(np.median(m["min_dist"])),
+        "within_3cm": float(np.mean(m["min_dist"] < 0.03)),
         "energy": float(np.nanmean(m["energy"])),
         "energy_to_catch": float(np.nanmean(m["energy_to_catch"])),
         "catch_time": float(np.nanmean(m["catch_time"])) if ok.any() else float("nan"),
@@ -867,9 +1003,11 @@ class _Run(NamedTuple):
 def _compiled_run(s: Settings, experts_file: str, every: int) -> _Run:
     """Pool, experts, trainer and the jitted chunks of a run; cached so that a run resumed in
     the same process (or the same settings trained again) builds and compiles nothing twice."""
-    expert = expert_pairs(experts.load_experts(experts_file), s.robot_inputs)
+    data = experts.load_experts(experts_file)
+    expert = expert_pairs(data, s.robot_inputs)
     pool = build_pool(s)
-    tr = make_trainer(s, pool, expert)
+    dagger = make_dagger(s, data) if s.uses_dagger else None
+    tr = make_trainer(s, pool, expert, dagger)
 
     @jax.jit
     def chunk(state, rng):
@@ -940,7 +1078,9 @@ def train_from_config(config: Any, workdir: str | os.PathLike) -> dict[str, Any]
     else:
         t0 = time.perf_counter()
         state = jax.block_until_ready(run.init(rng))
-        print(f"gail: init (behaviour cloning {s.bc_steps} steps) {time.perf_counter() - t0:.1f} s")
+        dag = f", DAgger {s.dagger_rounds} rounds x {s.dagger_envs} swings" * (s.dagger_rounds > 0)
+        took = time.perf_counter() - t0
+        print(f"gail: init (behaviour cloning {s.bc_steps} steps{dag}) {took:.1f} s")
     start = int(state.epoch)
 
     csv_path = workdir / "metrics.csv"

@@ -125,8 +125,6 @@ def build_pool(
     ``old_bar_contact``: the released palm can strike the bar it left
     (:func:`brachx.swing_model.derive_swing_spec`), as in the full model.
     """
-    t0 = time.perf_counter()
-    base = base or default_robot()
     s = experts.ExpertSettings(mass_range=mass_range, length_range=length_range)
     pert = experts.sample_perturbations(jax.random.key(seed), size, s)
     pert = experts.Perturbation(
@@ -134,6 +132,39 @@ def build_pool(
         length_offset=np.concatenate([np.zeros((1, 2)), pert.length_offset[1:]]),
         angle_offset=np.zeros((size, 2)),
     )
+    return pool_of(pert, sim_dt, mass_range, length_range, base, old_bar_contact)
+
+
+def expert_pool(data: experts.ExpertData, sim_dt: float) -> RobotPool:
+    """The expert dataset's own robots, robot k = expert k, starting at its ``x0`` posture.
+
+    For DAgger relabelling (:func:`expert_torque`): a rollout on robot k from
+    ``q_start[k]`` with no angle perturbation starts where expert k started.
+    """
+    a = data.arrays
+    pert = experts.Perturbation(
+        mass_scale=np.asarray(a["mass_scale"], np.float64),
+        length_offset=np.asarray(a["length_offset"], np.float64),
+        angle_offset=np.asarray(a["angle_offset"], np.float64),
+    )
+    cfg = data.config
+    return pool_of(
+        pert, sim_dt, float(cfg.get("mass_range", 0.2)), float(cfg.get("length_range", 0.03))
+    )
+
+
+def pool_of(
+    pert: experts.Perturbation,
+    sim_dt: float,
+    mass_range: float,
+    length_range: float,
+    base: RobotConfig | None = None,
+    old_bar_contact: bool = False,
+) -> RobotPool:
+    """The swing models of the perturbations ``pert`` (start postures + their angle offsets)."""
+    t0 = time.perf_counter()
+    base = base or default_robot()
+    size = pert.mass_scale.shape[0]
     models, q_start, context = [], [], []
     for i in range(size):
         cfg = experts.perturbed_robot(base, pert, i)
@@ -142,7 +173,7 @@ def build_pool(
         m = swing_model.build_swing_model(cfg, hand_b=HAND_B, old_bar_contact=old_bar_contact)
         m.opt.timestep = sim_dt
         models.append(m)
-        q_start.append(model.start_posture(cfg))
+        q_start.append(np.asarray(model.start_posture(cfg)) + pert.angle_offset[i])
     mx, in_axes = experts.batched_mjx_model(models)
     norm = np.concatenate(
         [
@@ -263,6 +294,50 @@ def rollout(
     finite = jnp.all(jnp.isfinite(d_end.qpos)) & jnp.all(jnp.isfinite(rec["obs"]))
     hand0 = d0.site_xpos[hand_site][jnp.array([0, 2])]
     return rec | {"finite": finite, "hand0": hand0}
+
+
+class ExpertLaw(NamedTuple):
+    """The experts' feedback law along their recorded swings (for DAgger labels).
+
+    The experts are PD trackers, ``tau = kp (q2_des - q2) + kd (dq2_des - dq2)``
+    (Eq. 7, elbow only); along its own recorded rollout expert k applied
+    ``torques[k, i]`` in ``states[k, i]``, so by linearity the expert's torque in
+    any other state (t_i, q, dq) is ``torques[k, i] + kp (q2_k,i - q2) +
+    kd (dq2_k,i - dq2)``, clipped.  Past the recorded swing the last row holds.
+    """
+
+    states: jax.Array  # (K, S+1, 5) [t, q1, q2, dq1, dq2] recorded every dt
+    torques: jax.Array  # (K, S, 1) [N m]
+    dt: float  # recording period [s]
+    kp: float  # [N m / rad]
+    kd: float  # [N m s / rad]
+    limit: float  # torque clip [N m]
+
+
+def expert_law(data: experts.ExpertData, limit: float) -> ExpertLaw:
+    """The :class:`ExpertLaw` of a loaded dataset (every row converged, see ``load_experts``)."""
+    st = np.asarray(data.states, np.float32)
+    if not np.all(np.isfinite(st)):
+        raise ValueError("expert_law needs converged experts only (load_experts(..., True))")
+    dt = float(st[0, 1, 0] - st[0, 0, 0])
+    cfg = data.config
+    return ExpertLaw(
+        jnp.asarray(st),
+        jnp.asarray(np.asarray(data.torques, np.float32)),
+        dt,
+        float(cfg.get("kp", 60.0)),
+        float(cfg.get("kd", 3.0)),
+        float(limit),
+    )
+
+
+def expert_torque(law: ExpertLaw, k: jax.Array, obs: jax.Array) -> jax.Array:
+    """Expert ``k``'s elbow torque (1,) [N m] in the state ``obs`` (>= 5,) [t, q1, q2, dq1, dq2]."""
+    n = law.torques.shape[1]
+    i = jnp.clip(jnp.round(obs[0] / law.dt).astype(jnp.int32), 0, n - 1)
+    x = law.states[k, i]
+    tau = law.torques[k, i, 0] + law.kp * (x[2] - obs[2]) + law.kd * (x[4] - obs[4])
+    return jnp.clip(tau, -law.limit, law.limit)[None]
 
 
 def has_contacts(mx: mjx.Model) -> bool:

@@ -83,4 +83,14 @@ def get_config() -> ml_collections.ConfigDict:
     c.bc_batch = 1024  # pairs per step [-]
     c.bc_lr = 1e-3  # Adam step size [-]
     c.bc_coef = 1.0  # weight of the same regression during GAIL (stabiliser); 0 = paper [-]
+    # --- DAgger relabelling (beyond the paper; 0 = off) ----------------------------------
+    # The experts are PD trackers of per-robot plans, so their torque is known in any state;
+    # roll the policy out on the experts' robots from their starts, label the visited states
+    # with the expert's torque, aggregate and refit (warm start), and keep that regression as
+    # an extra policy loss during GAIL
+    c.dagger_rounds = 0  # warm-start rounds after behaviour cloning [-]
+    c.dagger_envs = 1024  # swings rolled out per round [-]
+    c.dagger_steps = 500  # Adam steps (bc_lr, bc_batch) on the aggregate per round [-]
+    c.dagger_coef = 0.0  # weight of the relabelled regression in every policy step [-]
+    c.dagger_loop_envs = 256  # expert-robot swings per epoch for that regression [-]
     return c

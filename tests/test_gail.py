@@ -47,6 +47,11 @@ def tiny_config(**over):
             # switch on the optional terms so that the tiny runs exercise them too
             curriculum_epochs=3,
             energy_weight=0.01,
+            dagger_rounds=1,
+            dagger_envs=4,
+            dagger_steps=5,
+            dagger_coef=0.5,
+            dagger_loop_envs=4,
         )
     )
     c.update(over)
@@ -128,9 +133,36 @@ def test_robot_inputs_reach_experts_pool_and_rollout():
         np.asarray(rec["obs"][:, 5:]), np.broadcast_to(np.asarray(pool.context[1]), (10, 4))
     )
 
-    s = gail.Settings.from_config(tiny_config())
+    s = gail.Settings.from_config(tiny_config(dagger_rounds=0, dagger_coef=0.0))
     with pytest.raises(ValueError, match="robot_inputs = True needs 9"):
         gail.make_trainer(s, pool, e5)
+
+
+def test_expert_law_and_pool_are_the_experts_own():
+    """DAgger's labeller gives each expert's recorded torque in its recorded states, corrects
+    toward its swing elsewhere (Eq. 7 gains), and its pool robot k starts where expert k did."""
+    data = experts.load_experts(gail_env.default_experts_path())
+    law = gail_env.expert_law(data, 12.0)
+    assert law.kp == data.config["kp"] and law.dt == pytest.approx(0.002)
+    k = 5
+    obs = jnp.asarray(data.states[k, :-1])
+    lab = np.asarray(jax.vmap(lambda o: gail_env.expert_torque(law, k, o))(obs))
+    np.testing.assert_allclose(lab, data.torques[k], atol=1e-5)
+    off = obs.at[:, 2].add(0.01)  # elbow 0.01 rad beyond the expert's
+    lab_off = np.asarray(jax.vmap(lambda o: gail_env.expert_torque(law, k, o))(off))
+    np.testing.assert_allclose(lab_off - lab, -law.kp * 0.01, atol=1e-4)  # nowhere near the clip
+    late = np.asarray(gail_env.expert_torque(law, k, obs[-1].at[0].set(0.95)))
+    np.testing.assert_allclose(late, data.torques[k, -1], atol=1e-5)  # the last row holds
+
+    s = gail.Settings.from_config(tiny_config())
+    dg = gail.make_dagger(s, data)
+    np.testing.assert_allclose(np.asarray(dg.pool.q_start), data.arrays["x0"][:, :2], atol=1e-6)
+    ctx = np.concatenate([data.arrays["link_length"], data.arrays["link_mass"]], axis=1)
+    np.testing.assert_allclose(np.asarray(dg.pool.context), ctx, rtol=1e-6)
+    with pytest.raises(ValueError, match="need make_trainer"):
+        gail.make_trainer(
+            s, gail_env.build_pool(1, 0, s.sim_dt, 0.0, 0.0), gail.expert_pairs(data, True)
+        )
 
 
 def test_holding_context_swaps_the_links_while_hand_b_holds():

@@ -128,8 +128,10 @@ def main(argv: list[str]) -> int:
     t0 = time.perf_counter()
     pool = gail.build_pool(s)
     t_pool = time.perf_counter() - t0
-    expert = gail.expert_pairs(gail.experts.load_experts(gail._experts_path(c)), s.robot_inputs)
-    tr = gail.make_trainer(s, pool, expert)
+    data = gail.experts.load_experts(gail._experts_path(c))
+    expert = gail.expert_pairs(data, s.robot_inputs)
+    dagger = gail.make_dagger(s, data) if s.uses_dagger else None
+    tr = gail.make_trainer(s, pool, expert, dagger)
     rng = jax.random.key(0)
     t0 = time.perf_counter()
     state = jax.block_until_ready(jax.jit(tr.init)(rng))
