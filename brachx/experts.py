@@ -78,6 +78,9 @@ SCHEMA: dict[str, tuple[str, str, str]] = {
 }
 
 
+# Stored in float32 by save_experts (float32 MJX rollouts; the bulk of the file).
+FLOAT32_FIELDS = ("states", "torques")
+
 # Static mjx.Model fields that differ between perturbed robots but do not enter
 # mjx.step of the swing model: geom bounding boxes (collision only; the swing
 # model disables contacts) and keyframe qpos (not used by stepping).
@@ -359,10 +362,16 @@ def build_dataset(settings: ExpertSettings, base: RobotConfig | None = None) -> 
 
 
 def save_experts(path: str | Path, data: dict[str, Any], config: dict) -> Path:
-    """Write :func:`build_dataset` output as one compressed .npz (:data:`SCHEMA`)."""
+    """Write :func:`build_dataset` output as one compressed .npz (:data:`SCHEMA`).
+
+    The rollouts (``states``, ``torques``) are stored in float32, which halves the file; they
+    come from float32 MJX rollouts anyway.  Everything else keeps its dtype.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     arrays = {k: np.asarray(data[k]) for k in SCHEMA if k != "config_json"}
+    for k in FLOAT32_FIELDS:
+        arrays[k] = arrays[k].astype(np.float32)
     np.savez_compressed(path, config_json=np.asarray(json.dumps(config)), **arrays)
     return path
 

@@ -11,6 +11,8 @@ import csv
 import dataclasses
 import json
 import sys
+import tempfile
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -26,10 +28,28 @@ import gail as gail_config  # noqa: E402  (configs/gail.py)
 SHIPPED = model.REPO_ROOT / "checkpoints" / "gail"
 
 
+_SMALL: dict[int, str] = {}
+
+
+def small_experts_path(k: int = 16) -> str:
+    """The first k shipped experts in a temporary file, so that tiny runs with DAgger build
+    k expert robots rather than all of them."""
+    if k not in _SMALL:
+        data = experts.load_experts(gail_env.default_experts_path())
+        arrays = {
+            n: (v[:k] if experts.SCHEMA[n][0].startswith("(K") else v)
+            for n, v in data.arrays.items()
+        }
+        path = Path(tempfile.mkdtemp(prefix="brachx_experts_")) / "experts.npz"
+        _SMALL[k] = str(experts.save_experts(path, arrays, data.config))
+    return _SMALL[k]
+
+
 def tiny_config(**over):
     c = gail_config.get_config()
     c.update(
         dict(
+            experts_path=small_experts_path(),
             epochs=4,
             checkpoint_every=2,
             num_envs=8,
@@ -92,7 +112,9 @@ def test_shipped_experts_cover_the_paper_distribution():
 
 
 def test_behaviour_cloning_fits_expert_torques(expert_data):
-    s = gail.Settings.from_config(tiny_config(bc_steps=300, bc_batch=512))
+    s = gail.Settings.from_config(
+        tiny_config(bc_steps=300, bc_batch=512, dagger_rounds=0, dagger_coef=0.0)
+    )
     pool = gail_env.build_pool(1, 0, s.sim_dt, 0.0, 0.0)
     tr = gail.make_trainer(s, pool, expert_data)
     policy = tr.policy(jax.jit(tr.init)(jax.random.key(0)))
@@ -155,7 +177,9 @@ def test_expert_law_and_pool_are_the_experts_own():
     np.testing.assert_allclose(late, data.torques[k, -1], atol=1e-5)  # the last row holds
 
     s = gail.Settings.from_config(tiny_config())
+    data = experts.load_experts(small_experts_path())
     dg = gail.make_dagger(s, data)
+    assert dg.pool.q_start.shape[0] == 16
     np.testing.assert_allclose(np.asarray(dg.pool.q_start), data.arrays["x0"][:, :2], atol=1e-6)
     ctx = np.concatenate([data.arrays["link_length"], data.arrays["link_mass"]], axis=1)
     np.testing.assert_allclose(np.asarray(dg.pool.context), ctx, rtol=1e-6)

@@ -130,7 +130,9 @@ def main(argv: list[str]) -> int:
     t_pool = time.perf_counter() - t0
     data = gail.experts.load_experts(gail._experts_path(c))
     expert = gail.expert_pairs(data, s.robot_inputs)
+    t0 = time.perf_counter()
     dagger = gail.make_dagger(s, data) if s.uses_dagger else None
+    t_dagger = time.perf_counter() - t0
     tr = gail.make_trainer(s, pool, expert, dagger)
     rng = jax.random.key(0)
     t0 = time.perf_counter()
@@ -148,9 +150,13 @@ def main(argv: list[str]) -> int:
     t_epoch = float(np.median(times))
     bare, bare_comp = bare_rollout_s(pool, s, s.num_envs)
     steps = s.num_envs * s.env.num_steps * s.substeps
-    total = t_pool + t_init + t_comp + s.epochs * t_epoch
+    total = t_pool + t_dagger + t_init + t_comp + s.epochs * t_epoch
     print(f"pool build ({s.pool_size} robots):        {t_pool:8.2f} s")
     print(f"init + behaviour cloning ({s.bc_steps} steps): {t_init:6.2f} s (incl. compile)")
+    if s.dagger_rounds > 0:
+        print(f"  of which DAgger warm start: {s.dagger_rounds} rounds x {s.dagger_envs} swings")
+    if s.uses_dagger:
+        print(f"expert pool build ({dagger.pool.q_start.shape[0]} robots): {t_dagger:8.2f} s")
     print(f"first epoch (compile + run):        {t_comp:8.2f} s")
     print(f"time per epoch (median of {args.epochs}):      {t_epoch:8.3f} s")
     print(
