@@ -36,9 +36,16 @@ the robot's link lengths [m] and masses [kg] (:data:`brachx.gail_env.CONTEXT_NAM
 holding frame), the numbers from which PD's per-robot plan is solved; the
 paper's 5-D input cannot tell a robot with +3 cm arms from one with -3 cm, whose
 goal postures differ by more than the catch tolerates.
+DAgger relabelling (``dagger_rounds``, ``dagger_coef``): the experts are PD
+trackers of per-robot plans, so their torque is known in every state
+(:class:`brachx.gail_env.ExpertLaw`).  The warm start rolls the policy out on
+the experts' own robots from their starts, labels the visited states with the
+expert's torque, aggregates the rounds and refits the mean torque on the
+aggregate and the expert pairs; during GAIL the same relabelled regression on
+``dagger_loop_envs`` fresh swings per epoch is an extra policy loss.
 The plain paper version is ``bc_steps = bc_coef = arrival_weight =
-noise_corr_time = 0`` and ``robot_inputs = False``; the measured effect of each
-is in docs/gail.md.
+noise_corr_time = dagger_rounds = dagger_coef = 0`` and ``robot_inputs =
+False``; the measured effect of each is in docs/gail.md.
 
 Training, per epoch (one ``lax.scan`` step): draw N robots from the pool and
 initial angles, roll out N stochastic swings in MJX (:mod:`brachx.gail_env`),

@@ -3,10 +3,12 @@
 ``python train.py --config=configs/gail.py --workdir=DIR`` (or ``python -m brachx.gail``).
 
 Defaults are the recommended run (paper networks and loop plus robot inputs, a
-behaviour-cloning warm start and an arrival bonus).  The plain paper version:
+behaviour-cloning and DAgger warm start, the DAgger regression during GAIL and an arrival
+bonus), on the shipped 1024 experts.  The plain paper version:
 ``--config.robot_inputs=False --config.bc_steps=0 --config.bc_coef=0
---config.arrival_weight=0 --config.energy_weight=0 --config.curriculum_epochs=0
---config.noise_corr_time=0``.  See docs/gail.md.
+--config.dagger_rounds=0 --config.dagger_coef=0 --config.arrival_weight=0
+--config.energy_weight=0 --config.curriculum_epochs=0 --config.noise_corr_time=0``, on 70
+experts (``--config.experts_path=...``).  See docs/gail.md.
 """
 
 import ml_collections
@@ -17,7 +19,7 @@ def get_config() -> ml_collections.ConfigDict:
     c = ml_collections.ConfigDict()
     c.job = "gail"  # which job train.py runs
     c.seed = 0  # PRNG seed of network init, rollouts and minibatches
-    c.experts_path = ""  # expert dataset (.npz); "" = the shipped brachx/data/experts.npz
+    c.experts_path = ""  # expert dataset (.npz); "" = the shipped brachx/data/experts.npz (1024)
     # --- run length, logging, checkpoints ------------------------------------------------
     c.epochs = 400  # training epochs (paper: 400) [-]
     c.checkpoint_every = 20  # epochs per jitted chunk, Orbax checkpoint and log flush [-]
@@ -88,9 +90,9 @@ def get_config() -> ml_collections.ConfigDict:
     # roll the policy out on the experts' robots from their starts, label the visited states
     # with the expert's torque, aggregate and refit (warm start), and keep that regression as
     # an extra policy loss during GAIL
-    c.dagger_rounds = 0  # warm-start rounds after behaviour cloning [-]
+    c.dagger_rounds = 8  # warm-start rounds after behaviour cloning; 0 = paper [-]
     c.dagger_envs = 1024  # swings rolled out per round [-]
     c.dagger_steps = 500  # Adam steps (bc_lr, bc_batch) on the aggregate per round [-]
-    c.dagger_coef = 0.0  # weight of the relabelled regression in every policy step [-]
+    c.dagger_coef = 1.0  # weight of the relabelled regression in every policy step; 0 = paper [-]
     c.dagger_loop_envs = 256  # expert-robot swings per epoch for that regression [-]
     return c
