@@ -303,11 +303,16 @@ class ExpertLaw(NamedTuple):
     (Eq. 7, elbow only); along its own recorded rollout expert k applied
     ``torques[k, i]`` in ``states[k, i]``, so by linearity the expert's torque in
     any other state (t_i, q, dq) is ``torques[k, i] + kp (q2_k,i - q2) +
-    kd (dq2_k,i - dq2)``, clipped.  Past the recorded swing the last row holds.
+    kd (dq2_k,i - dq2)``, clipped.  From t = T on, PD holds the plan's terminal
+    state ``final[k]`` (the posture with hand B on the bar, at rest), as PD does
+    in the full model: ``kp (q2_F - q2) + kd (dq2_F - dq2)``.  (Holding the last
+    recorded state instead would push the caught hand toward where the expert's
+    tracking left it, centimetres off the bar.)
     """
 
     states: jax.Array  # (K, S+1, 5) [t, q1, q2, dq1, dq2] recorded every dt
     torques: jax.Array  # (K, S, 1) [N m]
+    final: jax.Array  # (K, 4) the plan's terminal state xF [rad, rad/s]
     dt: float  # recording period [s]
     kp: float  # [N m / rad]
     kd: float  # [N m s / rad]
@@ -324,6 +329,7 @@ def expert_law(data: experts.ExpertData, limit: float) -> ExpertLaw:
     return ExpertLaw(
         jnp.asarray(st),
         jnp.asarray(np.asarray(data.torques, np.float32)),
+        jnp.asarray(np.asarray(data.arrays["xF"], np.float32)),
         dt,
         float(cfg.get("kp", 60.0)),
         float(cfg.get("kd", 3.0)),
@@ -334,9 +340,13 @@ def expert_law(data: experts.ExpertData, limit: float) -> ExpertLaw:
 def expert_torque(law: ExpertLaw, k: jax.Array, obs: jax.Array) -> jax.Array:
     """Expert ``k``'s elbow torque (1,) [N m] in the state ``obs`` (>= 5,) [t, q1, q2, dq1, dq2]."""
     n = law.torques.shape[1]
-    i = jnp.clip(jnp.round(obs[0] / law.dt).astype(jnp.int32), 0, n - 1)
+    i_t = jnp.round(obs[0] / law.dt).astype(jnp.int32)
+    i = jnp.clip(i_t, 0, n - 1)
     x = law.states[k, i]
-    tau = law.torques[k, i, 0] + law.kp * (x[2] - obs[2]) + law.kd * (x[4] - obs[4])
+    track = law.torques[k, i, 0] + law.kp * (x[2] - obs[2]) + law.kd * (x[4] - obs[4])
+    xf = law.final[k]
+    hold = law.kp * (xf[1] - obs[2]) + law.kd * (xf[3] - obs[4])
+    tau = jnp.where(i_t >= n, hold, track)
     return jnp.clip(tau, -law.limit, law.limit)[None]
 
 

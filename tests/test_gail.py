@@ -173,8 +173,16 @@ def test_expert_law_and_pool_are_the_experts_own():
     off = obs.at[:, 2].add(0.01)  # elbow 0.01 rad beyond the expert's
     lab_off = np.asarray(jax.vmap(lambda o: gail_env.expert_torque(law, k, o))(off))
     np.testing.assert_allclose(lab_off - lab, -law.kp * 0.01, atol=1e-4)  # nowhere near the clip
-    late = np.asarray(gail_env.expert_torque(law, k, obs[-1].at[0].set(0.95)))
-    np.testing.assert_allclose(late, data.torques[k, -1], atol=1e-5)  # the last row holds
+    # from T on, PD holds the plan's terminal state: no torque there, Kp per radian off it
+    xf = data.arrays["xF"][k]
+    at_end = jnp.asarray([0.95, xf[0], xf[1], xf[2], xf[3]])
+    np.testing.assert_allclose(np.asarray(gail_env.expert_torque(law, k, at_end)), 0.0, atol=1e-5)
+    off_end = np.asarray(gail_env.expert_torque(law, k, at_end.at[2].add(-0.02)))
+    np.testing.assert_allclose(off_end, law.kp * 0.02, rtol=1e-4)
+    # ... and continues the recorded swing's law there (the last recorded torque is PD on it)
+    last = jnp.asarray(data.states[k, -2])
+    near_t = np.asarray(gail_env.expert_torque(law, k, last.at[0].set(0.8)))
+    assert abs(float(near_t[0]) - float(data.torques[k, -1, 0])) < 0.5
 
     s = gail.Settings.from_config(tiny_config())
     data = experts.load_experts(small_experts_path())
@@ -326,6 +334,9 @@ def test_resumed_run_equals_uninterrupted_run(tmp_path):
 def test_shipped_policy_loads_and_acts():
     p = gail.load_policy(SHIPPED)
     obs = jnp.asarray([[0.0, -np.pi / 4, -np.pi / 2, 0.0, 0.0], [0.4, 0.0, 0.0, 3.0, 5.0]])
+    if p.context:  # the robot inputs of the nominal robot
+        ctx = jnp.asarray(gail_env.robot_context(default_robot()))
+        obs = jnp.concatenate([obs, jnp.broadcast_to(ctx, (2, len(ctx)))], axis=1)
     tau = np.asarray(jax.jit(jax.vmap(p))(obs))
     assert tau.shape == (2, 1) and np.all(np.isfinite(tau)) and np.all(np.abs(tau) <= 12.0)
 
