@@ -72,6 +72,9 @@ def validate(config) -> dict[str, Any]:
         raise ValueError(f"release_tilt_deg = {config.release_tilt_deg!r} must be in [-90, 90]")
     if config.grasp not in ("regressor", "teacher"):
         raise ValueError(f"grasp = {config.grasp!r}: choose 'regressor' or 'teacher'")
+    handover = float(config.gail_handover)
+    if not (math.isfinite(handover) and handover > 0):
+        raise ValueError(f"gail_handover = {config.gail_handover!r} must be a time > 0 [s]")
     if "gail" in ctrls and not Path(config.gail_checkpoint).exists():
         raise ValueError(f"gail_checkpoint = {config.gail_checkpoint!r}: no such checkpoint")
     if config.grasp == "regressor" and not Path(config.grasp_checkpoint).exists():
@@ -100,20 +103,21 @@ def swing_inference_seconds(policy, steps: int, repeats: int = 20) -> float:
     return (time.perf_counter() - t0) / repeats
 
 
-def gail_policy(checkpoint: str, kd: float | jax.Array = 2.0):
+def gail_policy(checkpoint: str, kd: float | jax.Array = 2.0, handover: float = 1.0):
     """The GAIL policy of ``checkpoint`` as ``policy(context, obs (5,), holding) -> torque``.
 
     ``context`` (4,) is the robot's :func:`brachx.gail_env.robot_context` for a
     policy with robot inputs (``policy.needs_context``; turned to the holding
     frame here); a policy with the paper's 5-D input ignores it.  The policy
-    was trained on swings up to its horizon (1.0 s); past that, during the
-    hold, the elbow is only damped (``-kd * dq2``): the two hands on their
-    bars fix the posture.
+    drives the elbow for the first ``handover`` seconds of a swing (it was
+    trained on swings of 1.0 s); after that, during the hold, the elbow is only
+    damped (``-kd * dq2``): the two hands on their bars fix the posture.
     """
     from brachx import gail, gail_env
 
     pol = gail.load_policy(checkpoint)
-    horizon = float(getattr(pol, "horizon", 0.0) or 1.0)
+    if not (math.isfinite(handover) and handover > 0):
+        raise ValueError(f"gail_handover = {handover!r} must be a time > 0 [s]")
     n_ctx = len(pol.context)
 
     def policy(context: Any, obs: jax.Array, holding: jax.Array | None = None) -> jax.Array:
@@ -122,7 +126,7 @@ def gail_policy(checkpoint: str, kd: float | jax.Array = 2.0):
             h = jnp.int32(0) if holding is None else holding
             x = jnp.concatenate([obs, gail_env.holding_context(jnp.asarray(context), h)])
         tau = jnp.reshape(pol(x), ())
-        return jnp.where(obs[0] <= horizon, tau, -kd * obs[4])
+        return jnp.where(obs[0] <= handover, tau, -kd * obs[4])
 
     policy.needs_context = bool(n_ctx)
     return policy
@@ -190,7 +194,9 @@ class Runner:
         """A GAIL policy as ``policy(pp, obs, holding)`` (see :func:`gail_policy`)."""
         if controller not in self._gail:
             ckpt = controller[5:] if controller.startswith("gail@") else self.config.gail_checkpoint
-            self._gail[controller] = gail_policy(ckpt, self.gains.kd)
+            self._gail[controller] = gail_policy(
+                ckpt, self.gains.kd, float(self.config.gail_handover)
+            )
         return self._gail[controller]
 
     def cell(

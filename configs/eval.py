@@ -23,6 +23,9 @@ def get_config() -> ml_collections.ConfigDict:
     c.grasp = "regressor"  # grasp controller: regressor (the MLP) or teacher (scripted)
     c.grasp_checkpoint = "checkpoints/grasp_net"  # Orbax checkpoint of the regressor
     c.gail_checkpoint = "checkpoints/gail"  # Orbax checkpoint of the GAIL policy
+    # the GAIL policy drives the elbow until this time into the swing; after it (the hold)
+    # the elbow is only damped, -kd * dq2 [s]
+    c.gail_handover = 1.0
     c.kp = 40.0  # PD stiffness of Eq. (7) on the elbow [N m / rad]
     c.kd = 2.0  # PD damping of Eq. (7) [N m s / rad]
     c.hold_time = 1.0  # both hands hold this long before the old hand lets go [s]
