@@ -367,3 +367,17 @@ def test_old_bar_contact_strikes_and_the_window_hands_over_the_state():
     gap = float(jnp.max(jnp.abs(r_free["obs"][k, 1:3] - r_window["obs"][k, 1:3])))
     assert gap > np.radians(0.5), gap  # the strike changes the swing
     np.testing.assert_allclose(r_window["obs"], r_all["obs"], atol=1e-4)
+
+
+def test_bad_dagger_and_handover_settings_are_refused():
+    with pytest.raises(ValueError, match="dagger_rounds = -1"):
+        gail.Settings.from_config(tiny_config(dagger_rounds=-1))
+    with pytest.raises(ValueError, match="dagger_loop_envs = 0"):
+        gail.Settings.from_config(tiny_config(dagger_loop_envs=0))
+    import eval as eval_config  # configs/eval.py
+    from brachx import eval_grid
+
+    c = eval_config.get_config()
+    c.gail_handover = 0.0
+    with pytest.raises(ValueError, match="gail_handover = 0.0"):
+        eval_grid.validate(c)
