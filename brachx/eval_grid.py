@@ -75,6 +75,8 @@ def validate(config) -> dict[str, Any]:
     handover = float(config.gail_handover)
     if not (math.isfinite(handover) and handover > 0):
         raise ValueError(f"gail_handover = {config.gail_handover!r} must be a time > 0 [s]")
+    if config.gail_after not in GAIL_AFTER:
+        raise ValueError(f"gail_after = {config.gail_after!r}: choose one of {GAIL_AFTER}")
     if "gail" in ctrls and not Path(config.gail_checkpoint).exists():
         raise ValueError(f"gail_checkpoint = {config.gail_checkpoint!r}: no such checkpoint")
     if config.grasp == "regressor" and not Path(config.grasp_checkpoint).exists():
@@ -103,53 +105,86 @@ def swing_inference_seconds(policy, steps: int, repeats: int = 20) -> float:
     return (time.perf_counter() - t0) / repeats
 
 
-def gail_policy(checkpoint: str, kd: float | jax.Array = 2.0, handover: float = 1.0):
-    """The GAIL policy of ``checkpoint`` as ``policy(context, obs (5,), holding) -> torque``.
+# what drives the elbow after the GAIL policy's handover time
+GAIL_AFTER = ("damp", "hold", "posture")
 
-    ``context`` (4,) is the robot's :func:`brachx.gail_env.robot_context` for a
-    policy with robot inputs (``policy.needs_context``; turned to the holding
-    frame here); a policy with the paper's 5-D input ignores it.  The policy
-    drives the elbow for the first ``handover`` seconds of a swing (it was
-    trained on swings of 1.0 s); after that, during the hold, the elbow is only
-    damped (``-kd * dq2``): the two hands on their bars fix the posture.
+
+def gail_policy(
+    checkpoint: str,
+    kd: float | jax.Array = 2.0,
+    handover: float = 1.0,
+    after: str = "damp",
+    kp: float | jax.Array = 40.0,
+):
+    """The GAIL policy of ``checkpoint`` as ``policy(pp, obs (5,), holding) -> torque``.
+
+    ``pp`` (:func:`gail_params`) holds the episode's robot: ``context`` (4,), its
+    :func:`brachx.gail_env.robot_context` for a policy with robot inputs (turned
+    to the holding frame here; a policy with the paper's 5-D input ignores it),
+    and ``q2_hold`` (2,), the elbow angle of the catch posture per holding hand.
+    The policy drives the elbow for the first ``handover`` seconds of a swing
+    (it was trained on swings of 1.0 s).  After that, through the hold, the
+    release and the hang from the new bar: ``after = "damp"`` only damps the
+    elbow (``-kd * dq2``); ``"hold"`` keeps the policy on with its time input
+    held at ``handover``; ``"posture"`` holds the catch posture with PD
+    (``kp (q2_hold - q2) - kd dq2``), as PD keeps its plan's final posture.
     """
     from brachx import gail, gail_env
 
     pol = gail.load_policy(checkpoint)
     if not (math.isfinite(handover) and handover > 0):
         raise ValueError(f"gail_handover = {handover!r} must be a time > 0 [s]")
+    if after not in GAIL_AFTER:
+        raise ValueError(f"gail_after = {after!r}: choose one of {GAIL_AFTER}")
     n_ctx = len(pol.context)
 
-    def policy(context: Any, obs: jax.Array, holding: jax.Array | None = None) -> jax.Array:
+    def policy(pp: Any, obs: jax.Array, holding: jax.Array | None = None) -> jax.Array:
+        h = jnp.int32(0) if holding is None else holding
+        context = pp["context"]
         x = obs
+        if after == "hold":
+            x = x.at[0].set(jnp.minimum(obs[0], handover))
         if n_ctx:
-            h = jnp.int32(0) if holding is None else holding
-            x = jnp.concatenate([obs, gail_env.holding_context(jnp.asarray(context), h)])
+            x = jnp.concatenate([x, gail_env.holding_context(jnp.asarray(context), h)])
         tau = jnp.reshape(pol(x), ())
-        return jnp.where(obs[0] <= handover, tau, -kd * obs[4])
+        if after == "hold":
+            return tau
+        late = -kd * obs[4]
+        if after == "posture":
+            late = late + kp * (jnp.asarray(pp["q2_hold"])[h] - obs[2])
+        return jnp.where(obs[0] <= handover, tau, late)
 
     policy.needs_context = bool(n_ctx)
     return policy
 
 
-def gail_context(policy, cfgs: list) -> np.ndarray | None:
-    """Per-episode parameters of a :func:`gail_policy`: the robots' contexts (n, 4) or None."""
-    from brachx import gail_env
+def gail_params(cfgs: list) -> dict[str, np.ndarray]:
+    """Per-episode parameters of a :func:`gail_policy`: ``context`` (n, 4), the robots'
+    :func:`brachx.gail_env.robot_context`, and ``q2_hold`` (n, 2) [rad], the elbow angle of
+    the catch posture while hand A (0) and hand B (1) hold (``model.target_posture`` of the
+    robot and of its swapped robot, as the PD plans end)."""
+    from brachx import gail_env, model
 
-    if not getattr(policy, "needs_context", False):
-        return None
-    return np.stack([gail_env.robot_context(c) for c in cfgs])
+    return {
+        "context": np.stack([gail_env.robot_context(c) for c in cfgs]),
+        "q2_hold": np.array(
+            [
+                [model.target_posture(c)[1], model.target_posture(planning.swapped(c))[1]]
+                for c in cfgs
+            ],
+            np.float32,
+        ),
+    }
 
 
 def gail_swing(checkpoint: str, kd: float | jax.Array = 2.0, cfg=None):
     """The GAIL policy of ``checkpoint`` for one robot ``cfg`` (default: the nominal robot) as
     ``swing_fn(obs (5,), holding) -> elbow torque`` [N m] (see :func:`gail_policy`)."""
-    from brachx import gail_env
     from brachx.config import default_robot
 
     pol = gail_policy(checkpoint, kd)
-    ctx = jnp.asarray(gail_env.robot_context(cfg or default_robot()))
-    return lambda obs, holding=None: pol(ctx, obs, holding)
+    pp = jax.tree.map(lambda a: jnp.asarray(a[0]), gail_params([cfg or default_robot()]))
+    return lambda obs, holding=None: pol(pp, obs, holding)
 
 
 class Runner:
@@ -195,7 +230,11 @@ class Runner:
         if controller not in self._gail:
             ckpt = controller[5:] if controller.startswith("gail@") else self.config.gail_checkpoint
             self._gail[controller] = gail_policy(
-                ckpt, self.gains.kd, float(self.config.gail_handover)
+                ckpt,
+                self.gains.kd,
+                float(self.config.gail_handover),
+                str(self.config.gail_after),
+                self.gains.kp,
             )
         return self._gail[controller]
 
@@ -225,8 +264,7 @@ class Runner:
             policy, pp, pp_axes = self._pd, refs, 0
         else:
             policy = self.gail(controller)
-            pp = gail_context(policy, cfgs)
-            pp_axes = None if pp is None else 0
+            pp, pp_axes = gail_params(cfgs), 0
             conv = np.ones((n, 2), bool)
         res, timings = ev.run(
             env,

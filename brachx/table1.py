@@ -21,6 +21,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+import jax
 import jax.numpy as jnp
 
 from brachx import eval_grid
@@ -88,10 +89,9 @@ def compute_seconds(runner: eval_grid.Runner, ctrl: str, cells: dict[str, Any]) 
     if ctrl == "pd_nominal":
         return _nominal_solve_seconds()
     steps = int(round(float(runner.gains.swing_time) / 0.002))
-    pol = runner.gail(ctrl)  # policy(context, obs, holding)
-    ctx = eval_grid.gail_context(pol, [runner.base])
-    ctx = None if ctx is None else jnp.asarray(ctx[0])
-    return eval_grid.swing_inference_seconds(lambda obs, h: pol(ctx, obs, h), steps)
+    pol = runner.gail(ctrl)  # policy(pp, obs, holding)
+    pp = jax.tree.map(lambda a: jnp.asarray(a[0]), eval_grid.gail_params([runner.base]))
+    return eval_grid.swing_inference_seconds(lambda obs, h: pol(pp, obs, h), steps)
 
 
 def _fmt_s(x: float) -> str:

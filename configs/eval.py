@@ -26,6 +26,9 @@ def get_config() -> ml_collections.ConfigDict:
     # the GAIL policy drives the elbow until this time into the swing; after it (the hold)
     # the elbow is only damped, -kd * dq2 [s]
     c.gail_handover = 1.0
+    # after the handover: "damp" (-kd * dq2 only), "hold" (the policy with its time input
+    # held at gail_handover) or "posture" (PD kp, kd on the catch posture's elbow angle)
+    c.gail_after = "damp"
     c.kp = 40.0  # PD stiffness of Eq. (7) on the elbow [N m / rad]
     c.kd = 2.0  # PD damping of Eq. (7) [N m s / rad]
     c.hold_time = 1.0  # both hands hold this long before the old hand lets go [s]

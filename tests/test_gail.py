@@ -231,13 +231,21 @@ def test_robot_input_policy_round_trip_and_full_model_wrapper(tmp_path):
     assert pol.needs_context
     obs = jnp.asarray([0.3, -0.5, -1.2, 1.0, 2.0])
     ca, cb = jnp.asarray([0.30, 0.30, 0.45, 0.45]), jnp.asarray([0.33, 0.27, 0.55, 0.36])
-    ta, tb = float(pol(ca, obs, jnp.int32(0))), float(pol(cb, obs, jnp.int32(0)))
+    q2h = jnp.zeros(2)
+    ta = float(pol({"context": ca, "q2_hold": q2h}, obs, jnp.int32(0)))
+    tb = float(pol({"context": cb, "q2_hold": q2h}, obs, jnp.int32(0)))
     assert ta != tb  # the robot changes the torque
     assert float(q(jnp.concatenate([obs, cb]))[0]) == pytest.approx(tb, abs=1e-6)
     swapped = jnp.asarray([0.27, 0.33, 0.36, 0.55])
-    assert float(pol(swapped, obs, jnp.int32(1))) == pytest.approx(tb, abs=1e-6)
-    cfgs = [default_robot(), default_robot().replace(link_length1=0.32)]
-    np.testing.assert_allclose(eval_grid.gail_context(pol, cfgs)[1, 0], 0.32, rtol=1e-6)
+    assert float(pol({"context": swapped, "q2_hold": q2h}, obs, 1)) == pytest.approx(tb, abs=1e-6)
+    base = default_robot()
+    cfgs = [base, base.replace(link_length1=0.32, bar_spacing=base.spacing)]
+    pp = eval_grid.gail_params(cfgs)
+    np.testing.assert_allclose(pp["context"][1, 0], 0.32, rtol=1e-6)
+    # the catch posture's elbow angle: the same for either holding hand (the IK elbow angle
+    # depends on both lengths only), different for the longer-armed robot
+    np.testing.assert_allclose(pp["q2_hold"][:, 0], pp["q2_hold"][:, 1], atol=1e-6)
+    assert abs(pp["q2_hold"][1, 0] - pp["q2_hold"][0, 0]) > 1e-3
 
     meta = json.loads((tmp_path / "pol" / "meta.json").read_text())
     assert meta["obs_names"][5:] == list(gail_env.CONTEXT_NAMES) and meta["in_dim"] == 9
@@ -381,3 +389,24 @@ def test_bad_dagger_and_handover_settings_are_refused():
     c.gail_handover = 0.0
     with pytest.raises(ValueError, match="gail_handover = 0.0"):
         eval_grid.validate(c)
+
+
+def test_after_the_handover_the_elbow_is_damped_or_held_by_the_policy(tmp_path):
+    from brachx import eval_grid
+
+    gail.save_policy(
+        tmp_path / "pol", _random_policy(context=gail_env.CONTEXT_NAMES, torque_scale=0.1)
+    )
+    ctx = jax.tree.map(lambda a: jnp.asarray(a[0]), eval_grid.gail_params([default_robot()]))
+    obs = jnp.asarray([0.9, -0.5, -1.2, 1.0, 2.0])
+    damp = eval_grid.gail_policy(str(tmp_path / "pol"), kd=2.0, handover=0.8)
+    hold = eval_grid.gail_policy(str(tmp_path / "pol"), kd=2.0, handover=0.8, after="hold")
+    post = eval_grid.gail_policy(str(tmp_path / "pol"), 2.0, 0.8, after="posture", kp=40.0)
+    assert float(damp(ctx, obs, 0)) == pytest.approx(-2.0 * 2.0)
+    want = 40.0 * (float(ctx["q2_hold"][1]) - (-1.2)) - 2.0 * 2.0
+    assert float(post(ctx, obs, 1)) == pytest.approx(want, rel=1e-5)
+    at_handover = float(hold(ctx, obs.at[0].set(0.8), 0))
+    assert float(hold(ctx, obs.at[0].set(2.5), 0)) == pytest.approx(at_handover, abs=1e-6)
+    assert float(hold(ctx, obs.at[0].set(0.5), 0)) != pytest.approx(at_handover, abs=1e-6)
+    with pytest.raises(ValueError, match="gail_after = 'push'"):
+        eval_grid.gail_policy(str(tmp_path / "pol"), after="push")
