@@ -72,11 +72,7 @@ def validate(config) -> dict[str, Any]:
         raise ValueError(f"release_tilt_deg = {config.release_tilt_deg!r} must be in [-90, 90]")
     if config.grasp not in ("regressor", "teacher"):
         raise ValueError(f"grasp = {config.grasp!r}: choose 'regressor' or 'teacher'")
-    handover = float(config.gail_handover)
-    if not (math.isfinite(handover) and handover > 0):
-        raise ValueError(f"gail_handover = {config.gail_handover!r} must be a time > 0 [s]")
-    if config.gail_after not in GAIL_AFTER:
-        raise ValueError(f"gail_after = {config.gail_after!r}: choose one of {GAIL_AFTER}")
+    check_gail_handover(float(config.gail_handover), config.gail_after)
     if "gail" in ctrls and not Path(config.gail_checkpoint).exists():
         raise ValueError(f"gail_checkpoint = {config.gail_checkpoint!r}: no such checkpoint")
     if config.grasp == "regressor" and not Path(config.grasp_checkpoint).exists():
@@ -109,6 +105,14 @@ def swing_inference_seconds(policy, steps: int, repeats: int = 20) -> float:
 GAIL_AFTER = ("damp", "hold", "posture")
 
 
+def check_gail_handover(handover: float, after: str) -> None:
+    """One-line ValueError for a bad ``gail_handover`` [s] or ``gail_after``."""
+    if not (math.isfinite(handover) and handover > 0):
+        raise ValueError(f"gail_handover = {handover!r} must be a time > 0 [s]")
+    if after not in GAIL_AFTER:
+        raise ValueError(f"gail_after = {after!r}: choose one of {GAIL_AFTER}")
+
+
 def gail_policy(
     checkpoint: str,
     kd: float | jax.Array = 2.0,
@@ -131,11 +135,8 @@ def gail_policy(
     """
     from brachx import gail, gail_env
 
+    check_gail_handover(handover, after)
     pol = gail.load_policy(checkpoint)
-    if not (math.isfinite(handover) and handover > 0):
-        raise ValueError(f"gail_handover = {handover!r} must be a time > 0 [s]")
-    if after not in GAIL_AFTER:
-        raise ValueError(f"gail_after = {after!r}: choose one of {GAIL_AFTER}")
     n_ctx = len(pol.context)
 
     def policy(pp: Any, obs: jax.Array, holding: jax.Array | None = None) -> jax.Array:

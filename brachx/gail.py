@@ -442,6 +442,16 @@ def make_trainer(
         z = jnp.concatenate([xi[:1], z], axis=0)  # z_0 ~ N(0, 1): stationary from the start
         return jnp.moveaxis(z, 0, 1)
 
+    def policy_swings(pi, p: RobotPool, idx, x0, noise):
+        """Swings of robots ``idx`` (n,) of pool ``p`` from ``x0`` (n, 4) under the policy's
+        mean plus ``noise`` (n, n_steps, 1) x its std, the robot inputs appended."""
+        sd = jnp.exp(log_std(pi))
+        act = lambda obs, eps: pi_mean(pi, obs) + sd * eps  # noqa: E731
+        one = lambda m, x, e, c: gail_env.rollout(m, x, act, e, env, p.hand_site, c)  # noqa: E731
+        ctx = p.context[idx][:, : dim - OBS_DIM]  # (n, 4) or (n, 0)
+        mx = gail_env.select(p, idx)
+        return jax.vmap(one, in_axes=(p.in_axes, 0, 0, 0))(mx, x0, noise, ctx)
+
     def expert_rollouts(pi, key, n):
         """n stochastic swings of the policy on expert robots from the experts' starts, and the
         experts' torques in the visited states: (obs (n*S, D), labels (n*S, 1), ok (n*S,))."""
@@ -449,14 +459,7 @@ def make_trainer(
         k_idx, k_noise = jax.random.split(key)
         j = jax.random.randint(k_idx, (n,), 0, dg.pool.q_start.shape[0])
         x0 = jnp.concatenate([dg.pool.q_start[j], jnp.zeros((n, 2))], axis=1)
-        mx = gail_env.select(dg.pool, j)
-        sd = jnp.exp(log_std(pi))
-        act = lambda obs, eps: pi_mean(pi, obs) + sd * eps  # noqa: E731
-        one = lambda m, x, e, c: gail_env.rollout(m, x, act, e, env, dg.pool.hand_site, c)  # noqa: E731
-        ctx = dg.pool.context[j][:, : dim - OBS_DIM]
-        rec = jax.vmap(one, in_axes=(dg.pool.in_axes, 0, 0, 0))(
-            mx, x0, exploration(k_noise, n), ctx
-        )
+        rec = policy_swings(pi, dg.pool, j, x0, exploration(k_noise, n))
         lab = jax.vmap(jax.vmap(lambda k, o: gail_env.expert_torque(dg.law, k, o), (None, 0)))(
             j, rec["obs"]
         )
@@ -560,16 +563,8 @@ def make_trainer(
             maxval=jnp.asarray(s.start_speed_high),
         )
         x0 = x0.at[:, 2:].add(scale * speed)
-        mx = gail_env.select(pool, idx)
         noise = exploration(k_noise, n) if stochastic else jnp.zeros((n, n_steps, 1))
-        sd = jnp.exp(log_std(pi))
-
-        def act(obs, eps):
-            return pi_mean(pi, obs) + sd * eps
-
-        ctx = pool.context[idx][:, : dim - OBS_DIM]  # (n, 4) or (n, 0)
-        one = lambda m, x, e, c: gail_env.rollout(m, x, act, e, env, pool.hand_site, c)  # noqa: E731
-        rec = jax.vmap(one, in_axes=(pool.in_axes, 0, 0, 0))(mx, x0, noise, ctx)
+        rec = policy_swings(pi, pool, idx, x0, noise)
         met = jax.vmap(lambda r: gail_env.swing_metrics(r, pool.target_xz, env))(rec)
         return rec, met
 
