@@ -120,7 +120,9 @@ def holding_frame(lay: Layout, qpos: jax.Array, qvel: jax.Array, holding: jax.Ar
     e, de = qpos[lay.elbow], qvel[lay.elbow_d]
     link1, dlink1 = rot + wa, drot + dwa
     link2, dlink2 = link1 + e, dlink1 + de
-    q_a = jnp.stack([link1, e])
+    # Both frames wrap q1 to [-pi, pi): the root turns a full circle every two swings, and a
+    # policy that reads q1 (GAIL) must see the same angle on every swing.
+    q_a = jnp.stack([swing_model.wrap_angle(link1), e])
     dq_a = jnp.stack([dlink1, de])
     q_b = jnp.stack([swing_model.wrap_angle(link2 + jnp.pi), -e])
     dq_b = jnp.stack([dlink2, -de])
@@ -128,7 +130,7 @@ def holding_frame(lay: Layout, qpos: jax.Array, qvel: jax.Array, holding: jax.Ar
     q = jnp.where(hold_b, q_b, q_a)
     dq = jnp.where(hold_b, dq_b, dq_a)
     # World tilt of each hand about -y (0 = upright, fingers up).
-    tilt = jnp.stack([rot, swing_model.wrap_angle(link2 + jnp.pi + wb)])
+    tilt = swing_model.wrap_angle(jnp.stack([rot, link2 + jnp.pi + wb]))
     dtilt = jnp.stack([drot, dlink2 + dwb])
     return q, dq, tilt, dtilt
 

@@ -51,3 +51,28 @@ def test_two_consecutive_swings_catch_their_bars():
     mujoco.mj_kinematics(m, d)
     err = np.linalg.norm(d.site("grasp_a").xpos[[0, 2]] - bars[cfg.first_bar + 2])
     assert err < 0.01
+    # The root turns a full circle every two swings; the holding frame must not show it, or a
+    # policy that reads q1 sees a new angle on swing 3 (GAIL's second catch slipped so).
+    lay = brachiation.layout(m)
+    start = {}
+    for i, (_, swing, holding, _) in enumerate(phases):
+        start.setdefault(swing, (i, holding))
+    i2, h2 = start[2]
+    assert h2 == 0
+    q_first, _, _, _ = brachiation.holding_frame(lay, qs[0], np.zeros(m.nv), 0)
+    q_third, _, _, _ = brachiation.holding_frame(lay, qs[i2], np.zeros(m.nv), 0)
+    assert abs(float(q_third[0] - q_first[0])) < 0.1, (q_first, q_third)
+
+
+def test_holding_frame_ignores_full_turns_of_the_root():
+    m = model.build_full_model(default_robot())
+    lay = brachiation.layout(m)
+    qpos = grasp.closed_start_qpos(default_robot())
+    turned = qpos.copy()
+    turned[lay.root[2]] += 2 * np.pi
+    for holding in (0, 1):
+        q, _, tilt, _ = brachiation.holding_frame(lay, qpos, np.zeros(m.nv), holding)
+        q2, _, tilt2, _ = brachiation.holding_frame(lay, turned, np.zeros(m.nv), holding)
+        np.testing.assert_allclose(np.asarray(q2), np.asarray(q), atol=1e-5)
+        np.testing.assert_allclose(np.asarray(tilt2), np.asarray(tilt), atol=1e-5)
+        assert -np.pi <= float(q[0]) < np.pi
