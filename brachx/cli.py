@@ -350,7 +350,11 @@ def _gail(config: Any, workdir: Path) -> dict[str, Any] | None:
 def _errors(job: str) -> tuple[type[BaseException], ...]:
     """The exceptions that mean "bad input" for ``job`` (one-line messages)."""
     errs: list[type[BaseException]] = [ValueError, FileNotFoundError]
-    modules = {"grasp": ["brachx.grasp_net"], "gail": ["brachx.grasp_net", "brachx.gail"]}
+    modules = {
+        "grasp": ["brachx.grasp_net"],
+        "gail": ["brachx.grasp_net", "brachx.gail"],
+        "gail_finetune": ["brachx.grasp_net", "brachx.gail"],
+    }
     for name in modules.get(job, []):
         mod = sys.modules.get(name)
         err = getattr(mod, "CheckpointError", None) if mod is not None else None
@@ -371,6 +375,12 @@ def _table1(config: Any, workdir: Path) -> dict[str, Any] | None:
     return table1.run(config, workdir)
 
 
+def _gail_finetune(config: Any, workdir: Path) -> dict[str, Any]:
+    from brachx import gail_finetune
+
+    return gail_finetune.run(config, workdir)
+
+
 def _validate_with(module: str) -> Callable[[Any], None]:
     """A validator that calls ``brachx.<module>.validate`` and reports its error as one line."""
 
@@ -387,6 +397,7 @@ def _validate_with(module: str) -> Callable[[Any], None]:
 
 VALIDATORS["eval"] = _validate_with("eval_grid")
 VALIDATORS["table1"] = _validate_with("table1")
+VALIDATORS["gail_finetune"] = _validate_with("gail_finetune")
 
 JOBS: dict[str, Callable[[Any, Path], Mapping[str, Any] | None]] = {
     "experts": _experts,
@@ -394,6 +405,7 @@ JOBS: dict[str, Callable[[Any, Path], Mapping[str, Any] | None]] = {
     "gail": _gail,
     "eval": _eval,
     "table1": _table1,
+    "gail_finetune": _gail_finetune,
 }
 
 

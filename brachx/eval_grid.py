@@ -113,6 +113,43 @@ def check_gail_handover(handover: float, after: str) -> None:
         raise ValueError(f"gail_after = {after!r}: choose one of {GAIL_AFTER}")
 
 
+def gail_input(
+    net, obs: jax.Array, holding: jax.Array, context: jax.Array, handover: float, after: str
+) -> jax.Array:
+    """What the network ``net`` (a :class:`brachx.gail.GailPolicy`) reads in the full model:
+    ``obs`` (5,), its time held at ``handover`` when ``after = "hold"``, then the robot's
+    ``context`` (4,) in the holding frame for a policy with robot inputs."""
+    from brachx import gail_env
+
+    x = obs
+    if after == "hold":
+        x = x.at[0].set(jnp.minimum(obs[0], handover))
+    if net.context:
+        x = jnp.concatenate([x, gail_env.holding_context(jnp.asarray(context), holding)])
+    return x
+
+
+def gail_torque(
+    net,
+    pp: Any,
+    obs: jax.Array,
+    holding: jax.Array,
+    kd: float | jax.Array,
+    handover: float,
+    after: str,
+    kp: float | jax.Array,
+) -> jax.Array:
+    """Elbow torque [N m] of the GAIL network ``net`` in the full model (see :func:`gail_policy`;
+    ``net`` may be traced, e.g. while it is fine-tuned)."""
+    tau = jnp.reshape(net(gail_input(net, obs, holding, pp["context"], handover, after)), ())
+    if after == "hold":
+        return tau
+    late = -kd * obs[4]
+    if after == "posture":
+        late = late + kp * (jnp.asarray(pp["q2_hold"])[holding] - obs[2])
+    return jnp.where(obs[0] <= handover, tau, late)
+
+
 def gail_policy(
     checkpoint: str,
     kd: float | jax.Array = 2.0,
@@ -133,29 +170,15 @@ def gail_policy(
     held at ``handover``; ``"posture"`` holds the catch posture with PD
     (``kp (q2_hold - q2) - kd dq2``), as PD keeps its plan's final posture.
     """
-    from brachx import gail, gail_env
+    from brachx import gail
 
     check_gail_handover(handover, after)
-    pol = gail.load_policy(checkpoint)
-    n_ctx = len(pol.context)
+    net = gail.load_policy(checkpoint)
 
     def policy(pp: Any, obs: jax.Array, holding: jax.Array | None = None) -> jax.Array:
         h = jnp.int32(0) if holding is None else holding
-        context = pp["context"]
-        x = obs
-        if after == "hold":
-            x = x.at[0].set(jnp.minimum(obs[0], handover))
-        if n_ctx:
-            x = jnp.concatenate([x, gail_env.holding_context(jnp.asarray(context), h)])
-        tau = jnp.reshape(pol(x), ())
-        if after == "hold":
-            return tau
-        late = -kd * obs[4]
-        if after == "posture":
-            late = late + kp * (jnp.asarray(pp["q2_hold"])[h] - obs[2])
-        return jnp.where(obs[0] <= handover, tau, late)
+        return gail_torque(net, pp, obs, h, kd, handover, after, kp)
 
-    policy.needs_context = bool(n_ctx)
     return policy
 
 

@@ -228,7 +228,6 @@ def test_robot_input_policy_round_trip_and_full_model_wrapper(tmp_path):
     np.testing.assert_array_equal(np.asarray(jax.vmap(p)(obs9)), np.asarray(jax.vmap(q)(obs9)))
 
     pol = eval_grid.gail_policy(str(tmp_path / "pol"))
-    assert pol.needs_context
     obs = jnp.asarray([0.3, -0.5, -1.2, 1.0, 2.0])
     ca, cb = jnp.asarray([0.30, 0.30, 0.45, 0.45]), jnp.asarray([0.33, 0.27, 0.55, 0.36])
     q2h = jnp.zeros(2)

@@ -1,0 +1,39 @@
+"""DAgger on the full model for a GAIL policy: ``python train.py
+--config=configs/gail_finetune.py --workdir=DIR``.
+
+Rolls the policy out on the full model, labels its states with the ``pd`` controller's
+torque (a plan re-optimised for each robot) and refits; see brachx/gail_finetune.py and
+docs/gail.md.  Every field not set here is the eval job's (configs/eval.py), so the
+episodes are the ones ``eval.py`` runs.
+"""
+
+import importlib.util
+from pathlib import Path
+
+import ml_collections
+
+
+def _eval_config() -> ml_collections.ConfigDict:
+    path = Path(__file__).with_name("eval.py")
+    spec = importlib.util.spec_from_file_location("_brachx_config_eval_base_ft", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module.get_config()
+
+
+def get_config() -> ml_collections.ConfigDict:
+    """Default settings of the ``gail_finetune`` job; override with ``--config.<field>=value``."""
+    c = _eval_config()
+    c.job = "gail_finetune"  # which job train.py runs
+    c.controllers = "gail"  # the policy being fine-tuned is config.gail_checkpoint
+    c.gail_checkpoint = "checkpoints/gail"  # the policy to start from (any GAIL checkpoint)
+    c.scales = "1,1.5"  # robot-and-angle perturbation sizes of the rollouts, x the ranges [-]
+    c.episodes = 256  # episodes per scale per round [-]
+    c.swings = 1  # one swing and its hold check (which runs into the next swing) [-]
+    c.seed = 1  # robots of round r at scale j: seed + 1000 r + j; 0 is the evaluation's [-]
+    c.rounds = 4  # DAgger rounds: roll out, label, aggregate, refit [-]
+    c.fit_steps = 3000  # Adam steps per refit, on the whole aggregate [-]
+    c.fit_batch = 4096  # labelled states per step [-]
+    c.fit_lr = 1e-4  # Adam step size [-]
+    c.save_labels = False  # also write the labelled aggregate, <workdir>/labels.npz
+    return c
