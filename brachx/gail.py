@@ -100,7 +100,9 @@ OBS_NAMES = ("t", "q1", "q2", "dq1", "dq2")
 # context l1, l2 [m], m1, m2 [kg].
 STD_FLOOR = np.array([0.05, 0.05, 0.05, 0.2, 0.2, 0.005, 0.005, 0.02, 0.02])
 TORQUE_SCALE_FLOOR = 0.5
-REMAKE = "python -m brachx.gail --workdir out/gail --config.checkpoint_dir=checkpoints/gail"
+REMAKE = (
+    "python -m brachx.gail --workdir out/gail --config.checkpoint_dir=checkpoints/gail_pre_finetune"
+)
 
 
 class CheckpointError(RuntimeError):

@@ -26,9 +26,11 @@ def get_config() -> ml_collections.ConfigDict:
     c = _eval_config()
     c.job = "gail_finetune"  # which job train.py runs
     c.controllers = "gail"  # the policy being fine-tuned is config.gail_checkpoint
-    c.gail_checkpoint = "checkpoints/gail"  # the policy to start from (any GAIL checkpoint)
+    # the policy to start from (any GAIL checkpoint); the shipped checkpoints/gail is this
+    # job with the defaults on checkpoints/gail_pre_finetune (the gail job's output)
+    c.gail_checkpoint = "checkpoints/gail_pre_finetune"
     c.scales = "1,1.5"  # robot-and-angle perturbation sizes of the rollouts, x the ranges [-]
-    c.episodes = 256  # episodes per scale per round [-]
+    c.episodes = 128  # episodes per scale per round [-]
     c.swings = 1  # one swing and its hold check (which runs into the next swing) [-]
     c.seed = 1  # robots of round r at scale j: seed + 1000 r + j; 0 is the evaluation's [-]
     c.rounds = 4  # DAgger rounds: roll out, label, aggregate, refit [-]

@@ -73,7 +73,7 @@ def test_job_rolls_out_on_the_full_model_labels_both_hands_and_exports(tmp_path)
         fit_steps=5,
         fit_batch=64,
         save_labels=True,
-        gail_checkpoint=str(REPO / "checkpoints" / "gail"),
+        gail_checkpoint=str(REPO / "checkpoints" / "gail_pre_finetune"),
         grasp_checkpoint=str(REPO / "checkpoints" / "grasp_net"),
     )
     cli.validate(c)
@@ -89,7 +89,7 @@ def test_job_rolls_out_on_the_full_model_labels_both_hands_and_exports(tmp_path)
     q = gail.load_policy(tmp_path / "policy")
     assert q.context == gail_env.CONTEXT_NAMES
     meta = json.loads((tmp_path / "policy" / "meta.json").read_text())
-    assert meta["info"]["finetuned_from"].endswith("checkpoints/gail")
+    assert meta["info"]["finetuned_from"].endswith("checkpoints/gail_pre_finetune")
 
     # The labels: the holding frame swaps the links, so hand B's swing reads l2 first.
     from brachx import evaluate as ev
