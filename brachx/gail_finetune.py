@@ -127,8 +127,11 @@ def collect(runner: eval_grid.Runner, net, n: int, scale: float, seed: int, reco
         xs.append(np.asarray(x)[:keep][live])
         ys.append(np.asarray(y)[:keep][live])
         oks.append(np.asarray(stats.success)[:keep, 0])
-    data = Labelled(np.concatenate(xs).astype(np.float32), np.concatenate(ys).astype(np.float32))
-    return data, float(np.concatenate(oks).mean()), record
+    x, y = np.concatenate(xs).astype(np.float32), np.concatenate(ys).astype(np.float32)
+    finite = np.isfinite(x).all(axis=1) & np.isfinite(y)  # a diverging episode labels nothing
+    if not finite.all():
+        print(f"gail_finetune: dropped {int((~finite).sum())} non-finite labelled states")
+    return Labelled(x[finite], y[finite]), float(np.concatenate(oks).mean()), record
 
 
 def fit(net, data: Labelled, steps: int, batch: int, lr: float, key: jax.Array):
@@ -161,6 +164,7 @@ def fit(net, data: Labelled, steps: int, batch: int, lr: float, key: jax.Array):
 def run(config, workdir: str | Path) -> dict[str, Any]:
     """The job: ``rounds`` of roll out, label, aggregate, refit; then export the policy."""
     from brachx import cli, gail
+    from brachx.render import atomic_path
 
     validate(config)
     workdir = Path(workdir)
@@ -215,11 +219,9 @@ def run(config, workdir: str | Path) -> dict[str, Any]:
     }
     out = gail.save_policy(workdir / "policy", net, info)
     if config.save_labels:
-        from brachx.render import atomic_path
-
         with atomic_path(workdir / "labels.npz") as tmp:
             np.savez(tmp, x=all_data.x, y=all_data.y)
-    with open(workdir / "rounds.csv", "w", newline="") as f:
+    with atomic_path(workdir / "rounds.csv") as tmp, open(tmp, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)

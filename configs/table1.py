@@ -23,7 +23,11 @@ def get_config() -> ml_collections.ConfigDict:
     """Default settings of the ``table1`` job; override with ``--config.<field>=value``."""
     c = _eval_config()
     c.job = "table1"  # which job eval.py runs
-    c.controllers = "pd,pd_nominal,gail"  # comma-separated: pd (re-planned), pd_nominal, gail
+    # comma-separated: pd (re-planned), pd_nominal, gail (the shipped policy), gail@DIR; the
+    # defaults add the GAIL job without the full-model fine-tune and the plain paper version
+    c.controllers = (
+        "pd,pd_nominal,gail,gail@checkpoints/gail_pre_finetune,gail@checkpoints/gail_plain"
+    )
     c.scales = "1,1.5"  # robot-and-angle perturbation cells, x the expert ranges [-]
     c.recovery_scales = "2"  # start-angle-only perturbations (recovery), x the training range [-]
     c.angles_only = False  # unused by table1 (its recovery cells perturb the angles only)
