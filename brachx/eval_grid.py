@@ -201,13 +201,18 @@ def gail_params(cfgs: list) -> dict[str, np.ndarray]:
     }
 
 
+def gail_robot_params(cfg) -> dict[str, jax.Array]:
+    """:func:`gail_params` of the one robot ``cfg``, without the episode axis."""
+    return jax.tree.map(lambda a: jnp.asarray(a[0]), gail_params([cfg]))
+
+
 def gail_swing(checkpoint: str, kd: float | jax.Array = 2.0, cfg=None):
     """The GAIL policy of ``checkpoint`` for one robot ``cfg`` (default: the nominal robot) as
     ``swing_fn(obs (5,), holding) -> elbow torque`` [N m] (see :func:`gail_policy`)."""
     from brachx.config import default_robot
 
     pol = gail_policy(checkpoint, kd)
-    pp = jax.tree.map(lambda a: jnp.asarray(a[0]), gail_params([cfg or default_robot()]))
+    pp = gail_robot_params(cfg or default_robot())
     return lambda obs, holding=None: pol(pp, obs, holding)
 
 

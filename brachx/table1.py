@@ -21,9 +21,6 @@ import time
 from pathlib import Path
 from typing import Any
 
-import jax
-import jax.numpy as jnp
-
 from brachx import eval_grid
 from brachx import evaluate as ev
 
@@ -90,7 +87,7 @@ def compute_seconds(runner: eval_grid.Runner, ctrl: str, cells: dict[str, Any]) 
         return _nominal_solve_seconds()
     steps = int(round(float(runner.gains.swing_time) / 0.002))
     pol = runner.gail(ctrl)  # policy(pp, obs, holding)
-    pp = jax.tree.map(lambda a: jnp.asarray(a[0]), eval_grid.gail_params([runner.base]))
+    pp = eval_grid.gail_robot_params(runner.base)
     return eval_grid.swing_inference_seconds(lambda obs, h: pol(pp, obs, h), steps)
 
 

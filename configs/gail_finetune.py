@@ -7,18 +7,15 @@ docs/gail.md.  Every field not set here is the eval job's (configs/eval.py), so 
 episodes are the ones ``eval.py`` runs.
 """
 
-import importlib.util
 from pathlib import Path
 
 import ml_collections
 
+from brachx.cli import load_config_module
+
 
 def _eval_config() -> ml_collections.ConfigDict:
-    path = Path(__file__).with_name("eval.py")
-    spec = importlib.util.spec_from_file_location("_brachx_config_eval_base_ft", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module.get_config()
+    return load_config_module(Path(__file__).with_name("eval.py")).get_config()
 
 
 def get_config() -> ml_collections.ConfigDict:

@@ -5,18 +5,15 @@ brachx/table1.py and docs/evaluation.md.  Every field not set here is the eval
 job's (configs/eval.py), so the two jobs cannot drift apart.
 """
 
-import importlib.util
 from pathlib import Path
 
 import ml_collections
 
+from brachx.cli import load_config_module
+
 
 def _eval_config() -> ml_collections.ConfigDict:
-    path = Path(__file__).with_name("eval.py")
-    spec = importlib.util.spec_from_file_location("_brachx_config_eval_base", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module.get_config()
+    return load_config_module(Path(__file__).with_name("eval.py")).get_config()
 
 
 def get_config() -> ml_collections.ConfigDict:

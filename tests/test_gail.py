@@ -396,7 +396,7 @@ def test_after_the_handover_the_elbow_is_damped_or_held_by_the_policy(tmp_path):
     gail.save_policy(
         tmp_path / "pol", _random_policy(context=gail_env.CONTEXT_NAMES, torque_scale=0.1)
     )
-    ctx = jax.tree.map(lambda a: jnp.asarray(a[0]), eval_grid.gail_params([default_robot()]))
+    ctx = eval_grid.gail_robot_params(default_robot())
     obs = jnp.asarray([0.9, -0.5, -1.2, 1.0, 2.0])
     damp = eval_grid.gail_policy(str(tmp_path / "pol"), kd=2.0, handover=0.8)
     hold = eval_grid.gail_policy(str(tmp_path / "pol"), kd=2.0, handover=0.8, after="hold")
