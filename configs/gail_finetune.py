@@ -2,7 +2,7 @@
 --config=configs/gail_finetune.py --workdir=DIR``.
 
 Rolls the policy out on the full model, labels its states with the ``pd`` controller's
-torque (a plan re-optimised for each robot) and refits; see brachx/gail_finetune.py and
+torque (a plan re-optimised for each robot) and refits; see brachx/jobs/gail_finetune.py and
 docs/gail.md.  Every field not set here is the eval job's (configs/eval.py), so the
 episodes are the ones ``eval.py`` runs.
 """
@@ -11,11 +11,11 @@ from pathlib import Path
 
 import ml_collections
 
-from brachx.cli import load_config_module
+from brachx.utils.configs import load_config
 
 
 def _eval_config() -> ml_collections.ConfigDict:
-    return load_config_module(Path(__file__).with_name("eval.py")).get_config()
+    return load_config(Path(__file__).with_name("eval.py"))
 
 
 def get_config() -> ml_collections.ConfigDict:

@@ -1,7 +1,7 @@
 """The paper's Table 1 beside ours: ``python eval.py --config=configs/table1.py --workdir=DIR``.
 
 Per-swing metrics of PD and GAIL side by side with the paper's numbers; see
-brachx/table1.py and docs/evaluation.md.  Every field not set here is the eval
+brachx/jobs/table1.py and docs/evaluation.md.  Every field not set here is the eval
 job's (configs/eval.py), so the two jobs cannot drift apart.
 """
 
@@ -9,11 +9,11 @@ from pathlib import Path
 
 import ml_collections
 
-from brachx.cli import load_config_module
+from brachx.utils.configs import load_config
 
 
 def _eval_config() -> ml_collections.ConfigDict:
-    return load_config_module(Path(__file__).with_name("eval.py")).get_config()
+    return load_config(Path(__file__).with_name("eval.py"))
 
 
 def get_config() -> ml_collections.ConfigDict:

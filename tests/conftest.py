@@ -5,8 +5,9 @@ from __future__ import annotations
 import jax
 import pytest
 
-from brachx import grasp, model, swing_model
-from brachx.config import default_robot
+from brachx.control import grasp
+from brachx.robot import mjcf, swing_model
+from brachx.robot.config import default_robot
 
 
 @pytest.fixture(scope="session")
@@ -16,12 +17,12 @@ def cfg():
 
 @pytest.fixture(scope="session")
 def full_model(cfg):
-    return model.build_full_model(cfg)
+    return mjcf.build_full_model(cfg)
 
 
 @pytest.fixture(scope="session")
 def swing(cfg):
-    return swing_model.build_swing_model(cfg)
+    return swing_model.build_swing_model(cfg, hand_b="rigid")  # the paper's 2-DOF model
 
 
 @pytest.fixture(scope="session")

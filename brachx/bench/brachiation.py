@@ -20,11 +20,13 @@ import numpy as np
 from mujoco import mjx
 from mujoco import rollout as mj_rollout
 
-from brachx import brachiation as br
-from brachx import env as E
-from brachx import evaluate as ev
-from brachx import grasp, grasp_net, model
-from brachx.config import default_robot
+from brachx.control import brachiation as br
+from brachx.control import grasp, pd
+from brachx.envs import brachiation as E
+from brachx.learn import grasp_net
+from brachx.robot import mjcf
+from brachx.robot.config import default_robot
+from brachx.robot.perturb import sample_robots
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -37,7 +39,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.swings < 1 or any(b < 1 for b in batches):
         ap.error(f"--swings and --batches must be >= 1, got {args.swings}, {args.batches}")
     cfg = default_robot().replace(bar_count=args.swings + 4)
-    m = model.build_full_model(cfg)
+    m = mjcf.build_full_model(cfg)
     if args.grasp == "regressor":
         grasp_fn = grasp_net.load_grasp_net("checkpoints/grasp_net")
     else:
@@ -45,7 +47,7 @@ def main(argv: list[str] | None = None) -> int:
     spec = E.EnvSpec(max_swings=args.swings + 1)
     env = E.BrachiationEnv(m, spec, grasp_fn, cfg=cfg)
     g = br.default_gains()
-    policy = br.pd_swing(br.load_reference(), g)
+    policy = br.pd_swing(pd.load_reference(), g)
     n_steps = E.steps_for(args.swings, g, spec, m.opt.timestep)
     mx = mjx.put_model(m)
 
@@ -72,7 +74,7 @@ def main(argv: list[str] | None = None) -> int:
         " success |"
     )
     print("|---|---|---|---|---|---|---|---|")
-    _, q0, _ = ev.sample_robots(max(batches), 1.0, 0, cfg, ev.Ranges(perturb_robot=False))
+    _, q0, _ = sample_robots(max(batches), 1.0, 0, cfg, angles_only=True)
     for b in batches:
         f = jax.jit(jax.vmap(lambda q: env.rollout(policy, E.EnvParams(mx, q), g, n_steps)[0]))
         qb = jnp.asarray(q0[:b], jnp.float32)

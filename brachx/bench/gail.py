@@ -15,18 +15,19 @@ import argparse
 import ast
 import sys
 import time
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from brachx.datasets import experts
+from brachx.robot.perturb import Ranges
+from brachx.utils.configs import load_config
+from brachx.utils.paths import CONFIGS_DIR
+
 
 def _config(overrides: list[str]):
-    sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "configs"))
-    import gail as gcfg  # configs/gail.py
-
-    c = gcfg.get_config()
+    c = load_config(CONFIGS_DIR / "gail.py")
     for item in overrides:
         k, v = item.split("=", 1)
         try:
@@ -38,16 +39,16 @@ def _config(overrides: list[str]):
 
 def bare_rollout_s(pool, s, n: int, reps: int = 3) -> tuple[float, float]:
     """(best run time [s], compile [s]) of n constant-torque swings in MJX."""
-    from brachx import gail_env
+    from brachx.envs import swing as swing_env
 
     env = s.env
 
     @jax.jit
     def run(key):
-        idx, x0 = gail_env.sample_starts(key, pool, n, jnp.ones(()), np.radians(10.0))
-        mx = gail_env.select(pool, idx)
+        idx, x0 = swing_env.sample_starts(key, pool, n, jnp.ones(()), np.radians(10.0))
+        mx = swing_env.select(pool, idx)
         noise = jnp.zeros((n, env.num_steps, 1))
-        one = lambda m, x, e: gail_env.rollout(  # noqa: E731
+        one = lambda m, x, e: swing_env.rollout(  # noqa: E731
             m, x, lambda o, _: jnp.ones((1,)), e, env, pool.hand_site
         )
         rec = jax.vmap(one, in_axes=(pool.in_axes, 0, 0))(mx, x0, noise)
@@ -68,30 +69,31 @@ def check_dt(s) -> dict[str, float]:
     """PD (Kp 60, Kd 3) tracking the nominal expert's states at 2 ms and at ``s.sim_dt``."""
     import dataclasses
 
-    from brachx import experts, gail_env
+    from brachx.datasets import experts
+    from brachx.envs import swing as swing_env
 
-    data = experts.load_experts(gail_env.default_experts_path())
+    data = experts.load_experts(experts.SHIPPED_EXPERTS)
     ref = jnp.asarray(data.states[0], jnp.float32)  # (401, 5) at 2 ms, robot 0 of the file
     out = {}
     for dt, sub in ((0.002, 4), (s.sim_dt, max(1, int(round(0.008 / s.sim_dt))))):
         st = dataclasses.replace(s, sim_dt=dt, substeps=sub)
         env = st.env
-        pool = gail_env.build_pool(1, 0, dt, 0.0, 0.0)
-        mx = gail_env.select(pool, jnp.zeros((1,), jnp.int32))
+        pool = swing_env.build_pool(1, 0, dt, Ranges(0.0, 0.0))
+        mx = swing_env.select(pool, jnp.zeros((1,), jnp.int32))
 
         def act(o, _):
             i = jnp.clip(jnp.round(o[0] / 0.002).astype(jnp.int32), 0, ref.shape[0] - 1)
             return (60.0 * (ref[i, 2] - o[2]) + 3.0 * (ref[i, 4] - o[4]))[None]
 
         x0 = ref[0, 1:][None]
-        one = lambda m, x, e, env=env, site=pool.hand_site, act=act: gail_env.rollout(  # noqa: E731
+        one = lambda m, x, e, env=env, site=pool.hand_site, act=act: swing_env.rollout(  # noqa: E731
             m, x, act, e, env, site
         )
         rec = jax.jit(jax.vmap(one, in_axes=(pool.in_axes, 0, 0)))(
             mx, x0, jnp.zeros((1, env.num_steps, 1))
         )
         k = int(round(st.swing_time / env.control_dt)) - 1
-        met = gail_env.swing_metrics(jax.tree.map(lambda a: a[0], rec), pool.target_xz, env)
+        met = swing_env.swing_metrics(jax.tree.map(lambda a: a[0], rec), pool.target_xz, env)
         out[f"hand_err_at_T_{dt * 1e3:.0f}ms"] = float(
             np.linalg.norm(np.asarray(rec["hand"][0, k]) - np.asarray(pool.target_xz))
         )
@@ -104,7 +106,7 @@ def check_dt(s) -> dict[str, float]:
 
 
 def main(argv: list[str]) -> int:
-    from brachx import gail
+    from brachx.learn import gail
 
     ap = argparse.ArgumentParser(prog="python -m brachx.bench gail")
     ap.add_argument("--envs", type=int, default=None, help="num_envs (default: the config's)")
@@ -128,7 +130,7 @@ def main(argv: list[str]) -> int:
     t0 = time.perf_counter()
     pool = gail.build_pool(s)
     t_pool = time.perf_counter() - t0
-    data = gail.experts.load_experts(gail._experts_path(c))
+    data = experts.load_experts(gail.experts_path(c))
     expert = gail.expert_pairs(data, s.robot_inputs)
     t0 = time.perf_counter()
     dagger = gail.make_dagger(s, data) if s.uses_dagger else None

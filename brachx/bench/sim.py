@@ -22,14 +22,15 @@ import mujoco
 import numpy as np
 from mujoco import mjx, rollout
 
-from brachx import grasp, model, swing_model
-from brachx.config import RobotConfig, default_robot
+from brachx.control import grasp
+from brachx.robot import mjcf, swing_model
+from brachx.robot.config import RobotConfig, default_robot
 
 
 def _workload(name: str, cfg: RobotConfig) -> tuple[mujoco.MjModel, np.ndarray, np.ndarray]:
     """(model, qpos0, constant ctrl) of benchmark ``name``."""
     if name == "full":
-        m = model.build_full_model(cfg)
+        m = mjcf.build_full_model(cfg)
         qpos = grasp.closed_start_qpos(cfg)
         d = mujoco.MjData(m)
         d.qpos[:] = qpos
@@ -37,7 +38,7 @@ def _workload(name: str, cfg: RobotConfig) -> tuple[mujoco.MjModel, np.ndarray, 
         ctrl = np.asarray(grasp.hold_policy(m)(m, d))
         return m, qpos, ctrl
     if name == "swing":
-        m = swing_model.build_swing_model(cfg)
+        m = swing_model.build_swing_model(cfg, hand_b="rigid")  # the paper's 2-DOF model
         return m, m.key("start").qpos.copy(), np.array([1.0])
     raise ValueError(f"unknown model {name!r}; choose 'full' or 'swing'")
 

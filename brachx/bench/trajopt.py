@@ -36,7 +36,7 @@ def main(argv: list[str]) -> int:
     args = ap.parse_args(argv)
     trajopt.enable_float64()
     options = trajopt.SolverOptions(num_nodes=args.N)
-    problem = trajopt.default_problem(horizon=args.T)
+    problem = trajopt.swing_problem(horizon=args.T, hand_b="rigid")  # the paper's model
     print(f"trajopt benchmark: N = {args.N}, T = {args.T} s, float64, {jax.devices()[0]}")
 
     single = jax.jit(lambda p: trajopt.solve(p, options))

@@ -1,0 +1,328 @@
+"""Replay a brachiation episode in MuJoCo C and write its video, joint plot and motion trail.
+
+``python -m brachx.replay --out DIR [--seconds S] [--grasp teacher|regressor]
+[--grasp-checkpoint DIR] [--no-video]`` runs the shipped reference with the PD
+swing controller (paper Eq. 7) and writes into ``DIR``:
+
+* ``episode.mp4`` (``episode.gif`` without imageio-ffmpeg): offscreen MuJoCo
+  render from a side camera that follows the robot;
+* ``joints.png``: (q1, q2) in the holding frame against the reference;
+* ``trail.png``: the first swing drawn at several instants, fading (Fig. 6);
+* ``replay.json``: what was run and what was written.
+
+The pieces are separate so another swing controller plugs in:
+:func:`run_episode` takes any ``swing_fn(obs (5,), holding) -> elbow torque`` (see
+:func:`brachx.brachiation.observe`), and :func:`write_outputs` takes any
+trajectory.  With no OpenGL backend the plots are still written and the video
+step fails with a one-line message (exit 3); ``--no-video`` skips it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from brachx.app import cli
+from brachx.utils.errors import CheckpointError, InputError, one_line
+from brachx.utils.files import write_json_atomic
+from brachx.utils.paths import CHECKPOINTS_DIR
+
+EXIT_NO_VIDEO = 3
+DEFAULT_CHECKPOINT = CHECKPOINTS_DIR / "grasp_net"  # the shipped grasp regressor
+DEFAULT_GAIL = CHECKPOINTS_DIR / "gail"  # the shipped GAIL policy
+
+
+class Trajectory(NamedTuple):
+    """A recorded episode (row i is the state after control step i)."""
+
+    qpos: np.ndarray  # (T, nq) [m | rad]
+    phase: np.ndarray  # (T,) int: SWING, HOLD, RELEASE (brachiation constants)
+    swing: np.ndarray  # (T,) int: index of the current swing
+    holding: np.ndarray  # (T,) int: 0 hand A holds, 1 hand B holds
+    dt: float  # time between rows [s]
+
+
+def robot_for(seconds: float, swing_period: float):
+    """The default robot with enough bars for ``seconds`` of swings of ``swing_period`` [s]."""
+    from brachx.robot.config import default_robot
+
+    cfg = default_robot()
+    swings = int(np.ceil(seconds / swing_period)) + 1
+    return cfg.replace(bar_count=max(cfg.bar_count, cfg.first_bar + 2 + swings))
+
+
+def run_episode(
+    m: Any,
+    cfg: Any,
+    seconds: float,
+    grasp_fn: Callable,
+    swing_fn: Callable | None = None,
+    ref: Any = None,
+    gains: Any = None,
+    qpos0: np.ndarray | None = None,
+) -> Trajectory:
+    """``seconds`` of brachiation in MuJoCo C from hand A's closed grip on bar ``first_bar``.
+
+    ``swing_fn(obs (5,), holding) -> elbow torque [N m]`` defaults to the PD tracker of
+    ``ref`` (default: the shipped reference) with ``gains`` (default gains).
+    """
+    from brachx.control import brachiation, grasp, pd
+
+    ref = pd.load_reference() if ref is None else ref
+    gains = brachiation.default_gains() if gains is None else gains
+    swing_fn = brachiation.pd_swing(ref, gains) if swing_fn is None else swing_fn
+    qpos0 = grasp.closed_start_qpos(cfg) if qpos0 is None else qpos0
+    n = int(round(seconds / m.opt.timestep))
+    qs, phases = brachiation.c_episode(m, swing_fn, gains, grasp_fn, qpos0, n, cfg.first_bar + 1)
+    ph = np.array([p[:3] for p in phases], int).reshape(-1, 3)
+    return Trajectory(qs, ph[:, 0], ph[:, 1], ph[:, 2], float(m.opt.timestep))
+
+
+def joint_series(m: Any, traj: Trajectory, ref: Any) -> dict[str, np.ndarray]:
+    """Holding-frame q (T, 2) of the trajectory, the reference at each row's swing time, events.
+
+    Returns t (T,), q (T, 2), ref_q (T, 2) [rad] and swap_t (k,) [s], the times
+    at which the holding hand changed.
+    """
+    import jax
+    import jax.numpy as jnp
+
+    from brachx.control import brachiation, pd
+
+    lay = brachiation.layout(m)
+    frame = jax.jit(
+        jax.vmap(lambda qp, h: brachiation.holding_frame(lay, qp, jnp.zeros(m.nv), h)[0])
+    )
+    q = np.asarray(frame(jnp.asarray(traj.qpos, jnp.float32), jnp.asarray(traj.holding)))
+    t = (np.arange(len(traj.qpos)) + 1) * traj.dt
+    starts = np.r_[0, np.flatnonzero(np.diff(traj.swing) != 0) + 1]
+    start_t = np.zeros(int(traj.swing.max()) + 1 if len(traj.swing) else 1)
+    for i in starts:
+        start_t[traj.swing[i]] = t[i] - traj.dt if i == 0 else t[i]
+    t_swing = t - start_t[traj.swing]
+    at = jax.jit(jax.vmap(lambda tk: pd.reference_at(ref, tk)[0][:2]))
+    ref_q = np.asarray(at(jnp.asarray(t_swing, jnp.float32)), np.float64)
+    swap = np.flatnonzero(np.diff(traj.holding) != 0) + 1
+    return {"t": t, "q": q, "ref_q": ref_q, "swap_t": t[swap]}
+
+
+def first_swing(traj: Trajectory, margin: float = 0.1) -> slice:
+    """Rows of swing 0 up to ``margin`` [s] into its hold (all of it if it never holds)."""
+    from brachx.control import brachiation
+
+    hold = np.flatnonzero((traj.swing == 0) & (traj.phase == brachiation.HOLD))
+    end = len(traj.qpos) if len(hold) == 0 else int(hold[0] + margin / traj.dt)
+    return slice(0, min(end, len(traj.qpos)))
+
+
+def write_outputs(
+    m: Any,
+    traj: Trajectory,
+    ref: Any,
+    out: str | os.PathLike,
+    video: bool = True,
+    fps: float = 30.0,
+    width: int = 640,
+    height: int = 480,
+    trail_frames: int = 8,
+    label: str = "PD swing",
+) -> dict[str, Any]:
+    """Write joints.png, trail.png and (if ``video``) the video of ``traj`` into ``out``.
+
+    Returns what was written.  A missing GL backend raises
+    :class:`brachx.render.RenderError` *after* the two pictures are written.
+    """
+    from brachx.app import render
+
+    out = Path(out)
+    js = joint_series(m, traj, ref)
+    written: dict[str, Any] = {}
+    written["joints"] = str(
+        render.plot_joints(
+            js["t"],
+            js["q"],
+            js["t"],
+            js["ref_q"],
+            out / "joints.png",
+            events=js["swap_t"],
+            title=f"{label}: joint angles in the holding frame (dotted: hand swaps)",
+        )
+    )
+    sl = first_swing(traj)
+    written["trail"] = str(
+        render.motion_trail(
+            m,
+            traj.qpos[sl],
+            out / "trail.png",
+            n_frames=trail_frames,
+            title=f"{label}: first swing, {sl.stop * traj.dt:.2f} s, light = earlier",
+        )
+    )
+    written["tracking_rmse_deg"] = np.degrees(
+        np.sqrt(np.mean((js["q"] - js["ref_q"]) ** 2, axis=0))
+    ).tolist()
+    if video:
+        t0 = time.perf_counter()
+        path = render.render_video(
+            m, traj.qpos, out / "episode.mp4", fps=fps, width=width, height=height, dt=traj.dt
+        )
+        written |= {
+            "video": str(path),
+            "video_frames": len(render.frame_indices(len(traj.qpos), traj.dt, fps)),
+            "video_fps": fps,
+            "video_size": [width, height],
+            "video_bytes": path.stat().st_size,
+            "gl_backend": render.gl_backend(),
+            "render_s": time.perf_counter() - t0,
+        }
+    return written
+
+
+def run(
+    out: str | os.PathLike,
+    seconds: float = 4.5,
+    grasp_kind: str = "teacher",
+    checkpoint: str | os.PathLike | None = None,
+    video: bool = True,
+    fps: float = 30.0,
+    width: int = 640,
+    height: int = 480,
+    swing: str = "pd",
+    gail_checkpoint: str | os.PathLike | None = None,
+) -> dict[str, Any]:
+    """The replay job (PD on the shipped reference, or the GAIL policy of a checkpoint).
+
+    Returns the summary written to replay.json.
+    """
+    from brachx.control import brachiation, pd
+    from brachx.learn import grasp_net
+    from brachx.robot import mjcf
+
+    ref = pd.load_reference()
+    cfg = robot_for(seconds, float(ref.t[-1]) + 1.0)
+    # fails before anything is written
+    grasp_fn = grasp_net.grasp_controller(grasp_kind, cfg.finger_torque_limit, checkpoint)
+    swing_fn = None
+    if swing == "gail":
+        from brachx.learn import gail
+
+        swing_fn = gail.gail_swing(str(gail_checkpoint or DEFAULT_GAIL), cfg=cfg)
+    m = mjcf.build_full_model(cfg)
+    t0 = time.perf_counter()
+    traj = run_episode(m, cfg, seconds, grasp_fn, swing_fn=swing_fn, ref=ref)
+    sim_s = time.perf_counter() - t0
+    summary: dict[str, Any] = {
+        "seconds": seconds,
+        "steps": len(traj.qpos),
+        "grasp": grasp_kind,
+        "grasp_checkpoint": str(checkpoint or DEFAULT_CHECKPOINT)
+        if grasp_kind == "regressor"
+        else "",
+        "swing": swing,
+        "bars": cfg.bar_count,
+        "swings_started": int(traj.swing.max()) + 1,
+        "holds_reached": int(len(np.unique(traj.swing[traj.phase == brachiation.HOLD]))),
+        "finite": bool(np.all(np.isfinite(traj.qpos))),
+        "simulate_s": sim_s,
+    }
+    out = Path(out)
+    try:
+        label = "PD swing" if swing == "pd" else "GAIL swing"
+        summary |= write_outputs(m, traj, ref, out, video, fps, width, height, label=label)
+    finally:
+        write_json_atomic(out / "replay.json", summary)
+    return summary
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    prog = "brachx.replay"
+    ap = argparse.ArgumentParser(prog=prog, description=__doc__.splitlines()[0])
+    ap.add_argument("--out", type=Path, required=True, help="output folder")
+    ap.add_argument("--seconds", type=float, default=4.5, help="simulated time [s]")
+    ap.add_argument("--grasp", choices=("teacher", "regressor"), default="teacher")
+    ap.add_argument("--grasp-checkpoint", type=Path, default=None, help="regressor checkpoint")
+    ap.add_argument("--swing", choices=("pd", "gail"), default="pd", help="swing controller")
+    ap.add_argument("--gail-checkpoint", type=Path, default=None, help="GAIL policy checkpoint")
+    ap.add_argument("--no-video", action="store_true", help="write only the pictures")
+    ap.add_argument("--fps", type=float, default=30.0, help="video frame rate [1/s]")
+    ap.add_argument("--width", type=int, default=640, help="video width [px] (multiple of 16)")
+    ap.add_argument("--height", type=int, default=480, help="video height [px] (multiple of 16)")
+    args = ap.parse_args(argv)
+    if not 0 < args.seconds <= 120:
+        return cli.fail(prog, f"--seconds must be in (0, 120], got {args.seconds}")
+    if not 0 < args.fps <= 240:
+        return cli.fail(prog, f"--fps must be in (0, 240], got {args.fps}")
+    if not (16 <= args.width <= 4096 and 16 <= args.height <= 4096):
+        return cli.fail(
+            prog, f"--width/--height must be in [16, 4096], got {args.width}x{args.height}"
+        )
+    if args.grasp_checkpoint is not None and args.grasp != "regressor":
+        return cli.fail(prog, "--grasp-checkpoint needs --grasp regressor")
+    if args.out.exists() and not args.out.is_dir():
+        return cli.fail(prog, f"--out {str(args.out)!r} exists and is not a directory")
+    ckpt = args.grasp_checkpoint or DEFAULT_CHECKPOINT
+    if args.grasp == "regressor" and not Path(ckpt).is_dir():  # before the slow imports
+        return cli.fail(prog, f"no grasp-net checkpoint at {ckpt}: directory does not exist")
+    gail_ckpt = args.gail_checkpoint or DEFAULT_GAIL
+    if args.swing == "gail" and not Path(gail_ckpt).is_dir():
+        return cli.fail(prog, f"no GAIL checkpoint at {gail_ckpt}: directory does not exist")
+    from brachx.app import render
+
+    video_error = None
+    if not args.no_video:
+        try:  # probe GL before JAX starts its threads (the probe forks a subprocess)
+            render.gl_backend()
+        except render.RenderError as err:
+            video_error = err
+    try:
+        s = run(
+            args.out,
+            args.seconds,
+            args.grasp,
+            args.grasp_checkpoint,
+            not args.no_video and video_error is None,
+            args.fps,
+            args.width,
+            args.height,
+            args.swing,
+            gail_ckpt,
+        )
+    except (
+        CheckpointError,
+        InputError,
+        FileNotFoundError,
+    ) as err:
+        return cli.fail(prog, err)
+    except render.RenderError as err:
+        video_error = err
+    if video_error is not None:
+        msg = f"no video: {one_line(video_error)} (the plots are in {args.out})"
+        return cli.fail(prog, msg, EXIT_NO_VIDEO)
+    print(
+        f"{prog}: {s['seconds']:g} s, {s['swings_started']} swings started,"
+        f" {s['holds_reached']} holds reached ({s['swing']} swing, {s['grasp']} grasp)"
+    )
+    rmse = s["tracking_rmse_deg"]
+    print(f"  tracking RMSE q1 {rmse[0]:.2f} deg, q2 {rmse[1]:.2f} deg (holding frame)")
+    for key in ("joints", "trail", "video"):
+        if key in s:
+            print(f"  wrote {s[key]}")
+    if "video" in s:
+        print(
+            f"  video: {s['video_frames']} frames at {s['video_fps']:g} fps,"
+            f" {s['video_size'][0]}x{s['video_size'][1]}, {s['video_bytes']} bytes,"
+            f" {s['gl_backend']}, rendered in {s['render_s']:.1f} s"
+        )
+    print(f"  wrote {Path(args.out) / 'replay.json'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,318 @@
+"""The brachiation controller: swing tracking, grasp trigger, hold, release, role swap.
+
+A pure state machine over arrays, shared by MJX rollouts and MuJoCo C runs.
+One step of :func:`control` reads the robot state (qpos, qvel and the two
+grasp points) and the controller state, and returns the 35 actuator
+commands and the next controller state.
+
+Phases of one swing (``phase``):
+
+0. SWING   the holding hand's fingers keep their grip; the elbow tracks the
+           reference (paper Eq. 7) in the holding frame; the swinging hand's
+           wrist keeps that hand upright; once the swinging grasp point is
+           within ``trigger_radius`` of the target bar, its fingers switch
+           from opening to the grasp controller.
+1. HOLD    entered when the reference has ended and the grasp is triggered:
+           both hands grip for ``hold_time``; the elbow holds the final pose.
+2. RELEASE the old hand opens for ``release_time``; then the roles swap and
+           the next SWING starts from the resulting state.
+
+Holding frame: with hand A holding, (q1, q2) = (link 1 absolute angle,
+elbow); with hand B holding, q1 = absolute angle of link 2 seen from hand B
+(pointing to the elbow) and q2 = -elbow, so one reference (solved once in
+the swing model) serves every swing.  Angles about world -y, see
+``docs/model.md``.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+from brachx import trajopt
+from brachx.control import grasp, pd
+from brachx.robot import mjcf, servo
+from brachx.robot.config import RobotConfig
+
+SWING, HOLD, RELEASE = 0, 1, 2
+PD_KP, PD_KD = 40.0, 2.0  # Eq. (7) gains of the full model's elbow [N m/rad, N m s/rad]
+TRIGGER_RADIUS = 0.10  # grasp trigger distance of the swinging hand to its bar (paper) [m]
+HOLD_TIME = 1.0  # both hands hold this long before the old hand lets go [s]
+
+
+class Gains(NamedTuple):
+    """Traced controller settings."""
+
+    kp: jax.Array  # () elbow PD stiffness [N m/rad]
+    kd: jax.Array  # () elbow PD damping [N m s/rad]
+    elbow_limit: jax.Array  # () elbow safety limit [N m]
+    wrist_kp: jax.Array  # () swinging-wrist stiffness [N m/rad]
+    wrist_kd: jax.Array  # () swinging-wrist damping [N m s/rad]
+    finger_limit: jax.Array  # () finger torque limit [N m]
+    trigger_radius: jax.Array  # () grasp trigger distance [m] (paper: 0.10)
+    hold_time: jax.Array  # () [s]
+    release_time: jax.Array  # () [s]
+    swing_time: jax.Array  # () earliest end of a swing (the reference's T) [s]
+    release_tilt: jax.Array  # () forward tilt of the released hand early in a swing [rad]
+
+
+class CtrlState(NamedTuple):
+    """Controller state of one episode (a pytree of scalars)."""
+
+    holding: jax.Array  # () int32: 0 hand A holds, 1 hand B holds
+    phase: jax.Array  # () int32: SWING, HOLD or RELEASE
+    t_phase: jax.Array  # () time since the phase began [s]
+    t_swing: jax.Array  # () time since the swing began [s]
+    triggered: jax.Array  # () bool: grasp controller active on the swinging hand
+    t_trigger: jax.Array  # () time of the trigger within the swing [s]
+    swing: jax.Array  # () int32: index of the current swing
+    target_bar: jax.Array  # () int32: bar the swinging hand must catch
+
+
+class Layout(NamedTuple):
+    """Static addresses in the full model (numpy, closed over by the jitted code)."""
+
+    root: np.ndarray  # (3,) qpos/qvel of root_x, root_z, root_rot
+    wrist: np.ndarray  # (2,) qpos of wrist_a, wrist_b
+    elbow: int
+    wrist_d: np.ndarray  # (2,) dof addresses of the wrists
+    elbow_d: int
+    finger_q: np.ndarray  # (2, 16) qpos of both hands' fingers
+    finger_d: np.ndarray  # (2, 16) dofs
+    finger_act: np.ndarray  # (2, 16) actuator ids
+    act_elbow: int
+    act_wrist: np.ndarray  # (2,)
+    nu: int
+
+
+def layout(m: mujoco.MjModel) -> Layout:
+    """Addresses of the joints and actuators the controller uses."""
+    qa, da, aa = grasp.hand_indices(m, "a_")
+    qb, db, ab = grasp.hand_indices(m, "b_")
+    return Layout(
+        root=np.array([mjcf.joint_qpos_index(m, n) for n in mjcf.ROOT_JOINTS]),
+        wrist=np.array([mjcf.joint_qpos_index(m, n) for n in ("wrist_a", "wrist_b")]),
+        elbow=mjcf.joint_qpos_index(m, "elbow"),
+        wrist_d=np.array([mjcf.joint_dof_index(m, n) for n in ("wrist_a", "wrist_b")]),
+        elbow_d=mjcf.joint_dof_index(m, "elbow"),
+        finger_q=np.stack([qa, qb]),
+        finger_d=np.stack([da, db]),
+        finger_act=np.stack([aa, ab]),
+        act_elbow=m.actuator("elbow").id,
+        act_wrist=np.array([m.actuator("wrist_a").id, m.actuator("wrist_b").id]),
+        nu=m.nu,
+    )
+
+
+def holding_frame(lay: Layout, qpos: jax.Array, qvel: jax.Array, holding: jax.Array):
+    """(q (2,), dq (2,)) in the frame of the holding hand, and the hand tilts (2,) and rates."""
+    rot, drot = qpos[lay.root[2]], qvel[lay.root[2]]
+    wa, wb = qpos[lay.wrist[0]], qpos[lay.wrist[1]]
+    dwa, dwb = qvel[lay.wrist_d[0]], qvel[lay.wrist_d[1]]
+    e, de = qpos[lay.elbow], qvel[lay.elbow_d]
+    link1, dlink1 = rot + wa, drot + dwa
+    link2, dlink2 = link1 + e, dlink1 + de
+    # Both frames wrap q1 to [-pi, pi): the root turns a full circle every two swings, and a
+    # policy that reads q1 (GAIL) must see the same angle on every swing.
+    q_a = jnp.stack([servo.wrap_angle(link1), e])
+    dq_a = jnp.stack([dlink1, de])
+    q_b = jnp.stack([servo.wrap_angle(link2 + jnp.pi), -e])
+    dq_b = jnp.stack([dlink2, -de])
+    hold_b = holding == 1
+    q = jnp.where(hold_b, q_b, q_a)
+    dq = jnp.where(hold_b, dq_b, dq_a)
+    # World tilt of each hand about -y (0 = upright, fingers up).
+    tilt = servo.wrap_angle(jnp.stack([rot, link2 + jnp.pi + wb]))
+    dtilt = jnp.stack([drot, dlink2 + dwb])
+    return q, dq, tilt, dtilt
+
+
+def initial_state(first_target_bar: int) -> CtrlState:
+    """Controller state at the start of an episode (hand A holds, swinging forward)."""
+    i32, f = jnp.int32, jnp.float32
+    return CtrlState(
+        holding=jnp.array(0, i32),
+        phase=jnp.array(SWING, i32),
+        t_phase=jnp.array(0.0, f),
+        t_swing=jnp.array(0.0, f),
+        triggered=jnp.array(False),
+        t_trigger=jnp.array(-1.0, f),
+        swing=jnp.array(0, i32),
+        target_bar=jnp.array(first_target_bar, i32),
+    )
+
+
+def observe(lay: Layout, cs: CtrlState, qpos: jax.Array, qvel: jax.Array) -> jax.Array:
+    """Swing-policy input (5,): [t since the swing began, q1, q2, dq1, dq2] (s, rad, rad/s).
+
+    Angles are in the holding frame, so one policy serves every swing.
+    """
+    q, dq, _, _ = holding_frame(lay, qpos, qvel, cs.holding)
+    return jnp.concatenate([cs.t_swing[None], q, dq])
+
+
+def pd_swing(ref: pd.Reference, g: Gains):
+    """The PD swing policy of paper Eq. (7): ``obs (5,) -> elbow torque`` [N m] (holding frame)."""
+
+    def policy(obs: jax.Array, holding: jax.Array | None = None) -> jax.Array:
+        del holding  # one reference serves both hands (holding frame)
+        return pd.elbow_command(ref, g, g.elbow_limit, obs[0], obs[1:3], obs[3:5])[0]
+
+    return policy
+
+
+def control(
+    lay: Layout,
+    g: Gains,
+    grasp_fn,
+    cs: CtrlState,
+    qpos: jax.Array,
+    qvel: jax.Array,
+    grasp_points: jax.Array,
+    bar_xz: jax.Array,
+    dt: float,
+    tau_swing: jax.Array,
+) -> tuple[jax.Array, CtrlState]:
+    """Actuator commands (nu,) and the next controller state.
+
+    ``tau_swing`` () is the swing policy's elbow torque in the holding frame
+    [N m], clipped to the safety limit.  The swing policy keeps the elbow
+    through HOLD and RELEASE too (its time input runs on past the swing; PD
+    then holds the plan's final pose, so the catching hand completes its
+    arrival while the fingers close).
+    ``grasp_fn(q (16,), dq (16,)) -> tau (16,)`` is the grasp controller
+    (the scripted teacher or the learned regressor); ``grasp_points`` (2, 3)
+    are the sites ``grasp_a``/``grasp_b``; ``bar_xz`` (n_bars, 2) the bar axes.
+    """
+    h = cs.holding
+    s = 1 - h  # swinging hand
+    q, dq, tilt, dtilt = holding_frame(lay, qpos, qvel, h)
+    tau_frame = jnp.clip(tau_swing, -g.elbow_limit, g.elbow_limit)
+    tau_elbow = jnp.where(h == 1, -tau_frame, tau_frame)
+
+    # Swinging wrist keeps its hand upright, after the release motion that clears the old
+    # bar (servo.release_tilt, the same profile as the swing model's servo); the
+    # holding wrist is passive.
+    target = jnp.where(cs.phase == SWING, servo.release_tilt(cs.t_swing, g.release_tilt), 0.0)
+    tau_servo = servo.wrist_servo(tilt[s], dtilt[s], target, g.wrist_kp, g.wrist_kd)
+    # Torque on wrist_a turns link 1 against hand A, so hand A's tilt needs the opposite sign.
+    tau_wrist = jnp.zeros(2).at[s].set(jnp.where(s == 0, -tau_servo, tau_servo))
+
+    fq = qpos[lay.finger_q]
+    fd = qvel[lay.finger_d]
+    grip_h = grasp_fn(fq[h], fd[h])
+    open_s = grasp.open_torques(fq[s], fd[s], g.finger_limit)
+    close_s = grasp_fn(fq[s], fd[s])
+    open_h = grasp.open_torques(fq[h], fd[h], g.finger_limit)
+    releasing = cs.phase == RELEASE
+    tau_h = jnp.where(releasing, open_h, grip_h)
+    tau_s = jnp.where(cs.triggered, close_s, open_s)
+    tau_fingers = jnp.zeros((2, 16)).at[h].set(tau_h).at[s].set(tau_s)
+    tau_fingers = jnp.clip(tau_fingers, -g.finger_limit, g.finger_limit)
+
+    ctrl = jnp.zeros(lay.nu)
+    ctrl = ctrl.at[lay.act_elbow].set(tau_elbow)
+    ctrl = ctrl.at[lay.act_wrist].set(tau_wrist)
+    ctrl = ctrl.at[lay.finger_act.reshape(-1)].set(tau_fingers.reshape(-1))
+
+    # Phase transitions.
+    dist = jnp.linalg.norm(grasp_points[s, jnp.array([0, 2])] - bar_xz[cs.target_bar])
+    newly = (~cs.triggered) & (dist < g.trigger_radius) & (cs.phase == SWING)
+    triggered = cs.triggered | newly
+    t_trigger = jnp.where(newly, cs.t_swing, cs.t_trigger)
+    to_hold = (cs.phase == SWING) & triggered & (cs.t_swing >= g.swing_time)
+    to_release = (cs.phase == HOLD) & (cs.t_phase >= g.hold_time)
+    to_swing = (cs.phase == RELEASE) & (cs.t_phase >= g.release_time)
+    phase = jnp.where(to_hold, HOLD, jnp.where(to_release, RELEASE, cs.phase))
+    phase = jnp.where(to_swing, SWING, phase)
+    changed = to_hold | to_release | to_swing
+    nxt = CtrlState(
+        holding=jnp.where(to_swing, s, h).astype(jnp.int32),
+        phase=phase.astype(jnp.int32),
+        t_phase=jnp.where(changed, 0.0, cs.t_phase + dt),
+        t_swing=jnp.where(to_swing, 0.0, cs.t_swing + dt),
+        triggered=jnp.where(to_swing, False, triggered),
+        t_trigger=jnp.where(to_swing, -1.0, t_trigger),
+        swing=jnp.where(to_swing, cs.swing + 1, cs.swing).astype(jnp.int32),
+        target_bar=jnp.where(to_swing, cs.target_bar + 1, cs.target_bar).astype(jnp.int32),
+    )
+    return ctrl, nxt
+
+
+def sites_and_bars(m: mujoco.MjModel) -> tuple[np.ndarray, jax.Array]:
+    """Site ids of grasp_a, grasp_b (2,) and bar axes (x, z) (n_bars, 2) [m] in bar order."""
+    sites = np.array([m.site("grasp_a").id, m.site("grasp_b").id])
+    bars = sorted(
+        (m.geom(i) for i in range(m.ngeom) if m.geom(i).name.startswith("bar")),
+        key=lambda g: int(g.name[3:]),
+    )
+    return sites, jnp.asarray(np.array([[b.pos[0], b.pos[2]] for b in bars]), jnp.float32)
+
+
+def c_episode(
+    m: mujoco.MjModel,
+    swing_fn,
+    gains: Gains,
+    grasp_fn,
+    qpos0,
+    n_steps: int,
+    first_target: int,
+):
+    """An episode in MuJoCo C (the controller jitted once); returns (qpos (T, nq), phases).
+
+    ``swing_fn(obs (5,), holding ()) -> elbow torque`` is the swing policy
+    (:func:`pd_swing` or a learned one), see :func:`observe`.
+    """
+    lay = layout(m)
+    sites, bar_xz = sites_and_bars(m)
+    dt = float(m.opt.timestep)
+
+    def ctrl_step(cs, qpos, qvel, gp):
+        tau = swing_fn(observe(lay, cs, qpos, qvel), cs.holding)
+        return control(lay, gains, grasp_fn, cs, qpos, qvel, gp, bar_xz, dt, tau)
+
+    step_ctrl = jax.jit(ctrl_step)
+    d = mujoco.MjData(m)
+    d.qpos[:] = qpos0
+    mujoco.mj_forward(m, d)
+    cs = initial_state(first_target)
+    qs, phases = [], []
+    for _ in range(n_steps):
+        ctrl, cs = step_ctrl(
+            cs,
+            d.qpos.astype(np.float32),
+            d.qvel.astype(np.float32),
+            d.site_xpos[sites].astype(np.float32),
+        )
+        d.ctrl[:] = np.asarray(ctrl)
+        mujoco.mj_step(m, d)
+        qs.append(d.qpos.copy())
+        phases.append((int(cs.phase), int(cs.swing), int(cs.holding), bool(cs.triggered)))
+    return np.array(qs), phases
+
+
+def default_gains(
+    elbow_limit: float = RobotConfig.elbow_torque_limit,
+    finger_limit: float = RobotConfig.finger_torque_limit,
+    swing_time: float = trajopt.DEFAULT_HORIZON,
+) -> Gains:
+    """The controller's default settings (PD tuned on the nominal robot); the eval job's
+    config (``configs/eval.py``) takes its defaults from here."""
+    f = jnp.float32
+    return Gains(
+        kp=f(PD_KP),
+        kd=f(PD_KD),
+        elbow_limit=f(elbow_limit),
+        wrist_kp=f(servo.WRIST_KP),
+        wrist_kd=f(servo.WRIST_KD),
+        finger_limit=f(finger_limit),
+        trigger_radius=f(TRIGGER_RADIUS),
+        hold_time=f(HOLD_TIME),
+        release_time=f(0.0),
+        swing_time=f(swing_time),
+        release_tilt=f(servo.RELEASE_TILT),
+    )

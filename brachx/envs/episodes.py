@@ -1,0 +1,84 @@
+"""What the full-model episodes of a job share: the bar row, the success test, the controller
+gains and the grasp controller, built once from the job's config, and the perturbed robots
+of one evaluation cell.
+
+The eval, Table 1 and fine-tune jobs (``configs/eval.py`` and the configs derived from it)
+read these fields: ``swings``, ``bar_count``, ``kp``, ``kd``, ``hold_time``,
+``trigger_radius``, ``release_tilt_deg``, ``check_time``, ``fall_distance``, ``max_slip``
+and ``max_slip_roll``.  Their defaults are :class:`~brachx.envs.brachiation.EnvSpec`'s and
+:func:`~brachx.control.brachiation.default_gains`'s.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable
+from typing import Any
+
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from mujoco import mjx
+
+from brachx.control import brachiation as br
+from brachx.envs.brachiation import BrachiationEnv, EnvSpec, robot_batch
+from brachx.robot.batch import perturbed_fields
+from brachx.robot.config import RobotConfig, default_robot
+from brachx.robot.perturb import sample_robots
+
+
+@dataclasses.dataclass
+class Cell:
+    """The perturbed robots of one evaluation cell, batched."""
+
+    cfgs: list[RobotConfig]
+    q0: np.ndarray  # (n, 2) start angles [rad]
+    mx: mjx.Model  # the batch (leading axis n on the perturbed fields)
+    axes: mjx.Model  # its vmap in_axes
+    env: BrachiationEnv
+
+
+class EpisodeSetup:
+    """The environment settings of a job; one :class:`BrachiationEnv` serves all its cells."""
+
+    def __init__(self, base: RobotConfig, spec: EnvSpec, gains: br.Gains, grasp_fn: Callable):
+        self.base, self.spec, self.gains, self.grasp_fn = base, spec.validate(), gains, grasp_fn
+        self.always = perturbed_fields(base)  # one batch layout for every perturbation size
+        self._env: BrachiationEnv | None = None
+
+    @classmethod
+    def from_config(cls, config: Any, grasp_fn: Callable) -> EpisodeSetup:
+        """The setup of an eval-style config (fields in the module docstring)."""
+        swings = int(config.swings)
+        base = default_robot().replace(bar_count=max(int(config.bar_count), swings + 3))
+        spec = EnvSpec(
+            max_swings=swings + 1,
+            check_time=float(config.check_time),
+            fall_distance=float(config.fall_distance),
+            max_slip=float(config.max_slip),
+            max_slip_roll=float(config.max_slip_roll),
+        )
+        gains = br.default_gains(
+            elbow_limit=base.elbow_torque_limit, finger_limit=base.finger_torque_limit
+        )._replace(
+            kp=jnp.float32(config.kp),
+            kd=jnp.float32(config.kd),
+            hold_time=jnp.float32(config.hold_time),
+            trigger_radius=jnp.float32(config.trigger_radius),
+            release_tilt=jnp.float32(math.radians(float(config.release_tilt_deg))),
+        )
+        return cls(base, spec, gains, grasp_fn)
+
+    def env(self, m0: mujoco.MjModel) -> BrachiationEnv:
+        """The environment (built on the first call, from any robot of the row)."""
+        if self._env is None:
+            self._env = BrachiationEnv(m0, self.spec, self.grasp_fn, cfg=self.base)
+        return self._env
+
+    def cell(self, n: int, scale: float, seed: int, angles_only: bool = False) -> Cell:
+        """``n`` robots and starts drawn at ``scale`` x the paper's ranges with ``seed``
+        (:func:`brachx.robot.perturb.sample_robots`), each with its old bar seated."""
+        cfgs, q0, _ = sample_robots(n, scale, seed, self.base, angles_only=angles_only)
+        mx, axes, m0 = robot_batch(cfgs, self.always, q0)
+        return Cell(cfgs, q0, mx, axes, self.env(m0))

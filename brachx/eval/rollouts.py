@@ -1,0 +1,152 @@
+"""Batched evaluation of swing controllers on perturbed full-model robots (MJX).
+
+:func:`run` rolls one jit-compiled, vmapped episode per robot (a cell of
+:class:`brachx.envs.episodes.EpisodeSetup`) in chunks and
+returns the per-swing :class:`brachx.envs.brachiation.SwingStats` as NumPy arrays, and
+:func:`summarize` turns them into rates with 95% Wilson intervals and means
+with 95% normal intervals.  Faults (NaN, divergence) are their own failure
+cause; they never enter the energy or time statistics, which are taken over
+successful swings only.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from brachx.control import brachiation as br
+from brachx.envs import brachiation as E
+from brachx.robot.batch import take
+from brachx.utils.stats import mean_ci, wilson
+
+
+class Result(dict):
+    """Per-episode arrays (n, max_swings) of every SwingStats field plus 'fault' (n,)."""
+
+
+_ROLLOUTS: dict[Any, Callable] = {}
+
+
+def _compiled_rollout(env, policy, policy_axes, axes, n_steps: int) -> Callable:
+    """One ``jit(vmap(rollout))`` per (env, policy, batch layout, length), reused across cells.
+
+    Robots, start angles, policy parameters and gains are traced arguments, so every cell
+    of a grid (any perturbation size, any gains) runs the same compiled program.
+    """
+    leaves, treedef = jax.tree.flatten(axes, is_leaf=lambda a: a is None)
+    key = (id(env), id(policy), policy_axes, tuple(leaves), treedef, int(n_steps))
+    if key not in _ROLLOUTS:
+
+        def episode(m_, q_, pp, g):
+            pol = lambda obs, h: policy(pp, obs, h)  # noqa: E731
+            return env.rollout(pol, E.EnvParams(m_, q_), g, n_steps)[0]
+
+        _ROLLOUTS[key] = jax.jit(jax.vmap(episode, in_axes=(axes, 0, policy_axes, None)))
+        # keep env and policy alive while their ids key the cache
+        _ROLLOUTS[(key, "refs")] = (env, policy)
+    return _ROLLOUTS[key]
+
+
+def run(
+    env: E.BrachiationEnv,
+    policy: Callable[[Any, jax.Array, jax.Array], jax.Array],
+    policy_params: Any,
+    policy_axes: Any,
+    gains: br.Gains,
+    mx,
+    axes,
+    q0: np.ndarray,
+    n_swings: int,
+    chunk: int = 64,
+    progress: Callable[[str], None] | None = None,
+) -> tuple[Result, dict[str, float]]:
+    """Evaluate ``policy(pp, obs, holding)`` on every robot of the batch; (arrays, timings).
+
+    ``policy_params`` is either shared (``policy_axes = None``) or carries a
+    leading episode axis (``policy_axes = 0``), e.g. per-episode PD plans.
+    """
+    n = int(q0.shape[0])
+    n_steps = E.steps_for(n_swings, gains, env.spec, env.dt)
+    chunk = max(1, min(chunk, n))
+
+    roll = _compiled_rollout(env, policy, policy_axes, axes, n_steps)
+    take_pp = (
+        (lambda idx: policy_params)
+        if policy_axes is None
+        else (lambda idx: jax.tree.map(lambda a: a[idx], policy_params))
+    )
+    out: list[E.State] = []
+    t_compile = t_run = 0.0
+    for start in range(0, n, chunk):
+        idx = np.arange(start, start + chunk) % n  # pad the last chunk by wrapping
+        t0 = time.perf_counter()
+        s = jax.block_until_ready(
+            roll(take(mx, axes, idx), jnp.asarray(q0[idx], jnp.float32), take_pp(idx), gains)
+        )
+        dt = time.perf_counter() - t0
+        if start == 0:
+            t_compile = dt
+        else:
+            t_run += dt
+        keep = min(chunk, n - start)
+        out.append(jax.tree.map(lambda a, k=keep: np.asarray(a)[:k], (s.stats, s.fault)))
+        if progress:
+            progress(f"{min(start + chunk, n)}/{n} episodes")
+    stats = [o[0] for o in out]
+    res = Result({f: np.concatenate([getattr(s, f) for s in stats]) for f in E.SwingStats._fields})
+    res["fault"] = np.concatenate([o[1] for o in out])
+    chunks_run = max(1, math.ceil(n / chunk) - 1)
+    timed_eps = (chunks_run * chunk) if n > chunk else chunk
+    per_chunk = t_run / chunks_run if n > chunk else t_compile
+    timings = {
+        "first_chunk_s": t_compile,  # includes the compile
+        "run_s": t_run,
+        "episodes_per_s": (timed_eps / t_run) if t_run > 0 else chunk / t_compile,
+        "steps_per_s": (timed_eps * n_steps / t_run) if t_run > 0 else chunk * n_steps / t_compile,
+        "n_steps": float(n_steps),
+        "chunk": float(chunk),
+        "s_per_chunk": per_chunk,
+    }
+    return res, timings
+
+
+def summarize(res: Result, n_swings: int) -> dict[str, Any]:
+    """Rates (with intervals) and means over the first ``n_swings`` swings of every episode."""
+    sl = slice(0, n_swings)
+    succ = res["success"][:, sl]
+    n_ep = succ.shape[0]
+    k_sw, n_sw = int(succ.sum()), int(succ.size)
+    ok = succ.astype(bool)
+    causes = res["cause"][:, sl]
+    # Every swing that did not succeed has a cause; a swing never started failed
+    # because an earlier one ended the episode.
+    never = ~res["started"][:, sl]
+    cause_counts = {c: int(((causes == i) & ~ok & ~never).sum()) for i, c in enumerate(E.CAUSES)}
+    cause_counts.pop("ok")
+    cause_counts["not reached"] = int(never.sum())
+    pick = lambda f: res[f][:, sl][ok]  # noqa: E731
+    out = {
+        "episodes": n_ep,
+        "swings_per_episode": n_swings,
+        "swing_success": wilson(k_sw, n_sw),
+        "episode_success": wilson(int(ok.all(axis=1).sum()), n_ep),
+        "first_swing_success": wilson(int(ok[:, 0].sum()), n_ep),
+        "faults": int(res["fault"].sum()),
+        "causes": cause_counts,
+        "energy_J": mean_ci(pick("energy")),
+        "energy_elbow_J": mean_ci(pick("energy_elbow")),
+        "u2_N2m2s": mean_ci(pick("u2")),
+        "peak_torque_Nm": mean_ci(pick("peak_torque")),
+        "swing_time_s": mean_ci(pick("swing_time")),
+        "cycle_time_s": mean_ci(pick("cycle_time")),
+        "trigger_time_s": mean_ci(pick("t_trigger")),
+        "slip_mm": mean_ci(1e3 * pick("slip")),
+        "slip_roll_deg": mean_ci(np.degrees(pick("slip_roll"))),
+    }
+    return out

@@ -1,0 +1,142 @@
+"""The ``eval`` job (``configs/eval.py``): controllers x perturbation grid on the full model.
+
+For every (controller, scale) cell, ``config.episodes`` robots and starts are drawn (the
+paper's ranges times the scale; with ``angles_only`` only the start angles), every episode
+runs ``config.swings`` swings in one jit-compiled, vmapped MJX rollout (one compile per
+controller: every scale shares the same batch layout; :class:`brachx.eval.runner.Runner`),
+and :func:`brachx.eval.rollouts.summarize` gives rates with 95% intervals.  Outputs in the
+workdir: ``metrics.json`` (schema in ``docs/evaluation.md``), ``table.md`` and
+``success.png``.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from brachx.eval.paper import PAPER_TABLE1
+from brachx.eval.runner import CONTROLLERS, Runner
+from brachx.jobs.checks import check, check_choice, floats
+from brachx.learn.gail.controller import check_handover
+from brachx.learn.grasp_net import GRASP_KINDS
+from brachx.robot.swing_model import HAND_B_MODES
+from brachx.utils.errors import InputError
+from brachx.utils.files import atomic_path, write_text_atomic
+from brachx.utils.stats import fmt_mean, fmt_rate
+
+
+def validate(config) -> dict[str, Any]:
+    """Checked settings of the job (one-line errors naming the field and value)."""
+    ctrls = [c.strip() for c in str(config.controllers).split(",") if c.strip()]
+    bad = [c for c in ctrls if c not in CONTROLLERS and not c.startswith("gail@")]
+    if not ctrls or bad:
+        raise InputError(
+            f"controllers = {config.controllers!r}: choose from {list(CONTROLLERS)} or gail@DIR"
+        )
+    for c in ctrls:
+        if c.startswith("gail@") and not Path(c[5:]).is_dir():
+            raise InputError(f"controllers: {c!r}: no checkpoint directory {c[5:]!r}")
+    for name in ("episodes", "swings", "chunk"):
+        if int(getattr(config, name)) < 1:
+            raise InputError(f"{name} = {getattr(config, name)!r} must be >= 1")
+    check_choice(config, "plan_model", HAND_B_MODES)
+    check(config, "release_tilt_deg", lo=-90.0, hi=90.0)
+    check_choice(config, "grasp", GRASP_KINDS)
+    try:
+        check_handover(float(config.gail_handover))
+    except ValueError as err:
+        raise InputError(str(err)) from None
+    if "gail" in ctrls and not Path(config.gail_checkpoint).exists():
+        raise InputError(f"gail_checkpoint = {config.gail_checkpoint!r}: no such checkpoint")
+    if config.grasp == "regressor" and not Path(config.grasp_checkpoint).exists():
+        raise InputError(f"grasp_checkpoint = {config.grasp_checkpoint!r}: no such checkpoint")
+    return {"controllers": ctrls, "scales": floats(config, "scales")}
+
+
+def _row(ctrl: str, scale: float, s: dict[str, Any]) -> str:
+    return (
+        f"| {ctrl} | {scale:g} | {fmt_rate(s['swing_success'])} | "
+        f"{fmt_rate(s['episode_success'])} | {fmt_mean(s['energy_J'], 1)} | "
+        f"{fmt_mean(s['energy_elbow_J'], 1)} | {fmt_mean(s['u2_N2m2s'], 1)} | "
+        f"{fmt_mean(s['cycle_time_s'], 3)} | {s['faults']} | "
+        + ", ".join(f"{k} {v}" for k, v in s["causes"].items() if v)
+        + " |"
+    )
+
+
+TABLE_HEAD = (
+    "| controller | scale | swing success [95% CI] | episode success | energy all [J] | "
+    "energy elbow [J] | int u^2 [N^2 m^2 s] | cycle [s] | faults | failures |\n"
+    "|---|---|---|---|---|---|---|---|---|---|"
+)
+
+
+def _plot(results: dict, path: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5.5, 3.6))
+    for ctrl, cells in results.items():
+        xs = sorted(cells, key=float)
+        p = np.array([cells[x]["swing_success"] for x in xs], float)
+        xv = [float(x) for x in xs]
+        ax.errorbar(
+            xv,
+            100 * p[:, 0],
+            yerr=[100 * (p[:, 0] - p[:, 1]), 100 * (p[:, 2] - p[:, 0])],
+            marker="o",
+            capsize=3,
+            label=ctrl,
+        )
+    ax.set_xlabel("perturbation size (x expert ranges)")
+    ax.set_ylabel("swing success [%]")
+    ax.set_ylim(-2, 102)
+    ax.set_title(title, fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=120)
+    plt.close(fig)
+
+
+def run(config, workdir: str | Path) -> dict[str, Any]:
+    """The job; prints one table row per cell as it finishes."""
+    settings = validate(config)
+    workdir = Path(workdir)
+    runner = Runner(config)
+    kind = "start angles only" if config.angles_only else "robot and start angles"
+    print(
+        f"eval: {config.episodes} episodes x {config.swings} swings per cell; "
+        f"perturbed: {kind}; grasp: {config.grasp}"
+    )
+    print(TABLE_HEAD)
+    results: dict[str, dict[str, Any]] = {}
+    for ctrl in settings["controllers"]:
+        results[ctrl] = {}
+        for scale in settings["scales"]:
+            s = runner.cell(ctrl, scale)
+            results[ctrl][f"{scale:g}"] = s
+            print(_row(ctrl, scale, s), flush=True)
+            t = s["timings"]
+            print(
+                f"  ({t['episodes_per_s']:.2f} episodes/s, {t['steps_per_s']:.0f} env-steps/s, "
+                f"first chunk incl. compile {t['first_chunk_s']:.0f} s)",
+                flush=True,
+            )
+    meta = {"config": config.to_dict(), "kind": kind, "paper_table1": PAPER_TABLE1}
+    doc = {"meta": meta, "results": results}
+    workdir.mkdir(parents=True, exist_ok=True)
+    write_text_atomic(workdir / "metrics.json", json.dumps(doc, indent=2, default=float))
+    rows = [TABLE_HEAD] + [
+        _row(ctrl, float(sc), s) for ctrl, cells in results.items() for sc, s in cells.items()
+    ]
+    write_text_atomic(workdir / "table.md", "\n".join(rows) + "\n")
+    _plot(results, workdir / "success.png", f"{config.swings}-swing episodes, {kind}")
+    print(f"eval: wrote {workdir / 'metrics.json'}, table.md, success.png")
+    return doc

@@ -1,0 +1,90 @@
+"""The ``experts`` job (``configs/experts.py``): the perturbed expert dataset of paper Sec. 4.
+
+Solves the nominal swing (``<workdir>/nominal.npz``), builds the dataset
+(:func:`brachx.datasets.experts.build_dataset`, ``<workdir>/experts.npz``) and prints a
+summary per stage.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from brachx import trajopt
+from brachx.datasets.experts import ExpertSettings, build_dataset, save_experts
+from brachx.jobs.checks import check, check_choice
+from brachx.robot.config import default_robot
+from brachx.robot.swing_model import HAND_B_MODES
+from brachx.utils.configs import config_dict, settings_from
+
+
+def validate(c: Any) -> None:
+    """Ranges of the config's fields."""
+    check(c, "num_experts", lo=1)
+    check(c, "mass_range", lo=0, hi=1, hi_open=True)
+    check(c, "length_range", lo=0, hi=0.15)
+    check(c, "angle_range_deg", lo=0, hi=90)
+    check(c, "horizon", lo=0, lo_open=True)
+    check(c, "num_nodes", lo=3)
+    check(c, "torque_limit", lo=0)
+    check(c, "kp", lo=0)
+    check(c, "kd", lo=0)
+    check(c, "max_iterations", lo=1)
+    check_choice(c, "hand_b", HAND_B_MODES)
+
+
+def run(config: Any, workdir: str | Path) -> dict[str, Any]:
+    """The job; returns its metrics (``experts/...``)."""
+    settings = settings_from(ExpertSettings, config)
+    workdir = Path(workdir)
+    trajopt.enable_float64()
+    t0 = time.perf_counter()
+    base = default_robot()
+    nominal = trajopt.swing_problem(
+        base, None, settings.horizon, settings.torque_limit or None, hand_b=settings.hand_b
+    )
+    options = trajopt.SolverOptions(
+        num_nodes=settings.num_nodes, max_iterations=settings.max_iterations
+    )
+    sol = trajopt.solve_checked(nominal, options)
+    print(f"nominal: {trajopt.report(sol)}")
+    if bool(sol.converged):
+        print(f"nominal: wrote {trajopt.save_solution(workdir / 'nominal.npz', nominal, sol)}")
+    print(f"stage nominal solve (compile + run): {time.perf_counter() - t0:.1f} s")
+    data = build_dataset(settings, base)
+    for stage, seconds in data["timings"].items():
+        print(f"stage {stage}: {seconds:.1f} s")
+    conv = data["converged"]
+    print(f"experts: {int(conv.sum())} / {conv.size} converged")
+    stage = np.asarray(data["solve_stage"])
+    print(
+        "experts: converged on "
+        + ", ".join(
+            f"{name}: {int((stage == i).sum())}" for i, name in enumerate(trajopt.RETRY_STAGES)
+        )
+    )
+    if (~conv).any():
+        worst = float(np.max(data["max_defect"][~conv]))
+        print(
+            f"experts: {int((~conv).sum())} did not converge (max|defect| up to {worst:.2e});"
+            " stored as NaN and skipped by load_experts"
+        )
+    if conv.any():
+        he = data["hand_error"][conv]
+        print(
+            f"experts: PD tracking hand error at T: median {np.median(he) * 100:.2f} cm,"
+            f" max {np.max(he) * 100:.2f} cm; within 10 cm: {int((he < 0.10).sum())}"
+        )
+    path = save_experts(workdir / "experts.npz", data, config_dict(config))
+    print(f"experts: wrote {path}")
+    he = np.asarray(data["hand_error"])[conv]
+    return {
+        "experts/total": int(conv.size),
+        "experts/converged": int(conv.sum()),
+        "experts/converged_frac": float(conv.mean()),
+        "experts/hand_error_median_m": float(np.median(he)) if he.size else float("nan"),
+        "experts/hand_error_max_m": float(np.max(he)) if he.size else float("nan"),
+    }

@@ -1,0 +1,183 @@
+"""GAIL policy checkpoints: the exported policy (``meta.json`` + Orbax ``state/``) and the
+training checkpoints of a run (an Orbax ``CheckpointManager``), and :func:`load_policy`,
+which rebuilds the policy from either with no other arguments.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from brachx.envs.swing import CONTEXT_NAMES, OBS_DIM
+from brachx.learn.gail.networks import MLP, OBS_NAMES, GailPolicy
+from brachx.utils.errors import CheckpointError
+from brachx.utils.files import write_json_atomic
+
+FORMAT = "brachx.gail_policy"
+VERSION = 1
+META = "meta.json"
+STATE = "state"
+# The command that remakes the shipped checkpoints/gail_pre_finetune (from the repository root).
+REMAKE = (
+    "python train.py --config=configs/gail.py --workdir=out/gail"
+    " --config.checkpoint_dir=checkpoints/gail_pre_finetune"
+)
+
+
+# --- checkpoints ------------------------------------------------------------------------
+
+
+def policy_arrays(p: GailPolicy) -> dict[str, Any]:
+    return {"params": p.params, "obs_mean": p.obs_mean, "obs_std": p.obs_std, "log_std": p.log_std}
+
+
+def policy_meta(p: GailPolicy, info: dict | None = None) -> dict:
+    """JSON description that rebuilds ``p``'s network (sizes, normalisation, limits)."""
+    return {
+        "format": FORMAT,
+        "version": VERSION,
+        "hidden": list(p.hidden),
+        "in_dim": p.in_dim,
+        "out_dim": 1,
+        "inputs": "[t since the swing began (s), q1, q2 (rad), dq1, dq2 (rad/s)], holding hand"
+        + (
+            ", then link lengths l1, l2 (m) and masses m1, m2 (kg), holding hand first"
+            if p.context
+            else ""
+        ),
+        "outputs": "elbow torque (N m): torque_scale * MLP((obs - obs_mean) / obs_std), clipped",
+        "obs_names": list(OBS_NAMES) + list(p.context),
+        "obs_mean": [float(v) for v in np.asarray(p.obs_mean)],
+        "obs_std": [float(v) for v in np.asarray(p.obs_std)],
+        "torque_scale": p.torque_scale,
+        "torque_limit": p.torque_limit,
+        "info": info or {},
+    }
+
+
+def save_policy(path: str | os.PathLike, p: GailPolicy, info: dict | None = None) -> Path:
+    """Export ``p`` as ``path/{meta.json, state/}`` (meta.json last, atomically)."""
+    import orbax.checkpoint as ocp
+
+    path = Path(path).resolve()
+    path.mkdir(parents=True, exist_ok=True)
+    (path / META).unlink(missing_ok=True)
+    with ocp.StandardCheckpointer() as ck:
+        ck.save(path / STATE, policy_arrays(p), force=True)
+        ck.wait_until_finished()
+    write_json_atomic(path / META, policy_meta(p, info))
+    return path
+
+
+def _check_meta(meta: Any, where: Path) -> dict:
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        raise CheckpointError(f"{where} is not a GAIL policy checkpoint (format is not {FORMAT!r})")
+    if meta.get("version") != VERSION:
+        raise CheckpointError(
+            f"incompatible GAIL checkpoint at {where}: version {meta.get('version')!r},"
+            f" this brachx reads version {VERSION}"
+        )
+    names = meta.get("obs_names")
+    if not isinstance(names, list) or tuple(names[:OBS_DIM]) != OBS_NAMES:
+        raise CheckpointError(f"incompatible GAIL checkpoint at {where}: inputs {names!r}")
+    if tuple(names[OBS_DIM:]) not in ((), CONTEXT_NAMES):
+        raise CheckpointError(
+            f"incompatible GAIL checkpoint at {where}: robot inputs {names[OBS_DIM:]!r},"
+            f" this brachx knows {list(CONTEXT_NAMES)}"
+        )
+    if meta.get("in_dim") != len(names) or meta.get("out_dim") != 1:
+        raise CheckpointError(f"incompatible GAIL checkpoint at {where}: wrong input/output size")
+    hidden = meta.get("hidden")
+    if not (
+        isinstance(hidden, list) and hidden and all(isinstance(h, int) and h > 0 for h in hidden)
+    ):
+        raise CheckpointError(f"incompatible GAIL checkpoint at {where}: bad hidden={hidden!r}")
+    return meta
+
+
+def _abstract_policy(hidden: tuple[int, ...], in_dim: int = OBS_DIM) -> dict[str, Any]:
+    params = jax.eval_shape(
+        lambda: MLP(hidden).init(jax.random.key(0), jnp.zeros((1, in_dim)))["params"]
+    )
+    v = jax.ShapeDtypeStruct((in_dim,), jnp.float32)
+    return {
+        "params": params,
+        "obs_mean": v,
+        "obs_std": v,
+        "log_std": jax.ShapeDtypeStruct((1,), jnp.float32),
+    }
+
+
+def _from_arrays(arr: dict, meta: dict) -> GailPolicy:
+    return GailPolicy(
+        arr["params"],
+        arr["obs_mean"],
+        arr["obs_std"],
+        arr["log_std"],
+        tuple(meta["hidden"]),
+        float(meta["torque_scale"]),
+        float(meta["torque_limit"]),
+        tuple(meta["obs_names"][OBS_DIM:]),
+    )
+
+
+def load_policy(path: str | os.PathLike) -> GailPolicy:
+    """The policy at ``path``: ``policy(obs (..., D)) -> tau (..., 1)`` [N m], jittable.
+
+    D = ``policy.in_dim``: 5, or 9 for a policy with robot inputs (``policy.context``).
+
+    ``path`` is an exported policy (``meta.json`` + ``state/``) or a training
+    checkpoint directory (``<workdir>/checkpoints``; its latest step is used).
+    Raises :class:`CheckpointError` with a one-line message otherwise.
+    """
+    import orbax.checkpoint as ocp
+
+    path = Path(path).resolve()
+    if not path.is_dir():
+        raise CheckpointError(f"no GAIL checkpoint at {path}: directory does not exist")
+    if (path / META).is_file():
+        try:
+            meta = json.loads((path / META).read_text())
+        except (OSError, ValueError) as err:
+            raise CheckpointError(f"unreadable GAIL checkpoint at {path}: {META}: {err}") from None
+        meta = _check_meta(meta, path)
+        if not (path / STATE).is_dir():
+            raise CheckpointError(f"incomplete GAIL checkpoint at {path}: {STATE}/ missing")
+        try:
+            with ocp.StandardCheckpointer() as ck:
+                abstract = _abstract_policy(tuple(meta["hidden"]), meta["in_dim"])
+                arr = ck.restore(path / STATE, abstract)
+        except Exception as err:  # Orbax raises many types; all mean "does not fit"
+            first = (str(err).strip().splitlines() or [""])[0]
+            raise CheckpointError(
+                f"incompatible GAIL checkpoint at {path}: {STATE}/ does not match"
+                f" hidden={meta['hidden']} ({type(err).__name__}: {first[:200]})"
+            ) from None
+        return _from_arrays(arr, meta)
+    mgr = manager(path, create=False)
+    step = mgr.latest_step()
+    if step is None:
+        raise CheckpointError(f"no GAIL checkpoint at {path}: no {META} and no training steps")
+    meta = _check_meta(
+        mgr.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))["meta"], path
+    )
+    arr = mgr.restore(
+        step,
+        args=ocp.args.Composite(
+            policy=ocp.args.StandardRestore(_abstract_policy(tuple(meta["hidden"]), meta["in_dim"]))
+        ),
+    )["policy"]
+    return _from_arrays(arr, meta)
+
+
+def manager(directory: Path, max_to_keep: int = 3, create: bool = True):
+    import orbax.checkpoint as ocp
+
+    opts = ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, create=create)
+    return ocp.CheckpointManager(directory, options=opts, item_names=("state", "policy", "meta"))

@@ -1,0 +1,154 @@
+"""DAgger on the full model: fine-tune a GAIL policy where it is evaluated (beyond the paper).
+
+The GAIL policy is trained in the fast swing model, where the holding hand is a hinge
+on its bar.  In the full model the hand holds by friction, and the part of a swing
+that loads the grip most is the bottom of the *next* swing, when the straightened arm
+passes under the bar: measured on 256 in-distribution episodes of Table 1, GAIL
+catching and PD swinging on gave 95.3 % (PD alone 94.5 %), PD catching and GAIL
+swinging on 89.5 %.  The swing model has no grip to lose, so no swing-model loss sees it.
+
+This job rolls the policy out in the full MJX model (one swing, its hold and the hold
+check, which runs through the first second of the next swing, so both holding hands are
+visited), labels every state in which the policy drives the elbow with the torque of
+the ``pd`` controller of Table 1 (paper Eq. 7 on a plan re-optimised for that robot and
+holding hand, :func:`brachx.control.plans.plan_references`), aggregates the labelled states
+over rounds and refits the policy's mean on them (DAgger, Ross et al. 2011).  Every
+round draws new robots (``seed + round``, never the evaluation's ``seed``) at each of
+``scales``.  Round r's rollouts use the policy of round r - 1, so their success rate
+(printed and logged) is that policy's on robots it has not been fitted on.
+
+The job is :mod:`brachx.jobs.gail_finetune` (``configs/gail_finetune.py``).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from brachx.control import brachiation as br
+from brachx.control import plans
+from brachx.envs import brachiation as E
+from brachx.envs.episodes import EpisodeSetup
+from brachx.learn.gail.controller import contexts, elbow_torque, policy_input
+from brachx.learn.gail.networks import GailPolicy
+from brachx.robot.batch import take
+
+
+class Labelled(NamedTuple):
+    """Full-model states where the policy drives the elbow, with the PD torque there."""
+
+    x: np.ndarray  # (N, D) the network's inputs
+    y: np.ndarray  # (N,) PD's elbow torque [N m] in the holding frame
+
+
+class Recorder(NamedTuple):
+    """The compiled recorder of :func:`collect` and the batch layout it was compiled for."""
+
+    run: object  # jit(vmap(episode))(mx, q0, net, context, refs) -> (stats, x, y, live)
+    treedef: object  # tree structure of the batched model
+    axes: object  # its vmap in_axes
+
+
+def _recorder(setup: EpisodeSetup, env: E.BrachiationEnv, axes, n_steps: int, handover: float):
+    """``jit(vmap(episode))``: one episode per robot with the GAIL network ``net`` (traced,
+    shared) driving the elbow, recording its inputs ``x`` (T, D), PD's torque ``y`` (T,)
+    and ``live`` (T,), the steps it drives."""
+    g = setup.gains
+    pd = plans.pd_policy(g)
+
+    def episode(mx, q0, net, context, refs):
+        params = E.EnvParams(mx, q0)
+        s0 = env.reset(jax.random.key(0), params, g)
+
+        def one(s, _):
+            obs = env.observe(s)
+            h = s.ctrl.holding
+            x = policy_input(net, obs, h, context)
+            tau = elbow_torque(net, context, obs, h, g.kd, handover)
+            live = ~s.done & (obs[0] <= handover) & (s.ctrl.phase != br.RELEASE)
+            return env.step(params, g, s, tau), (x, pd(refs, obs, h), live)
+
+        s, rec = jax.lax.scan(one, s0, None, length=n_steps)
+        return (E.finalize(s).stats, *rec)
+
+    return jax.jit(jax.vmap(episode, in_axes=(axes, 0, None, 0, 0)))
+
+
+def collect(
+    setup: EpisodeSetup,
+    net: GailPolicy,
+    n: int,
+    scale: float,
+    seed: int,
+    handover: float,
+    plan_model: str,
+    chunk: int,
+    record: Recorder | None = None,
+) -> tuple[Labelled, float, Recorder]:
+    """Roll ``net`` out on ``n`` robots drawn at ``scale`` with ``seed``; (Labelled, success
+    rate of the first swing, the compiled recorder, to pass back on the next call)."""
+    cell = setup.cell(n, scale, seed)
+    refs, conv, _ = plans.plan_references(cell.cfgs, cell.q0, hand_b=plan_model)
+    if record is None:
+        n_steps = E.steps_for(1, setup.gains, cell.env.spec, cell.env.dt)
+        run = _recorder(setup, cell.env, cell.axes, n_steps, handover)
+        record = Recorder(run, jax.tree.structure(cell.mx), cell.axes)
+    # The batch's static (numpy) model fields come from its first robot, so every batch has
+    # its own tree structure; the recorder's keeps one compiled program for all rounds (the
+    # batched fields, which carry the perturbations, are this batch's).
+    mx = jax.tree.unflatten(record.treedef, jax.tree.leaves(cell.mx))
+    ctx = contexts(cell.cfgs)
+    xs, ys, oks = [], [], []
+    chunk = max(1, min(chunk, n))
+    for start in range(0, n, chunk):
+        idx = np.arange(start, start + chunk) % n
+        keep = min(chunk, n - start)
+        pick = lambda tree, idx=idx: jax.tree.map(lambda v: v[idx], tree)  # noqa: E731
+        stats, x, y, live = record.run(
+            take(mx, record.axes, idx),
+            jnp.asarray(cell.q0[idx], jnp.float32),
+            net,
+            jnp.asarray(ctx[idx]),
+            pick(refs),
+        )
+        ok = np.asarray(conv.all(axis=1)[idx][:keep])  # robots without a plan give no labels
+        live = np.asarray(live)[:keep] & ok[:, None]
+        xs.append(np.asarray(x)[:keep][live])
+        ys.append(np.asarray(y)[:keep][live])
+        oks.append(np.asarray(stats.success)[:keep, 0])
+    x, y = np.concatenate(xs).astype(np.float32), np.concatenate(ys).astype(np.float32)
+    finite = np.isfinite(x).all(axis=1) & np.isfinite(y)  # a diverging episode labels nothing
+    if not finite.all():
+        print(f"gail_finetune: dropped {int((~finite).sum())} non-finite labelled states")
+    return Labelled(x[finite], y[finite]), float(np.concatenate(oks).mean()), record
+
+
+def fit(net, data: Labelled, steps: int, batch: int, lr: float, key: jax.Array):
+    """``net`` with its mean regressed on ``data`` (``steps`` Adam steps); (net, final loss)."""
+    x, y = jnp.asarray(data.x), jnp.asarray(data.y)
+    opt = optax.adam(lr)
+
+    def loss_fn(params, xb, yb):
+        pred = net.replace(params=params).mean(xb)[..., 0]
+        return jnp.mean((pred - yb) ** 2)
+
+    @jax.jit
+    def run(params, key):
+        def step(carry, k):
+            p, st = carry
+            i = jax.random.randint(k, (batch,), 0, x.shape[0])
+            v, gr = jax.value_and_grad(loss_fn)(p, x[i], y[i])
+            up, st = opt.update(gr, st, p)
+            return (optax.apply_updates(p, up), st), v
+
+        (p, _), losses = jax.lax.scan(
+            step, (params, opt.init(params)), jax.random.split(key, steps)
+        )
+        return p, losses
+
+    params, losses = run(net.params, key)
+    return net.replace(params=params), float(jnp.mean(losses[-max(1, steps // 10) :]))

@@ -1,0 +1,261 @@
+"""The structured Newton system of the augmented Lagrangian: gradient, block-tridiagonal
+Hessian and its O(N) block-Cholesky solve.
+
+The Hessian of ``L_A`` is block tridiagonal in the node blocks ``w_k = (x_k, u_k)``
+(5 x 5 blocks): the defect ``k`` couples nodes ``k`` and ``k + 1`` only, and the curvature
+of the constraints is ``-dt/2 Hess(mu_k . f)(w_k)`` with ``mu_k = lam~_{k-1} + lam~_k`` at
+each node.  The Newton system is therefore factorised by a block Cholesky recursion in a
+``lax.scan`` over the nodes (O(N) work), which also detects indefiniteness.  Shapes: nodes
+w (N, 5), defect Jacobians (N-1, 4, 5), Hessian blocks (N, 5, 5) and (N-1, 5, 5).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+
+from brachx.trajopt.problem import (
+    NODE_DIM,
+    STATE_DIM,
+    Problem,
+    approach_constraints,
+    approach_derivatives,
+    dynamics,
+    inequality_constraints,
+    trapezoid_weights,
+)
+
+
+def node_dynamics(problem: Problem) -> Callable[[jax.Array], jax.Array]:
+    """f(w) (4,) of a node vector w = (x, u) (5,); the model is time invariant."""
+    zero = jnp.zeros((), problem.horizon.dtype)
+    return lambda w: dynamics(w[:STATE_DIM], w[STATE_DIM:], zero, problem.params)
+
+
+def node_jacobians(w: jax.Array, problem: Problem) -> tuple[jax.Array, jax.Array]:
+    """f (N, 4) and df/dw (N, 4, 5) at the nodes w (N, 5), forward mode in one pass."""
+    f = node_dynamics(problem)
+
+    def with_value(v: jax.Array) -> tuple[jax.Array, jax.Array]:
+        fv = f(v)
+        return fv, fv
+
+    jac, fv = jax.vmap(jax.jacfwd(with_value, has_aux=True))(w)
+    return fv, jac
+
+
+def node_weights(y: jax.Array, num_nodes: int) -> jax.Array:
+    """mu (N, 4): node k appears in defects k-1 and k, so mu_k = y_{k-1} + y_k."""
+    y_def = y[: 4 * (num_nodes - 1)].reshape(num_nodes - 1, STATE_DIM)
+    zero = jnp.zeros((1, STATE_DIM), y.dtype)
+    return jnp.concatenate([zero, y_def]) + jnp.concatenate([y_def, zero])
+
+
+def node_curvature(w: jax.Array, mu: jax.Array, problem: Problem) -> jax.Array:
+    """Hess_w (mu_k . f)(w_k), shape (N, 5, 5): forward-over-reverse, one scalar per node.
+
+    Cheaper than the full second-derivative tensor of f (4 x 5 x 5) since only
+    its contraction with the multipliers enters the Hessian of L_A.
+    """
+    f = node_dynamics(problem)
+    return jax.vmap(lambda wk, mk: jax.hessian(lambda v: mk @ f(v))(wk))(w, mu)
+
+
+def constraints_from(w: jax.Array, fw: jax.Array, problem: Problem) -> jax.Array:
+    """c (4N+4,) from nodes w (N, 5) and their dynamics fw (N, 4)."""
+    x = w[:, :STATE_DIM]
+    dt = problem.horizon / (w.shape[0] - 1)
+    d = x[1:] - x[:-1] - 0.5 * dt * (fw[1:] + fw[:-1])
+    return jnp.concatenate([d.ravel(), x[0] - problem.x0, x[-1] - problem.xf])
+
+
+def lagrangian_from(
+    w: jax.Array,
+    fw: jax.Array,
+    problem: Problem,
+    lam: jax.Array,
+    nu: jax.Array,
+    rho: jax.Array,
+) -> jax.Array:
+    """L_A from nodes w (N, 5) and fw (N, 4); equals :func:`augmented_lagrangian`."""
+    u = w[:, STATE_DIM:]
+    n = w.shape[0]
+    c = constraints_from(w, fw, problem)
+    g = inequality_constraints(w[:, :STATE_DIM], u, problem)
+    dt = problem.horizon / (n - 1)
+    obj = jnp.sum(trapezoid_weights(n, w.dtype) * u[:, 0] ** 2) * dt
+    phr = jnp.sum(jnp.maximum(0.0, nu + rho * g) ** 2 - nu**2) / (2.0 * rho)
+    return obj + lam @ c + 0.5 * rho * (c @ c) + phr
+
+
+def defect_jacobians(jac: jax.Array, problem: Problem) -> tuple[jax.Array, jax.Array]:
+    """(A, B), each (N-1, 4, 5): d defect_k / d w_k and d defect_k / d w_{k+1}."""
+    dt = problem.horizon / (jac.shape[0] - 1)
+    sel = jnp.eye(STATE_DIM, NODE_DIM, dtype=jac.dtype)  # picks x out of w
+    return -sel - 0.5 * dt * jac[:-1], sel - 0.5 * dt * jac[1:]
+
+
+def gradient(
+    w: jax.Array,
+    a: jax.Array,
+    b: jax.Array,
+    problem: Problem,
+    lam_t: jax.Array,
+    nu_t: jax.Array,
+) -> jax.Array:
+    """grad_w L_A (N, 5) given the multiplier estimates lam~ = lam + rho c, nu~ (3N,)."""
+    n = w.shape[0]
+    dt = problem.horizon / (n - 1)
+    lam_def = lam_t[: 4 * (n - 1)].reshape(n - 1, STATE_DIM)
+    grad = jnp.zeros_like(w)
+    grad = grad.at[:-1].add(jnp.einsum("kij,ki->kj", a, lam_def))
+    grad = grad.at[1:].add(jnp.einsum("kij,ki->kj", b, lam_def))
+    grad = grad.at[0, :STATE_DIM].add(lam_t[4 * (n - 1) : 4 * n])
+    grad = grad.at[-1, :STATE_DIM].add(lam_t[4 * n :])
+    grad_u = 2.0 * trapezoid_weights(n, w.dtype) * dt * w[:, STATE_DIM] + nu_t[:n] - nu_t[n : 2 * n]
+    grad = grad + nu_t[2 * n :, None] * approach_derivatives(w, problem)[0]
+    return grad.at[:, STATE_DIM].add(grad_u)
+
+
+def hessian_blocks(
+    a: jax.Array,
+    b: jax.Array,
+    curv: jax.Array,
+    problem: Problem,
+    active: jax.Array,
+    rho: jax.Array,
+    path: jax.Array | None = None,
+) -> tuple[jax.Array, jax.Array]:
+    """Generalised Hessian of L_A as block-tridiagonal blocks.
+
+    Args:
+      a, b: (N-1, 4, 5) defect Jacobians (:func:`defect_jacobians`).
+      curv: (N, 5, 5) Hess (mu_k . f)(w_k) with mu = :func:`node_weights` of the
+        equality multipliers (``lam + rho c`` gives the exact Hessian of L_A).
+      active: (N,) number of active PHR bound terms at each node (0 or 1).
+      rho: () penalty.
+      path: (N, 5, 5) the approach constraints' node blocks
+        (:func:`path_hessian`), or None.
+
+    Returns:
+      diag (N, 5, 5) and upper (N-1, 5, 5), upper[k] = d^2 L_A / dw_k dw_{k+1}.
+    """
+    n = curv.shape[0]
+    dt = problem.horizon / (n - 1)
+    dtype = curv.dtype
+    sel = jnp.eye(STATE_DIM, NODE_DIM, dtype=dtype)
+    gn = jnp.zeros((n, NODE_DIM, NODE_DIM), dtype)
+    gn = gn.at[:-1].add(jnp.einsum("kij,kil->kjl", a, a))
+    gn = gn.at[1:].add(jnp.einsum("kij,kil->kjl", b, b))
+    gn = gn.at[0].add(sel.T @ sel).at[-1].add(sel.T @ sel)
+    upper = rho * jnp.einsum("kij,kil->kjl", a, b)
+    u_diag = 2.0 * trapezoid_weights(n, dtype) * dt + rho * active  # objective + PHR
+    e_u = jnp.zeros((NODE_DIM, NODE_DIM), dtype).at[STATE_DIM, STATE_DIM].set(1.0)
+    # Each node enters its defects as -dt/2 f(w_k).
+    diag = -0.5 * dt * curv + rho * gn + u_diag[:, None, None] * e_u
+    if path is not None:
+        diag = diag + path
+    return diag, upper
+
+
+def path_hessian(w: jax.Array, problem: Problem, nu: jax.Array, rho: jax.Array) -> jax.Array:
+    """(N, 5, 5) generalised Hessian of the approach terms of the PHR penalty:
+    ``rho grad g grad g^T + nu~ Hess g`` where ``nu~ = max(0, nu + rho g) > 0``."""
+    n = w.shape[0]
+    g = approach_constraints(w[:, :STATE_DIM], problem)
+    nu_t = jnp.maximum(0.0, nu[2 * n :] + rho * g)
+    on = (nu[2 * n :] + rho * g > 0).astype(w.dtype)
+    grad, hess = approach_derivatives(w, problem)
+    outer = jnp.einsum("ki,kj->kij", grad, grad)
+    return rho * on[:, None, None] * outer + nu_t[:, None, None] * hess
+
+
+def _cholesky_small(a: jax.Array) -> jax.Array:
+    """Lower Cholesky factor of a small SPD matrix (b, b), unrolled over its entries.
+
+    Same result as ``jnp.linalg.cholesky`` (NaN or inf entries when ``a`` is not
+    positive definite), but made of scalar elementwise operations only, so that
+    under ``vmap`` it runs as wide vector arithmetic over the batch instead of
+    one LAPACK call per 5 x 5 block.
+    """
+    n = a.shape[-1]
+    el = [[None] * n for _ in range(n)]
+    for j in range(n):
+        s = a[j, j] - sum((el[j][k] * el[j][k] for k in range(j)), jnp.zeros((), a.dtype))
+        el[j][j] = jnp.sqrt(s)
+        for i in range(j + 1, n):
+            t = a[i, j] - sum((el[i][k] * el[j][k] for k in range(j)), jnp.zeros((), a.dtype))
+            el[i][j] = t / el[j][j]
+    zero = jnp.zeros((), a.dtype)
+    return jnp.stack(
+        [jnp.stack([el[i][j] if j <= i else zero for j in range(n)]) for i in range(n)]
+    )
+
+
+def _forward_subst(chol: jax.Array, rhs: jax.Array) -> jax.Array:
+    """Solve L y = rhs for lower-triangular L (b, b); rhs (b,) or (b, m); unrolled."""
+    rows = []
+    for i in range(chol.shape[-1]):
+        acc = rhs[i]
+        for k in range(i):
+            acc = acc - chol[i, k] * rows[k]
+        rows.append(acc / chol[i, i])
+    return jnp.stack(rows)
+
+
+def _backward_subst(chol: jax.Array, rhs: jax.Array) -> jax.Array:
+    """Solve L^T x = rhs for lower-triangular L (b, b); rhs (b,); unrolled."""
+    n = chol.shape[-1]
+    rows: list = [None] * n
+    for i in reversed(range(n)):
+        acc = rhs[i]
+        for k in range(i + 1, n):
+            acc = acc - chol[k, i] * rows[k]
+        rows[i] = acc / chol[i, i]
+    return jnp.stack(rows)
+
+
+def block_tridiag_solve(
+    diag: jax.Array, upper: jax.Array, rhs: jax.Array, damping: jax.Array
+) -> tuple[jax.Array, jax.Array]:
+    """Solve (H + damping I) s = rhs for a symmetric block-tridiagonal H.
+
+    Args:
+      diag: (N, b, b) diagonal blocks; upper: (N-1, b, b) blocks H[k, k+1];
+      rhs: (N, b); damping: () Levenberg term.
+
+    Returns:
+      s (N, b) and ok (): False when H + damping I is not positive definite
+      (a Cholesky pivot failed); s is then not to be used.
+    """
+    nb = diag.shape[-1]
+    eye = jnp.eye(nb, dtype=diag.dtype)
+    lower_prev = jnp.concatenate([jnp.zeros_like(upper[:1]), upper])  # H[k-1, k]
+    upper_ext = jnp.concatenate([upper, jnp.zeros_like(upper[:1])])  # H[k, k+1]
+
+    def forward(carry, inputs):
+        chol_prev, y_prev = carry
+        d, c_prev, r = inputs
+        # Schur complement S_k = D_k - C^T S_{k-1}^{-1} C with C = H[k-1, k].
+        v = _forward_subst(chol_prev, c_prev)
+        yv = _forward_subst(chol_prev, y_prev)
+        s = d + damping * eye - v.T @ v
+        chol = _cholesky_small(0.5 * (s + s.T))
+        y = r - v.T @ yv
+        return (chol, y), (chol, y)
+
+    init = (eye, jnp.zeros((nb,), diag.dtype))
+    _, (chols, ys) = jax.lax.scan(forward, init, (diag, lower_prev, rhs))
+    ok = jnp.all(jnp.isfinite(chols))
+
+    def backward(s_next, inputs):
+        chol, y, c_next = inputs
+        s = _backward_subst(chol, _forward_subst(chol, y - c_next @ s_next))
+        return s, s
+
+    _, steps = jax.lax.scan(
+        backward, jnp.zeros((nb,), diag.dtype), (chols, ys, upper_ext), reverse=True
+    )
+    return steps, ok

@@ -1,0 +1,117 @@
+"""A reference solver for the swing NLP: scipy's SLSQP or trust-constr on the identical problem.
+
+Dense and slow; it exists to check the augmented-Lagrangian solver (the tests compare the
+two on small problems).
+"""
+
+from __future__ import annotations
+
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from brachx.trajopt.problem import (
+    NODE_DIM,
+    STATE_DIM,
+    Problem,
+    approach_constraints,
+    approach_window,
+    equality_constraints,
+    lower_bounds,
+    objective,
+)
+from brachx.trajopt.solver import initial_guess
+
+
+def solve_reference(
+    problem: Problem,
+    num_nodes: int,
+    method: str = "SLSQP",
+    init: tuple[np.ndarray, np.ndarray] | None = None,
+    maxiter: int = 500,
+) -> dict:
+    """Solve Eq. (6) with scipy.optimize.minimize (SLSQP or trust-constr), float64.
+
+    Objective, constraints and their derivatives are the same JAX functions
+    (:func:`objective`, :func:`equality_constraints`); the bounds on U are
+    scipy bounds.  Returns a dict with x (N, 4), u (N, 1), objective,
+    max_defect, max_boundary, success, message, iterations, seconds.
+    """
+    import scipy.optimize  # noqa: PLC0415
+
+    n = num_nodes
+    pr = jax.tree.map(lambda v: jnp.asarray(v, jnp.float64), problem)
+
+    def split(z):
+        w = z.reshape(n, NODE_DIM)
+        return w[:, :STATE_DIM], w[:, STATE_DIM:]
+
+    obj = jax.jit(lambda z: objective(*split(z), pr))
+    grad = jax.jit(jax.grad(lambda z: objective(*split(z), pr)))
+    con = jax.jit(lambda z: equality_constraints(*split(z), pr))
+    jac = jax.jit(jax.jacfwd(lambda z: equality_constraints(*split(z), pr)))
+    x_init, u_init = initial_guess(pr, n) if init is None else init
+    z0 = np.asarray(np.concatenate([np.asarray(x_init), np.asarray(u_init)], 1).ravel())
+    lo, hi = np.asarray(lower_bounds(pr, n)), float(pr.u_max)
+    bounds = [b for k in range(n) for b in [(None, None)] * STATE_DIM + [(float(lo[k]), hi)]]
+    for f in (obj, grad, con, jac):  # compile outside the timed region
+        jax.block_until_ready(f(z0))
+    eq = {"type": "eq", "fun": lambda z: np.asarray(con(z)), "jac": lambda z: np.asarray(jac(z))}
+    window = np.asarray(approach_window(pr, n))
+    app = jax.jit(lambda z: -approach_constraints(split(z)[0], pr)[window])  # scipy: >= 0
+    app_jac = jax.jit(jax.jacfwd(lambda z: -approach_constraints(split(z)[0], pr)[window]))
+    ineq = {"type": "ineq", "fun": lambda z: np.asarray(app(z))}
+    ineq["jac"] = lambda z: np.asarray(app_jac(z))
+    extra = [ineq] if window.any() else []
+    t0 = time.perf_counter()
+    if method == "SLSQP":
+        res = scipy.optimize.minimize(
+            lambda z: float(obj(z)),
+            z0,
+            jac=lambda z: np.asarray(grad(z)),
+            constraints=[eq, *extra],
+            bounds=bounds,
+            method="SLSQP",
+            options={"maxiter": maxiter, "ftol": 1e-12},
+        )
+    else:
+        nlc = [
+            scipy.optimize.NonlinearConstraint(
+                lambda z: np.asarray(con(z)), 0.0, 0.0, jac=lambda z: np.asarray(jac(z))
+            )
+        ]
+        if window.any():
+            nlc.append(
+                scipy.optimize.NonlinearConstraint(
+                    lambda z: np.asarray(app(z)), 0.0, np.inf, jac=lambda z: np.asarray(app_jac(z))
+                )
+            )
+        res = scipy.optimize.minimize(
+            lambda z: float(obj(z)),
+            z0,
+            jac=lambda z: np.asarray(grad(z)),
+            constraints=[nlc],
+            bounds=scipy.optimize.Bounds(
+                [-np.inf if b[0] is None else b[0] for b in bounds],
+                [np.inf if b[1] is None else b[1] for b in bounds],
+            ),
+            method="trust-constr",
+            options={"maxiter": maxiter, "gtol": 1e-10, "xtol": 1e-12},
+        )
+    seconds = time.perf_counter() - t0
+    x, u = (np.asarray(a) for a in split(jnp.asarray(res.x)))
+    c = np.asarray(con(res.x))
+    return {
+        "x": x,
+        "u": u,
+        "objective": float(obj(res.x)),
+        "max_defect": float(np.abs(c[: 4 * (n - 1)]).max()),
+        "max_boundary": float(np.abs(c[4 * (n - 1) :]).max()),
+        "max_path_violation": float(max(0.0, -np.asarray(app(res.x)).min(initial=0.0))),
+        "success": bool(res.success),
+        "message": str(res.message),
+        "iterations": int(getattr(res, "nit", -1)),
+        "seconds": seconds,
+    }

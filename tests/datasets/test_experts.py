@@ -1,0 +1,63 @@
+"""The PD tracking law and its reference interpolant, and the dataset job."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from brachx.control import pd
+from brachx.datasets import experts
+
+pytestmark = pytest.mark.usefixtures("float64_module")
+
+
+def test_reference_interpolation_and_pd_law():
+    t = jnp.linspace(0.0, 1.0, 5)
+    x = jnp.stack([t**2, t, 2 * t, jnp.ones_like(t)], 1)
+    dx = jnp.stack([2 * t, jnp.ones_like(t), 2 * jnp.ones_like(t), jnp.zeros_like(t)], 1)
+    ref = pd.Reference(t=t, x=x, dx=dx, u=t[:, None])
+    for tk, xk in zip(t, x, strict=True):
+        np.testing.assert_allclose(pd.reference_at(ref, tk)[0], xk, atol=1e-14)
+    xm, um = pd.reference_at(ref, jnp.asarray(0.3))
+    np.testing.assert_allclose(xm, [0.09, 0.3, 0.6, 1.0], atol=1e-14)  # quadratic is exact
+    np.testing.assert_allclose(um, [0.3], atol=1e-14)
+    np.testing.assert_allclose(pd.reference_at(ref, jnp.asarray(2.0))[0], x[-1])
+    g = pd.PDGains(kp=jnp.asarray(10.0), kd=jnp.asarray(1.0))
+    assert float(pd.pd_torque(g, 0.0, 0.0, 0.1, 0.5, 12.0)) == pytest.approx(1.5)
+    assert float(pd.pd_torque(g, 0.0, 0.0, 5.0, 0.0, 12.0)) == 12.0
+    assert float(pd.pd_torque(g, 0.0, 0.0, -5.0, 0.0, 12.0)) == -12.0
+
+
+@pytest.mark.slow
+def test_experts_job_tiny(tmp_path):
+    cmd = [
+        sys.executable,
+        "train.py",
+        "--config=configs/experts.py",
+        f"--workdir={tmp_path}",
+        "--config.num_experts=3",
+        "--config.num_nodes=11",
+    ]
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "converged" in out.stdout and "stage" in out.stdout
+    cfg = json.loads((tmp_path / "config.json").read_text())
+    assert cfg["job"] == "experts" and cfg["num_experts"] == 3
+    nominal = np.load(tmp_path / "nominal.npz")
+    for key in ("t", "x", "u", "x0", "xF", "T", "N", "objective", "max_defect", "param_mass"):
+        assert key in nominal.files
+    assert nominal["x"].shape == (11, 4) and float(nominal["max_defect"]) <= 1e-6
+    data = experts.load_experts(tmp_path / "experts.npz", converged_only=False)
+    assert set(experts.SCHEMA) - {"config_json"} <= set(data.arrays)
+    k = data.arrays["converged"].shape[0]
+    assert k == 3 and data.config["num_experts"] == 3
+    steps = int(round(cfg["horizon"] / 0.002))
+    assert data.states.shape == (3, steps + 1, 5) and data.torques.shape == (3, steps, 1)
+    kept = experts.load_experts(tmp_path / "experts.npz")
+    assert kept.states.shape[0] == int(data.arrays["converged"].sum())
+    assert np.all(np.isfinite(kept.states)) and np.all(np.abs(kept.torques) <= 12.0)

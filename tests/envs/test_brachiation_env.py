@@ -1,0 +1,145 @@
+"""The MJX brachiation environment: one compiled, vmapped rollout over four episodes.
+
+Episode 0 is the nominal robot under PD; the other three must fail, each for
+its own reason, without touching episode 0's numbers: a NaN start state
+(fault), fingers too weak to hold (dropped), a trigger radius of zero
+(missed).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from mujoco import mjx
+
+from brachx.control import brachiation as br
+from brachx.control import pd
+from brachx.envs import brachiation as E
+from brachx.eval import rollouts as ev
+from brachx.robot.config import default_robot
+from brachx.robot.perturb import sample_robots, start_angles
+from brachx.utils.stats import wilson
+
+SPEC = E.EnvSpec(max_swings=2, swing_timeout=1.5)
+
+
+@pytest.fixture(scope="module")
+def batch():
+    cfg = default_robot().replace(bar_count=4)
+    from brachx.robot import mjcf
+
+    m = mjcf.build_full_model(cfg)
+    env = E.BrachiationEnv(m, SPEC, cfg=cfg)
+    g = br.default_gains()
+    policy = br.pd_swing(pd.load_reference(), g)
+    q_nom = start_angles(cfg)
+    q0 = jnp.asarray(np.stack([q_nom, [np.nan, np.nan], q_nom, q_nom]), jnp.float32)
+    gains = jax.tree.map(lambda a: jnp.stack([a] * 4), g)
+    gains = gains._replace(
+        finger_limit=gains.finger_limit.at[2].set(0.02),
+        trigger_radius=gains.trigger_radius.at[3].set(0.0),
+    )
+    n = E.steps_for(1, g, SPEC, m.opt.timestep)
+    mx = mjx.put_model(m)
+    roll = jax.jit(
+        jax.vmap(lambda q, gg: env.rollout(policy, E.EnvParams(mx, q), gg, n, record_every=5))
+    )
+    state, trace = roll(q0, gains)
+    res = ev.Result({f: np.asarray(getattr(state.stats, f)) for f in E.SwingStats._fields})
+    res["fault"] = np.asarray(state.fault)
+    return res, state, trace, (m, cfg, g, policy)
+
+
+def test_nominal_swing_succeeds_with_physical_metrics(batch):
+    res, state, _, _ = batch
+    assert res["success"][0, 0], f"cause {E.CAUSES[res['cause'][0, 0]]}"
+    assert res["caught"][0, 0] and res["triggered"][0, 0]
+    assert 0.5 < res["t_trigger"][0, 0] < 0.8 + 1e-3  # 0.10 m before the bar, within T
+    assert 1.8 <= res["cycle_time"][0, 0] <= 2.0  # 0.8 s swing + 1 s hold (+ catch)
+    assert 0 < res["energy_elbow"][0, 0] < res["energy"][0, 0]
+    assert 0 < res["peak_torque"][0, 0] <= 12.0 + 1e-4
+    assert res["slip"][0, 0] < SPEC.max_slip and res["offset"][0, 0] < SPEC.fall_distance
+    assert not res["fault"][0]
+
+
+def test_faults_and_failures_have_their_causes(batch):
+    res, state, trace, _ = batch
+    assert res["fault"][1] and res["cause"][1, 0] == E.FAULT and res["decided"][1, 0]
+    assert res["cause"][2, 0] in (E.DROPPED, E.FELL), E.CAUSES[res["cause"][2, 0]]
+    assert not res["success"][2, 0]
+    assert res["cause"][3, 0] == E.MISSED and not res["triggered"][3, 0]
+    # The faulted episode is frozen at its last finite state: nothing non-finite is carried.
+    for f in ("energy", "energy_elbow", "u2", "cycle_time"):
+        assert np.all(np.isfinite(res[f])), f
+    assert np.all(np.isfinite(np.asarray(trace.qpos)[[0, 2, 3]]))
+
+
+def test_summary_counts_faults_without_poisoning_means(batch):
+    res, _, _, _ = batch
+    s = ev.summarize(res, 1)
+    assert s["faults"] == 1 and s["causes"]["fault"] == 1 and s["causes"]["missed"] == 1
+    assert s["swing_success"][0] == pytest.approx(0.25)
+    # Means are over successful swings only, hence episode 0's values.
+    assert s["energy_J"][0] == pytest.approx(float(res["energy"][0, 0]), rel=1e-6)
+
+
+def test_wilson_interval():
+    p, lo, hi = wilson(128, 256)
+    assert (
+        p == 0.5 and lo == pytest.approx(0.439, abs=1e-3) and hi == pytest.approx(0.561, abs=1e-3)
+    )
+    p, lo, hi = wilson(256, 256)
+    assert p == 1.0 and hi == 1.0 and lo == pytest.approx(0.9852, abs=1e-3)
+
+
+def test_mjx_episode_agrees_with_mujoco_c(batch):
+    """The same nominal episode in MuJoCo C (float64) follows the MJX one through the swing."""
+    from brachx.control import grasp
+
+    _, _, trace, (m, cfg, g, policy) = batch
+    n = 5 * 250  # 2.5 s: swing, catch and most of the hold
+    teacher = lambda q, dq: grasp.close_torques(q, dq, cfg.finger_torque_limit)  # noqa: E731
+    env = E.BrachiationEnv(m, SPEC, cfg=cfg)
+    qpos0 = np.asarray(env.qpos_template, np.float64)
+    lay = env.lay
+    q0 = start_angles(cfg)
+    qpos0[lay.wrist[0]], qpos0[lay.elbow] = q0
+    qpos0[lay.wrist[1]] = np.remainder(-q0.sum(), 2 * np.pi) - np.pi
+    qs, phases = br.c_episode(m, policy, g, teacher, qpos0, n, cfg.first_bar + 1)
+    q_mjx = np.asarray(trace.qpos)[0, : n // 5]  # every 5th step, after steps 5, 10, ...
+    q_c = qs[4::5][: n // 5]
+    arm = [lay.wrist[0], lay.elbow]
+    err = np.abs(q_mjx[:, arm] - q_c[:, arm]).max(axis=0)
+    assert np.all(err < 0.05), f"MJX vs C arm angles differ by up to {err} rad"
+    assert br.HOLD in {p[0] for p in phases}  # C caught the bar too
+
+
+def test_old_bar_is_seated_in_the_released_hand():
+    """Perturbed lengths and start angles put hand B inside its nominal old bar for many
+    draws; seated where hand B let go, no start touches it (and the bar holds the hand)."""
+    import mujoco
+
+    from brachx.control import brachiation as br
+    from brachx.control import grasp
+    from brachx.robot import mjcf
+
+    base = default_robot()
+    cfgs, q0, _ = sample_robots(24, 2.0, 0, base)
+    template = jnp.asarray(grasp.closed_start_qpos(base))
+    inside = {False: 0, True: 0}
+    for cfg, q in zip(cfgs, q0, strict=True):
+        for seat in (False, True):
+            m = mjcf.build_full_model(cfg)
+            if seat:
+                xz = E.seat_old_bar(m, cfg, q)
+            d = mujoco.MjData(m)
+            d.qpos[:] = np.asarray(E.start_qpos(br.layout(m), template, jnp.asarray(q)))
+            mujoco.mj_forward(m, d)
+            old = m.geom(f"bar{cfg.first_bar - 1}").id
+            depth = [d.contact[k].dist for k in range(d.ncon) if old in d.contact[k].geom[:2]]
+            inside[seat] += bool(depth) and min(depth) < -1e-3
+            if seat:
+                np.testing.assert_allclose(d.site("grasp_b").xpos[[0, 2]], xz, atol=1e-9)
+    assert inside[False] >= 5 and inside[True] == 0, inside

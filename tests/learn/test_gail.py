@@ -1,0 +1,366 @@
+"""GAIL swing policy: returns, behaviour cloning, checkpoints, resume = uninterrupted run.
+
+Sizes are tiny (8 swings per epoch, a pool of 2 robots); the full-size numbers
+are in docs/gail.md.  The three tiny training runs share one compiled program
+(``brachx.jobs.gail._compiled_run`` caches it in the process), so the file runs in about a minute.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import tempfile
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from brachx.datasets import experts
+from brachx.envs import swing as swing_env
+from brachx.jobs import gail as gail_job
+from brachx.learn import gail
+from brachx.robot.config import default_robot
+from brachx.robot.perturb import Ranges
+from brachx.utils.configs import load_config
+from brachx.utils.errors import CheckpointError
+from brachx.utils.paths import CHECKPOINTS_DIR, CONFIGS_DIR
+
+SHIPPED = CHECKPOINTS_DIR / "gail"
+
+
+_SMALL: dict[int, str] = {}
+
+
+def small_experts_path(k: int = 16) -> str:
+    """The first k shipped experts in a temporary file, so that tiny runs with DAgger build
+    k expert robots rather than all of them."""
+    if k not in _SMALL:
+        data = experts.load_experts(experts.SHIPPED_EXPERTS)
+        arrays = {
+            n: (v[:k] if experts.SCHEMA[n][0].startswith("(K") else v)
+            for n, v in data.arrays.items()
+        }
+        path = Path(tempfile.mkdtemp(prefix="brachx_experts_")) / "experts.npz"
+        _SMALL[k] = str(experts.save_experts(path, arrays, data.config))
+    return _SMALL[k]
+
+
+def tiny_config(**over):
+    c = load_config(CONFIGS_DIR / "gail.py")
+    c.update(
+        dict(
+            experts_path=small_experts_path(),
+            epochs=4,
+            checkpoint_every=2,
+            num_envs=8,
+            pool_size=2,
+            horizon=0.4,
+            swing_time=0.32,
+            bc_steps=20,
+            bc_batch=128,
+            disc_batch=64,
+            pg_batch=256,
+            disc_steps=2,
+            pg_steps=2,
+            eval_envs=0,
+            progress=False,
+            # switch on the optional terms so that the tiny runs exercise them too
+            curriculum_epochs=3,
+            energy_weight=0.01,
+            dagger_rounds=1,
+            dagger_envs=4,
+            dagger_steps=5,
+            dagger_coef=0.5,
+            dagger_loop_envs=4,
+        )
+    )
+    c.update(over)
+    return c
+
+
+@pytest.fixture(scope="module")
+def expert_data():
+    """The shipped experts as 9-D pairs (with the robot inputs, as in the default config)."""
+    return gail.expert_pairs(experts.load_experts(experts.SHIPPED_EXPERTS), True)
+
+
+def test_config_is_gail_job():
+    c = load_config(CONFIGS_DIR / "gail.py")
+    assert c.job == "gail"
+    s = gail.Settings.from_config(c)
+    assert s.hidden == (128, 128) and s.epochs == 400 and s.num_envs >= 1024
+    assert s.env.num_steps == 125
+
+
+def test_discounted_returns_match_python_loop():
+    r = np.random.default_rng(0).normal(size=(3, 7))
+    want = np.zeros_like(r)
+    for i in range(3):
+        g = 0.0
+        for t in reversed(range(7)):
+            g = r[i, t] + 0.9 * g
+            want[i, t] = g
+    got = np.asarray(gail.discounted_returns(jnp.asarray(r), 0.9))
+    np.testing.assert_allclose(got, want, rtol=1e-5)
+
+
+def test_shipped_experts_cover_the_paper_distribution():
+    data = experts.load_experts(experts.SHIPPED_EXPERTS)
+    assert data.states.shape[0] >= 60 and data.states.shape[2] == 5
+    assert np.all(np.abs(data.arrays["mass_scale"] - 1) <= 0.2 + 1e-9)
+    assert np.all(np.abs(data.arrays["length_offset"]) <= 0.03 + 1e-9)
+
+
+def test_behaviour_cloning_fits_expert_torques(expert_data):
+    s = gail.Settings.from_config(
+        tiny_config(bc_steps=300, bc_batch=512, dagger_rounds=0, dagger_coef=0.0)
+    )
+    pool = swing_env.build_pool(1, 0, s.sim_dt, Ranges(0.0, 0.0))
+    tr = gail.make_trainer(s, pool, expert_data)
+    policy = tr.policy(jax.jit(tr.init)(jax.random.key(0)))
+    assert policy.context == swing_env.CONTEXT_NAMES and policy.in_dim == 9
+    mu = np.asarray(jax.jit(policy.mean)(expert_data.obs))
+    y = np.asarray(expert_data.torque)
+    assert np.mean((mu - y) ** 2) < 0.25 * y.var()
+
+
+def test_robot_inputs_reach_experts_pool_and_rollout():
+    """The context columns are each expert's own robot, the pool's are its robots', and the
+    rollout appends them to every observation; the paper's input stays 5-D."""
+    data = experts.load_experts(experts.SHIPPED_EXPERTS)
+    e9 = gail.expert_pairs(data, robot_inputs=True)
+    e5 = gail.expert_pairs(data, robot_inputs=False)
+    assert e9.obs.shape[1] == 9 and e5.obs.shape[1] == 5
+    np.testing.assert_array_equal(np.asarray(e9.obs[:, :5]), np.asarray(e5.obs))
+    steps = data.states.shape[1] - 1
+    want = np.concatenate([data.arrays["link_length"], data.arrays["link_mass"]], axis=1)
+    got = np.asarray(e9.obs[::steps, 5:])  # the first pair of every expert
+    np.testing.assert_allclose(got, want, rtol=1e-6)
+    assert np.all(np.asarray(e9.obs_std[5:7]) >= 0.005)  # floors keep z finite
+
+    pool = swing_env.build_pool(3, 0, 0.004, Ranges(0.2, 0.03))
+    np.testing.assert_allclose(
+        np.asarray(pool.context[0]), swing_env.robot_context(default_robot()), rtol=1e-6
+    )
+    assert len(np.unique(np.asarray(pool.context[:, 0]))) == 3  # perturbed lengths differ
+    env = swing_env.EnvSettings(horizon=0.08, swing_time=0.08)
+    mx = swing_env.select(pool, jnp.asarray(1))
+    x0 = jnp.concatenate([pool.q_start[1], jnp.zeros(2)])
+    noise = jnp.zeros((env.num_steps, 1))
+    rec = swing_env.rollout(
+        mx, x0, lambda o, e: jnp.zeros(1), noise, env, pool.hand_site, pool.context[1]
+    )
+    assert rec["obs"].shape == (env.num_steps, 9)
+    np.testing.assert_array_equal(
+        np.asarray(rec["obs"][:, 5:]), np.broadcast_to(np.asarray(pool.context[1]), (10, 4))
+    )
+
+    s = gail.Settings.from_config(tiny_config(dagger_rounds=0, dagger_coef=0.0))
+    with pytest.raises(ValueError, match="robot_inputs = True needs 9"):
+        gail.make_trainer(s, pool, e5)
+
+
+def test_expert_law_and_pool_are_the_experts_own():
+    """DAgger's labeller gives each expert's recorded torque in its recorded states, corrects
+    toward its swing elsewhere (Eq. 7 gains), and its pool robot k starts where expert k did."""
+    data = experts.load_experts(experts.SHIPPED_EXPERTS)
+    law = gail.expert_law(data, 12.0)
+    assert law.kp == data.config["kp"] and law.dt == pytest.approx(0.002)
+    k = 5
+    obs = jnp.asarray(data.states[k, :-1])
+    lab = np.asarray(jax.vmap(lambda o: gail.expert_torque(law, k, o))(obs))
+    np.testing.assert_allclose(lab, data.torques[k], atol=1e-5)
+    off = obs.at[:, 2].add(0.01)  # elbow 0.01 rad beyond the expert's
+    lab_off = np.asarray(jax.vmap(lambda o: gail.expert_torque(law, k, o))(off))
+    np.testing.assert_allclose(lab_off - lab, -law.kp * 0.01, atol=1e-4)  # nowhere near the clip
+    # from T on, PD holds the plan's terminal state: no torque there, Kp per radian off it
+    xf = data.arrays["xF"][k]
+    at_end = jnp.asarray([0.95, xf[0], xf[1], xf[2], xf[3]])
+    np.testing.assert_allclose(np.asarray(gail.expert_torque(law, k, at_end)), 0.0, atol=1e-5)
+    off_end = np.asarray(gail.expert_torque(law, k, at_end.at[2].add(-0.02)))
+    np.testing.assert_allclose(off_end, law.kp * 0.02, rtol=1e-4)
+    # ... and continues the recorded swing's law there (the last recorded torque is PD on it)
+    last = jnp.asarray(data.states[k, -2])
+    near_t = np.asarray(gail.expert_torque(law, k, last.at[0].set(0.8)))
+    assert abs(float(near_t[0]) - float(data.torques[k, -1, 0])) < 0.5
+
+    s = gail.Settings.from_config(tiny_config())
+    data = experts.load_experts(small_experts_path())
+    dg = gail.make_dagger(s, data)
+    assert dg.pool.q_start.shape[0] == 16
+    np.testing.assert_allclose(np.asarray(dg.pool.q_start), data.arrays["x0"][:, :2], atol=1e-6)
+    ctx = np.concatenate([data.arrays["link_length"], data.arrays["link_mass"]], axis=1)
+    np.testing.assert_allclose(np.asarray(dg.pool.context), ctx, rtol=1e-6)
+    with pytest.raises(ValueError, match="need make_trainer"):
+        gail.make_trainer(
+            s, swing_env.build_pool(1, 0, s.sim_dt, Ranges(0.0, 0.0)), gail.expert_pairs(data, True)
+        )
+
+
+def test_holding_context_swaps_the_links_while_hand_b_holds():
+    c = jnp.asarray([0.31, 0.29, 0.5, 0.4])
+    np.testing.assert_array_equal(np.asarray(swing_env.holding_context(c, 0)), np.asarray(c))
+    np.testing.assert_array_equal(
+        np.asarray(swing_env.holding_context(c, jnp.int32(1))), np.asarray(c)[[1, 0, 3, 2]]
+    )
+
+
+def _random_policy(hidden=(128, 128), context=(), torque_scale=8.0) -> gail.GailPolicy:
+    k1, k2 = jax.random.split(jax.random.key(3))
+    d = 5 + len(context)
+    params = gail.MLP(hidden).init(k1, jnp.zeros((1, d)))["params"]
+    mean = jax.random.normal(k2, (d,))
+    return gail.GailPolicy(
+        params, mean, jnp.ones(d) * 0.5, jnp.zeros(1), hidden, torque_scale, 12.0, tuple(context)
+    )
+
+
+def test_robot_input_policy_round_trip_and_full_model_wrapper(tmp_path):
+    """A 9-D policy keeps its input names through save/load; the full-model wrapper feeds it
+    the episode's robot in the holding frame, and a policy with unknown inputs is refused."""
+    p = _random_policy(context=swing_env.CONTEXT_NAMES, torque_scale=0.1)  # never clipped
+    gail.save_policy(tmp_path / "pol", p)
+    q = gail.load_policy(tmp_path / "pol")
+    assert q.context == swing_env.CONTEXT_NAMES and q.in_dim == 9
+    obs9 = jax.random.normal(jax.random.key(6), (16, 9))
+    np.testing.assert_array_equal(np.asarray(jax.vmap(p)(obs9)), np.asarray(jax.vmap(q)(obs9)))
+
+    pol = gail.gail_policy(str(tmp_path / "pol"))
+    obs = jnp.asarray([0.3, -0.5, -1.2, 1.0, 2.0])
+    ca, cb = jnp.asarray([0.30, 0.30, 0.45, 0.45]), jnp.asarray([0.33, 0.27, 0.55, 0.36])
+    ta = float(pol(ca, obs, jnp.int32(0)))
+    tb = float(pol(cb, obs, jnp.int32(0)))
+    assert ta != tb  # the robot changes the torque
+    assert float(q(jnp.concatenate([obs, cb]))[0]) == pytest.approx(tb, abs=1e-6)
+    swapped = jnp.asarray([0.27, 0.33, 0.36, 0.55])
+    assert float(pol(swapped, obs, 1)) == pytest.approx(tb, abs=1e-6)
+    base = default_robot()
+    cfgs = [base, base.replace(link_length1=0.32, bar_spacing=base.spacing)]
+    np.testing.assert_allclose(gail.contexts(cfgs)[1, 0], 0.32, rtol=1e-6)
+
+    meta = json.loads((tmp_path / "pol" / "meta.json").read_text())
+    assert meta["obs_names"][5:] == list(swing_env.CONTEXT_NAMES) and meta["in_dim"] == 9
+    meta["obs_names"][5] = "wingspan"
+    (tmp_path / "pol" / "meta.json").write_text(json.dumps(meta))
+    with pytest.raises(CheckpointError, match="robot inputs"):
+        gail.load_policy(tmp_path / "pol")
+
+
+def test_policy_round_trip_jit_vmap_and_clip(tmp_path):
+    p = _random_policy()
+    gail.save_policy(tmp_path / "pol", p, {"note": "test"})
+    q = gail.load_policy(tmp_path / "pol")
+    obs = jax.random.normal(jax.random.key(5), (64, 5)) * 3.0
+    a = np.asarray(jax.jit(jax.vmap(p))(obs))
+    b = np.asarray(jax.jit(jax.vmap(q))(obs))
+    np.testing.assert_array_equal(a, b)
+    np.testing.assert_allclose(np.asarray(q(obs)), b, rtol=1e-5, atol=1e-5)  # eager = jit
+    assert a.shape == (64, 1) and np.all(np.abs(b) <= 12.0)
+    assert np.any(np.abs(np.asarray(q.mean(obs))) > 12.0)  # the clip is active here
+    meta = json.loads((tmp_path / "pol" / "meta.json").read_text())
+    assert meta["hidden"] == [128, 128] and meta["torque_limit"] == 12.0
+
+
+def test_load_policy_refuses_bad_paths(tmp_path):
+    with pytest.raises(CheckpointError, match="does not exist"):
+        gail.load_policy(tmp_path / "nothing")
+    gail.save_policy(tmp_path / "pol", _random_policy())
+    (tmp_path / "pol" / "meta.json").write_text(json.dumps({"format": "other"}))
+    with pytest.raises(CheckpointError, match="not a GAIL policy"):
+        gail.load_policy(tmp_path / "pol")
+    gail.save_policy(tmp_path / "pol2", _random_policy())
+    meta = json.loads((tmp_path / "pol2" / "meta.json").read_text())
+    (tmp_path / "pol2" / "meta.json").write_text(json.dumps(meta | {"hidden": [64, 64]}))
+    with pytest.raises(CheckpointError, match="does not match"):
+        gail.load_policy(tmp_path / "pol2")
+
+
+def _rows(path):
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.mark.slow
+def test_resumed_run_equals_uninterrupted_run(tmp_path):
+    straight = gail_job.run(tiny_config(), tmp_path / "a")
+    assert straight["epochs_done"] == 4 and not straight["halted"]
+
+    halted = gail_job.run(tiny_config(halt_after_epochs=2), tmp_path / "b")
+    assert halted["halted"] and halted["epochs_done"] == 2
+    assert not (tmp_path / "b" / "policy").exists()
+    # the "killed" run left a latest checkpoint; a second call resumes from it
+    resumed = gail_job.run(tiny_config(), tmp_path / "b")
+    assert resumed["epochs_done"] == 4
+
+    pa, pb = (
+        gail.load_policy(tmp_path / "a" / "policy"),
+        gail.load_policy(tmp_path / "b" / "policy"),
+    )
+    for x, y in zip(jax.tree.leaves(pa), jax.tree.leaves(pb), strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    ra, rb = _rows(tmp_path / "a" / "metrics.csv"), _rows(tmp_path / "b" / "metrics.csv")
+    assert [int(float(r["epoch"])) for r in rb] == [0, 1, 2, 3]
+    assert ra == rb  # every logged metric of every epoch, bit for bit
+
+    # the training checkpoint directory loads as a policy too (its latest step)
+    pc = gail.load_policy(tmp_path / "a" / "checkpoints")
+    ctx = swing_env.robot_context(default_robot())
+    obs = jnp.asarray([[0.1, -0.7, -1.5, 0.5, 1.0, *ctx]])
+    assert pa.in_dim == 9
+    np.testing.assert_array_equal(np.asarray(pc(obs)), np.asarray(pa(obs)))
+    for name in ("curves.png", "summary.json", "metrics.csv"):
+        assert (tmp_path / "a" / name).is_file()
+    assert any((tmp_path / "a" / "tb").iterdir())
+    keys = set(ra[0])
+    scales = [float(r["curriculum/scale"]) for r in ra]
+    assert scales[0] == pytest.approx(0.3) and scales[-1] == pytest.approx(1.0)
+    for k in (
+        "disc/loss",
+        "gen/loss",
+        "disc/acc_expert",
+        "disc/acc_policy",
+        "reward/disc",
+        "swing/success",
+    ):
+        assert k in keys
+
+    # a different config in the same workdir is refused rather than mixed
+    with pytest.raises(CheckpointError, match="different config"):
+        gail_job.run(tiny_config(policy_lr=1e-2), tmp_path / "a")
+
+
+@pytest.mark.skipif(not (SHIPPED / "meta.json").is_file(), reason="no shipped GAIL checkpoint")
+def test_shipped_policy_loads_and_acts():
+    p = gail.load_policy(SHIPPED)
+    obs = jnp.asarray([[0.0, -np.pi / 4, -np.pi / 2, 0.0, 0.0], [0.4, 0.0, 0.0, 3.0, 5.0]])
+    if p.context:  # the robot inputs of the nominal robot
+        ctx = jnp.asarray(swing_env.robot_context(default_robot()))
+        obs = jnp.concatenate([obs, jnp.broadcast_to(ctx, (2, len(ctx)))], axis=1)
+    tau = np.asarray(jax.jit(jax.vmap(p))(obs))
+    assert tau.shape == (2, 1) and np.all(np.isfinite(tau)) and np.all(np.abs(tau) <= 12.0)
+
+
+def test_bad_dagger_and_handover_settings_are_refused():
+    with pytest.raises(ValueError, match="dagger_rounds = -1"):
+        gail.Settings.from_config(tiny_config(dagger_rounds=-1))
+    with pytest.raises(ValueError, match="dagger_loop_envs = 0"):
+        gail.Settings.from_config(tiny_config(dagger_loop_envs=0))
+    from brachx.jobs import eval as eval_job
+
+    c = load_config(CONFIGS_DIR / "eval.py")
+    c.gail_handover = 0.0
+    with pytest.raises(ValueError, match="gail_handover = 0.0"):
+        eval_job.validate(c)
+
+
+def test_after_the_handover_the_elbow_is_damped(tmp_path):
+    gail.save_policy(
+        tmp_path / "pol", _random_policy(context=swing_env.CONTEXT_NAMES, torque_scale=0.1)
+    )
+    ctx = jnp.asarray(gail.contexts([default_robot()])[0])
+    obs = jnp.asarray([0.9, -0.5, -1.2, 1.0, 2.0])
+    damp = gail.gail_policy(str(tmp_path / "pol"), kd=2.0, handover=0.8)
+    assert float(damp(ctx, obs, 0)) == pytest.approx(-2.0 * 2.0)
+    assert float(damp(ctx, obs.at[0].set(0.5), 0)) != pytest.approx(-2.0 * 2.0, abs=1e-6)

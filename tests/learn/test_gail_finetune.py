@@ -1,0 +1,109 @@
+"""DAgger on the full model (brachx.learn.gail.finetune, brachx.jobs.gail_finetune): labels,
+refit and the job, at tiny size."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from brachx.app import cli
+from brachx.envs import swing as swing_env
+from brachx.jobs import gail_finetune as finetune_job
+from brachx.learn import gail
+from brachx.learn.gail import finetune as gail_finetune
+from brachx.utils.configs import load_config
+from brachx.utils.paths import CONFIGS_DIR, REPO_ROOT
+
+REPO = REPO_ROOT
+
+
+def _config(**kw):
+    c = load_config(CONFIGS_DIR / "gail_finetune.py")
+    for k, v in kw.items():
+        setattr(c, k, v)
+    return c
+
+
+def test_fit_regresses_the_mean_on_the_labels():
+    p = gail.GailPolicy(
+        gail.MLP((32, 32)).init(jax.random.key(0), jnp.zeros((1, 9)))["params"],
+        jnp.zeros(9),
+        jnp.ones(9),
+        jnp.zeros(1),
+        hidden=(32, 32),
+        context=swing_env.CONTEXT_NAMES,
+    )
+    x = np.asarray(jax.random.normal(jax.random.key(1), (2048, 9)), np.float32)
+    y = (2.0 * x[:, 2] - x[:, 4]).astype(np.float32)
+    data = gail_finetune.Labelled(x, y)
+    before = float(np.mean((np.asarray(p.mean(jnp.asarray(x)))[:, 0] - y) ** 2))
+    q, loss = gail_finetune.fit(p, data, steps=300, batch=256, lr=3e-3, key=jax.random.key(2))
+    after = float(np.mean((np.asarray(q.mean(jnp.asarray(x)))[:, 0] - y) ** 2))
+    assert after < 0.1 * before and loss < 0.2 * before
+    assert q.context == p.context and q.hidden == p.hidden  # only the weights change
+
+
+@pytest.mark.parametrize(
+    "override, words",
+    [
+        ({"seed": 0}, "seed = 0"),
+        ({"swings": 2}, "swings = 2"),
+        ({"rounds": 0}, "rounds = 0"),
+        ({"fit_lr": 0.0}, "fit_lr = 0.0"),
+        ({"controllers": "pd"}, "controllers = 'pd'"),
+    ],
+)
+def test_bad_settings_are_refused(override, words):
+    with pytest.raises(ValueError, match=words.replace("(", r"\(")):
+        finetune_job.validate(_config(**override))
+
+
+def test_job_rolls_out_on_the_full_model_labels_both_hands_and_exports(tmp_path):
+    """Two rounds of two episodes with the shipped policy through the train.py job: the
+    labelled states cover the swing (hand A holding) and the next swing's first second
+    (hand B holding), the aggregate grows, and the exported policy loads."""
+    c = _config(
+        rounds=2,
+        episodes=2,
+        chunk=2,
+        scales="1",
+        fit_steps=5,
+        fit_batch=64,
+        save_labels=True,
+        gail_checkpoint=str(REPO / "checkpoints" / "gail_pre_finetune"),
+        grasp_checkpoint=str(REPO / "checkpoints" / "grasp_net"),
+    )
+    cli.validate(c)
+    metrics = cli.run_one(c, tmp_path)
+    with open(tmp_path / "rounds.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert [int(r["round"]) for r in rows] == [0, 1]
+    n0, n1 = int(rows[0]["samples"]), int(rows[1]["samples"])
+    # about 1 s of policy steps (2 ms) per swing, two swings per episode, two episodes per round
+    assert 1500 < n0 < 4200 and n1 > 1.8 * n0
+    assert 0.0 <= metrics["round0/success_1x"] <= 1.0
+    assert np.isfinite(metrics["round1/fit_mse"])
+    q = gail.load_policy(tmp_path / "policy")
+    assert q.context == swing_env.CONTEXT_NAMES
+    meta = json.loads((tmp_path / "policy" / "meta.json").read_text())
+    assert meta["info"]["finetuned_from"].endswith("checkpoints/gail_pre_finetune")
+
+    # The labels: the holding frame swaps the links, so hand B's swing reads l2 first.
+    from brachx.robot.config import default_robot
+    from brachx.robot.perturb import sample_robots
+
+    z = np.load(tmp_path / "labels.npz")
+    x, y = z["x"], z["y"]
+    assert x.shape == (n1, 9) and y.shape == (n1,)
+    assert np.all(x[:, 0] <= float(c.gail_handover) + 1e-6)
+    cfgs, _, _ = sample_robots(2, 1.0, int(c.seed), default_robot())
+    for r in cfgs:
+        assert np.any(np.isclose(x[:, 5], r.link_length1, atol=1e-6))  # hand A holds
+        assert np.any(np.isclose(x[:, 5], r.link_length2, atol=1e-6))  # hand B holds
+    assert np.all(np.abs(y) <= default_robot().elbow_torque_limit + 1e-5)
+    assert np.std(y) > 0.1  # PD's torques along real swings, not a constant

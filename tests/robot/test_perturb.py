@@ -1,0 +1,48 @@
+"""Perturbation sampling and batched MJX models of perturbed robots."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from mujoco import mjx
+
+from brachx.robot import batch, perturb, swing_model
+from brachx.robot.config import default_robot
+from brachx.robot.sim import make_data
+
+pytestmark = pytest.mark.usefixtures("float64_module")
+
+
+def test_perturbations_are_seeded_and_in_range():
+    s = perturb.PAPER_RANGES
+    a = perturb.sample_perturbations(jax.random.key(3), 200, s)
+    b = perturb.sample_perturbations(jax.random.key(3), 200, s)
+    c = perturb.sample_perturbations(jax.random.key(4), 200, s)
+    for x, y in zip(a, b, strict=True):
+        np.testing.assert_array_equal(x, y)
+    assert not np.array_equal(a.mass_scale, c.mass_scale)
+    assert np.all(np.abs(a.mass_scale - 1) <= 0.2) and np.ptp(a.mass_scale) > 0.3
+    assert np.all(np.abs(a.length_offset) <= 0.03)
+    assert np.all(np.abs(a.angle_offset) <= np.radians(10) + 1e-12)
+    cfg = perturb.perturbed_robot(default_robot(), a, 0)
+    assert cfg.link_mass1 == pytest.approx(default_robot().link_mass1 * a.mass_scale[0, 0])
+    assert cfg.spacing == pytest.approx(default_robot().spacing)
+
+
+def test_batched_mjx_model_is_exact():
+    pert = perturb.sample_perturbations(jax.random.key(0), 3, perturb.PAPER_RANGES)
+    models = [
+        swing_model.build_swing_model(perturb.perturbed_robot(default_robot(), pert, i), "rigid")
+        for i in range(3)
+    ]
+    mx, in_axes = batch.batched_mjx_model(models)
+    assert batch.check_batched_model(mx, in_axes, models, [0, 1, 2]) == 0.0
+    # One vmapped step equals each robot's own mjx.step.
+    qpos = jnp.asarray([[-0.7, -1.5], [-0.8, -1.6], [-0.6, -1.4]])
+    step = jax.vmap(lambda m, q: mjx.step(m, make_data(m, q)).qvel, in_axes=(in_axes, 0))
+    batched = step(mx, qpos)
+    for i, m in enumerate(models):
+        own = mjx.put_model(m)
+        np.testing.assert_array_equal(batched[i], mjx.step(own, make_data(own, qpos[i])).qvel)

@@ -1,0 +1,100 @@
+"""Every default is defined once: each job's settings built from its config file equal the
+API's defaults, and the values several parts share (perturbation ranges, the swing model of
+the plans, controller gains) come from one place."""
+
+from __future__ import annotations
+
+import dataclasses
+import inspect
+
+import pytest
+
+from brachx import trajopt
+from brachx.control import brachiation as br
+from brachx.control import plans
+from brachx.datasets import experts, grasp_data
+from brachx.envs.brachiation import EnvSpec
+from brachx.learn import grasp_net
+from brachx.learn.gail import Settings
+from brachx.learn.gail.controller import DEFAULT_HANDOVER
+from brachx.robot import servo, swing_model
+from brachx.robot.perturb import PAPER_RANGES
+from brachx.utils.configs import load_config, settings_from
+from brachx.utils.paths import CONFIGS_DIR
+
+
+def _config(name: str):
+    return load_config(CONFIGS_DIR / f"{name}.py")
+
+
+def _fields(cls) -> set[str]:
+    return {f.name for f in dataclasses.fields(cls)}
+
+
+def test_experts_config_is_the_settings_defaults():
+    c = _config("experts")
+    assert settings_from(experts.ExpertSettings, c) == experts.ExpertSettings()
+    assert set(c.keys()) - {"job"} == _fields(experts.ExpertSettings)
+    assert experts.ExpertSettings().ranges == PAPER_RANGES
+
+
+def test_gail_config_is_the_settings_defaults():
+    from brachx.jobs.gail import JOB_FIELDS
+
+    c = _config("gail")
+    assert Settings.from_config(c) == Settings()
+    assert set(c.keys()) == _fields(Settings) | set(JOB_FIELDS)
+    assert Settings().ranges == PAPER_RANGES
+    assert Settings().swing_time == trajopt.DEFAULT_HORIZON
+
+
+def test_grasp_config_is_the_settings_defaults():
+    from brachx.jobs.grasp import settings_of
+
+    ranges, episode, train = settings_of(_config("grasp"))
+    assert ranges == grasp_data.ScenarioRanges()
+    assert episode == grasp_data.EpisodeSettings()
+    assert train == grasp_net.TrainSettings()
+    assert ranges.arm_q_noise_deg == PAPER_RANGES.angle_deg
+
+
+@pytest.mark.parametrize("name", ["eval", "table1", "gail_finetune"])
+def test_full_model_configs_take_the_controller_and_success_test_defaults(name):
+    c = _config(name)
+    g = br.default_gains()
+    assert (c.kp, c.kd) == (float(g.kp), float(g.kd)) == (br.PD_KP, br.PD_KD)
+    assert c.hold_time == br.HOLD_TIME and c.trigger_radius == br.TRIGGER_RADIUS
+    assert c.release_tilt_deg == servo.RELEASE_TILT_DEG
+    for field in ("check_time", "fall_distance", "max_slip", "max_slip_roll"):
+        assert c[field] == getattr(EnvSpec(), field), field
+    assert c.plan_model == swing_model.DEFAULT_HAND_B
+    assert c.gail_handover == DEFAULT_HANDOVER
+
+
+def test_derived_configs_keep_the_eval_fields_they_do_not_set():
+    base = _config("eval")
+    for name, own in (
+        ("table1", {"job", "controllers", "scales", "recovery_scales", "swings"}),
+        (
+            "gail_finetune",
+            {"job", "controllers", "gail_checkpoint", "scales", "episodes", "swings", "seed"},
+        ),
+    ):
+        c = _config(name)
+        for key in base.keys():
+            if key not in own:
+                assert c[key] == base[key], (name, key)
+
+
+def test_one_default_swing_model_for_every_plan():
+    """The swinging hand of the swing model defaults to the full model's everywhere."""
+    want = swing_model.DEFAULT_HAND_B
+    for fn in (
+        swing_model.build_swing_model,
+        swing_model.derive_swing_spec,
+        swing_model.params_for,
+        trajopt.swing_problem,
+        plans.plan_references,
+    ):
+        assert inspect.signature(fn).parameters["hand_b"].default == want, fn.__name__
+    assert experts.ExpertSettings().hand_b == want
