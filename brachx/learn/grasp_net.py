@@ -34,7 +34,6 @@ Remake the shipped checkpoint ``checkpoints/grasp_net/`` with
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -49,16 +48,16 @@ from flax import struct
 
 from brachx.control import grasp
 from brachx.robot import hand
+from brachx.utils.checkpoints import META, restore_state, save_export
+from brachx.utils.checkpoints import read_meta as read_export_meta
 from brachx.utils.errors import CheckpointError, InputError
-from brachx.utils.files import write_json_atomic
 from brachx.utils.paths import CHECKPOINTS_DIR
 
 FORMAT = "brachx.grasp_net"
 VERSION = 1
 HAND_DOF = hand.HAND_DOF  # 16 finger joints per hand
 IN_DIM = 2 * HAND_DOF  # q and dq
-META = "meta.json"
-STATE = "state"
+KIND = "grasp-net"  # how messages name the checkpoint
 # The command that remakes the shipped checkpoint (from the repository root).
 REMAKE = (
     "python train.py --config=configs/grasp.py --workdir=out/grasp"
@@ -206,15 +205,6 @@ def save_grasp_net(path: str | os.PathLike, net: GraspNet, info: dict | None = N
 
     ``info`` (JSON-serialisable) is stored under ``meta.json["info"]``.
     """
-    import orbax.checkpoint as ocp
-
-    path = Path(path).resolve()
-    path.mkdir(parents=True, exist_ok=True)
-    (path / META).unlink(missing_ok=True)  # until the new state is complete, refuse to load
-    state = {"params": net.params, "mean": net.mean, "std": net.std}
-    with ocp.StandardCheckpointer() as ckptr:
-        ckptr.save(path / STATE, state, force=True)
-        ckptr.wait_until_finished()
     meta = {
         "format": FORMAT,
         "version": VERSION,
@@ -227,30 +217,14 @@ def save_grasp_net(path: str | os.PathLike, net: GraspNet, info: dict | None = N
         "outputs": "tau (16) N m, clipped to +-torque_limit",
         "info": info or {},
     }
-    write_json_atomic(path / META, meta)
-    return path
+    state = {"params": net.params, "mean": net.mean, "std": net.std}
+    return save_export(path, state, meta)
 
 
 def read_meta(path: str | os.PathLike) -> dict:
     """``meta.json`` of checkpoint ``path``, checked; raises :class:`CheckpointError`."""
     path = Path(path)
-    if not path.is_dir():
-        raise CheckpointError(f"no grasp-net checkpoint at {path}: directory does not exist")
-    if not (path / META).is_file():
-        raise CheckpointError(
-            f"no grasp-net checkpoint at {path}: {META} missing (incomplete save or wrong path)"
-        )
-    try:
-        meta = json.loads((path / META).read_text())
-    except (OSError, ValueError) as err:
-        raise CheckpointError(f"unreadable grasp-net checkpoint at {path}: {META}: {err}") from None
-    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
-        raise CheckpointError(f"{path} is not a grasp-net checkpoint (format is not {FORMAT!r})")
-    if meta.get("version") != VERSION:
-        raise CheckpointError(
-            f"incompatible grasp-net checkpoint at {path}: version {meta.get('version')!r},"
-            f" this brachx reads version {VERSION}"
-        )
+    meta = read_export_meta(path, KIND, FORMAT, VERSION)
     if meta.get("in_dim") != IN_DIM or meta.get("out_dim") != HAND_DOF:
         raise CheckpointError(
             f"incompatible grasp-net checkpoint at {path}: maps {meta.get('in_dim')} ->"
@@ -274,8 +248,6 @@ def load_grasp_net(path: str | os.PathLike) -> GraspNet:
     message if the checkpoint is missing, incomplete or does not match the
     network its metadata describes.
     """
-    import orbax.checkpoint as ocp
-
     path = Path(path).resolve()
     meta = read_meta(path)
     hidden = tuple(meta["hidden"])
@@ -284,17 +256,7 @@ def load_grasp_net(path: str | os.PathLike) -> GraspNet:
     )
     vec = jax.ShapeDtypeStruct((IN_DIM,), jnp.float32)
     target = {"params": params, "mean": vec, "std": vec}
-    if not (path / STATE).is_dir():
-        raise CheckpointError(f"incomplete grasp-net checkpoint at {path}: {STATE}/ missing")
-    try:
-        with ocp.StandardCheckpointer() as ckptr:
-            state = ckptr.restore(path / STATE, target)
-    except Exception as err:  # Orbax raises many types; all mean "does not fit"
-        first = str(err).strip().splitlines()[0] if str(err).strip() else ""
-        raise CheckpointError(
-            f"incompatible grasp-net checkpoint at {path}: {STATE}/ does not match"
-            f" hidden={list(hidden)} ({type(err).__name__}: {first[:200]})"
-        ) from None
+    state = restore_state(path, target, KIND, list(hidden))
     lim = float(meta["torque_limit"])
     return GraspNet(state["params"], state["mean"], state["std"], hidden, lim)
 

@@ -5,7 +5,6 @@ which rebuilds the policy from either with no other arguments.
 
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
 from typing import Any
@@ -16,13 +15,12 @@ import numpy as np
 
 from brachx.envs.swing import CONTEXT_NAMES, OBS_DIM
 from brachx.learn.gail.networks import MLP, OBS_NAMES, GailPolicy
+from brachx.utils.checkpoints import META, check_header, read_meta, restore_state, save_export
 from brachx.utils.errors import CheckpointError
-from brachx.utils.files import write_json_atomic
 
 FORMAT = "brachx.gail_policy"
 VERSION = 1
-META = "meta.json"
-STATE = "state"
+KIND = "GAIL policy"  # how messages name the checkpoint
 # The command that remakes the shipped checkpoints/gail_pre_finetune (from the repository root).
 REMAKE = (
     "python train.py --config=configs/gail.py --workdir=out/gail"
@@ -63,41 +61,26 @@ def policy_meta(p: GailPolicy, info: dict | None = None) -> dict:
 
 def save_policy(path: str | os.PathLike, p: GailPolicy, info: dict | None = None) -> Path:
     """Export ``p`` as ``path/{meta.json, state/}`` (meta.json last, atomically)."""
-    import orbax.checkpoint as ocp
-
-    path = Path(path).resolve()
-    path.mkdir(parents=True, exist_ok=True)
-    (path / META).unlink(missing_ok=True)
-    with ocp.StandardCheckpointer() as ck:
-        ck.save(path / STATE, policy_arrays(p), force=True)
-        ck.wait_until_finished()
-    write_json_atomic(path / META, policy_meta(p, info))
-    return path
+    return save_export(path, policy_arrays(p), policy_meta(p, info))
 
 
 def _check_meta(meta: Any, where: Path) -> dict:
-    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
-        raise CheckpointError(f"{where} is not a GAIL policy checkpoint (format is not {FORMAT!r})")
-    if meta.get("version") != VERSION:
-        raise CheckpointError(
-            f"incompatible GAIL checkpoint at {where}: version {meta.get('version')!r},"
-            f" this brachx reads version {VERSION}"
-        )
+    check_header(meta, where, KIND, FORMAT, VERSION)
     names = meta.get("obs_names")
     if not isinstance(names, list) or tuple(names[:OBS_DIM]) != OBS_NAMES:
-        raise CheckpointError(f"incompatible GAIL checkpoint at {where}: inputs {names!r}")
+        raise CheckpointError(f"incompatible {KIND} checkpoint at {where}: inputs {names!r}")
     if tuple(names[OBS_DIM:]) not in ((), CONTEXT_NAMES):
         raise CheckpointError(
-            f"incompatible GAIL checkpoint at {where}: robot inputs {names[OBS_DIM:]!r},"
+            f"incompatible {KIND} checkpoint at {where}: robot inputs {names[OBS_DIM:]!r},"
             f" this brachx knows {list(CONTEXT_NAMES)}"
         )
     if meta.get("in_dim") != len(names) or meta.get("out_dim") != 1:
-        raise CheckpointError(f"incompatible GAIL checkpoint at {where}: wrong input/output size")
+        raise CheckpointError(f"incompatible {KIND} checkpoint at {where}: wrong input/output size")
     hidden = meta.get("hidden")
     if not (
         isinstance(hidden, list) and hidden and all(isinstance(h, int) and h > 0 for h in hidden)
     ):
-        raise CheckpointError(f"incompatible GAIL checkpoint at {where}: bad hidden={hidden!r}")
+        raise CheckpointError(f"incompatible {KIND} checkpoint at {where}: bad hidden={hidden!r}")
     return meta
 
 
@@ -140,30 +123,15 @@ def load_policy(path: str | os.PathLike) -> GailPolicy:
 
     path = Path(path).resolve()
     if not path.is_dir():
-        raise CheckpointError(f"no GAIL checkpoint at {path}: directory does not exist")
+        raise CheckpointError(f"no {KIND} checkpoint at {path}: directory does not exist")
     if (path / META).is_file():
-        try:
-            meta = json.loads((path / META).read_text())
-        except (OSError, ValueError) as err:
-            raise CheckpointError(f"unreadable GAIL checkpoint at {path}: {META}: {err}") from None
-        meta = _check_meta(meta, path)
-        if not (path / STATE).is_dir():
-            raise CheckpointError(f"incomplete GAIL checkpoint at {path}: {STATE}/ missing")
-        try:
-            with ocp.StandardCheckpointer() as ck:
-                abstract = _abstract_policy(tuple(meta["hidden"]), meta["in_dim"])
-                arr = ck.restore(path / STATE, abstract)
-        except Exception as err:  # Orbax raises many types; all mean "does not fit"
-            first = (str(err).strip().splitlines() or [""])[0]
-            raise CheckpointError(
-                f"incompatible GAIL checkpoint at {path}: {STATE}/ does not match"
-                f" hidden={meta['hidden']} ({type(err).__name__}: {first[:200]})"
-            ) from None
-        return _from_arrays(arr, meta)
+        meta = _check_meta(read_meta(path, KIND, FORMAT, VERSION), path)
+        abstract = _abstract_policy(tuple(meta["hidden"]), meta["in_dim"])
+        return _from_arrays(restore_state(path, abstract, KIND, meta["hidden"]), meta)
     mgr = manager(path, create=False)
     step = mgr.latest_step()
     if step is None:
-        raise CheckpointError(f"no GAIL checkpoint at {path}: no {META} and no training steps")
+        raise CheckpointError(f"no {KIND} checkpoint at {path}: no {META} and no training steps")
     meta = _check_meta(
         mgr.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))["meta"], path
     )

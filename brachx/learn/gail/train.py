@@ -1,13 +1,6 @@
 """GAIL training of the swing policy (paper Sec. 3.2 item 2 and Sec. 4.1): one pure epoch.
 
-Policy (generator), paper: MLP 2 x 128 ReLU, Gaussian torques::
-
-    z     = (obs - obs_mean) / obs_std              obs (5,) = [t, q1, q2, dq1, dq2]
-                                                    or (9,) = [..., l1, l2, m1, m2]
-    mu    = torque_scale * MLP_pi(z)                (1,) [N m]
-    a     ~ N(mu, exp(log_std)^2)                   log_std (1,) learned, state independent
-    tau   = clip(a, -12, 12)                        applied elbow torque [N m]
-
+Policy (generator): the Gaussian MLP of :mod:`brachx.learn.gail.networks`.
 Discriminator: MLP 2 x 128 ReLU over (state, action) -> logit l, D = sigmoid(l)
 the probability that the pair is the expert's, trained with binary cross
 entropy (expert pairs 1, policy pairs 0).  (state, action) rather than
