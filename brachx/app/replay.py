@@ -12,7 +12,7 @@ swing controller (paper Eq. 7) and writes into ``DIR``:
 
 The pieces are separate so another swing controller plugs in:
 :func:`run_episode` takes any ``swing_fn(obs (5,), holding) -> elbow torque`` (see
-:func:`brachx.brachiation.observe`), and :func:`write_outputs` takes any
+:func:`brachx.control.brachiation.observe`), and :func:`write_outputs` takes any
 trajectory.  With no OpenGL backend the plots are still written and the video
 step fails with a one-line message (exit 3); ``--no-video`` skips it.
 """
@@ -137,7 +137,7 @@ def write_outputs(
     """Write joints.png, trail.png and (if ``video``) the video of ``traj`` into ``out``.
 
     Returns what was written.  A missing GL backend raises
-    :class:`brachx.render.RenderError` *after* the two pictures are written.
+    :class:`brachx.app.render.RenderError` *after* the two pictures are written.
     """
     from brachx.app import render
 

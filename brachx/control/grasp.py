@@ -7,7 +7,7 @@ out of the way of the bar.  With the PD gains high enough that the flexion
 joints saturate, each finger presses with the torque limit until the bar
 blocks it, so the hand conforms to any bar radius it can wrap.
 
-Joint order (16,) is ``brachx.hand.finger_joint_names``: ff j0-j3, mf j0-j3,
+Joint order (16,) is ``brachx.robot.hand.finger_joint_names``: ff j0-j3, mf j0-j3,
 rf j0-j3, th j0-j3.
 """
 
@@ -91,7 +91,7 @@ def hold_policy(m: mujoco.MjModel, holding: str = "a_", limit: float | None = No
     """Controller that closes hand ``holding`` and opens the other; arm passive.
 
     Returns ``policy(model, data) -> ctrl (nu,)`` usable with MuJoCo C data
-    and with MJX data (see :mod:`brachx.sim`).
+    and with MJX data (see :mod:`brachx.robot.sim`).
     """
     other = "b_" if holding == "a_" else "a_"
     qh, dh, ah = hand_indices(m, holding)

@@ -3,7 +3,7 @@
 A *scenario* is one attempt of hand A to grasp its bar and carry the robot:
 
 1. **Close.**  The robot is held (root joints deleted via ``MjSpec``, as in
-   :func:`brachx.grasp.closed_start_qpos`; the arm is pinned at ``arm_q``)
+   :func:`brachx.control.grasp.closed_start_qpos`; the arm is pinned at ``arm_q``)
    while a controller closes hand A for ``close_time`` [s], starting from the
    finger state ``(finger_q0, finger_dq0)``.  The bar has radius
    ``bar_radius`` and its axis sits ``bar_offset`` away from the hand's
@@ -152,7 +152,7 @@ def take(sc: Scenario, idx: Any) -> Scenario:
 
 
 def teacher(limit: float) -> Controller:
-    """The scripted teacher :func:`brachx.grasp.close_torques` on a batch (NumPy)."""
+    """The scripted teacher :func:`brachx.control.grasp.close_torques` on a batch (NumPy)."""
     return lambda q, dq: grasp.close_torques(np.asarray(q), np.asarray(dq), limit)
 
 

@@ -7,12 +7,12 @@ between episodes is a traced input:
 * :class:`EnvParams`: the (possibly perturbed) ``mjx.Model`` and the start
   angles, so one compiled rollout serves a whole batch of perturbed robots
   (build the batch with :func:`robot_batch`);
-* :class:`brachx.brachiation.Gains`: controller settings.
+* :class:`brachx.control.brachiation.Gains`: controller settings.
 
 ``state = env.reset(rng, params, gains)`` and ``state = env.step(params,
 gains, state, action)`` are pure; ``action`` is the swing policy's elbow torque in the
 holding frame [N m] (a policy reads ``env.observe(state)``, see
-:func:`brachx.brachiation.observe`).  :meth:`BrachiationEnv.rollout` scans a
+:func:`brachx.control.brachiation.observe`).  :meth:`BrachiationEnv.rollout` scans a
 policy over ``n_steps``; ``jax.vmap`` it over a batch.
 
 Per-swing metrics (:class:`SwingStats`, arrays of ``spec.max_swings``) are

@@ -191,7 +191,7 @@ def make_train(
 
 
 def train_data(train: Any, val: Any) -> TrainData:
-    """:class:`TrainData` from two :class:`brachx.grasp_data.Dataset` s."""
+    """:class:`TrainData` from two :class:`brachx.datasets.grasp_data.Dataset` s."""
     x = lambda d: jnp.asarray(np.concatenate([d.q, d.dq], axis=1), jnp.float32)  # noqa: E731
     y = lambda d: jnp.asarray(d.tau, jnp.float32)  # noqa: E731
     return TrainData(x(train), y(train), x(val), y(val))

@@ -10,7 +10,7 @@ Kinematic tree of the full model (38 DOF)::
             hand_b  wrist_b: hinge at hand B's grasp point
               16 finger joints (b_*)
 
-All hinges turn about world -y (see :mod:`brachx.dynamics` for the sign
+All hinges turn about world -y (see :mod:`brachx.robot.acrobot` for the sign
 convention).  The wrist axes pass through the grasp points, i.e. through the
 bar when a hand holds one, so the holding wrist is the paper's passive
 shoulder and the hand's grip carries forces only, not the swing's torque.

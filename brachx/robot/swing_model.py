@@ -15,7 +15,7 @@
 
 Masses, inertias, joint damping and armature are those of the full model,
 never typed twice.  :func:`acrobot_params` reads the simplified model's
-:class:`~brachx.dynamics.AcrobotParams` from the compiled swing model.
+:class:`~brachx.robot.acrobot.AcrobotParams` from the compiled swing model.
 """
 
 from __future__ import annotations
@@ -67,7 +67,7 @@ def derive_swing_spec(
       ``wrist_b`` (nq = 3), whose motor runs the brachiation controller's
       tilt servo (:func:`controls`).  The simplified model of this mode is
       the point-mass one plus the servo's reaction
-      (:func:`brachx.dynamics.servo_reaction`).
+      (:func:`brachx.robot.acrobot.servo_reaction`).
 
     ``old_bar_contact`` (servo mode only) keeps one contact: hand B's palm
     against the bar it starts on (an explicit pair; every other contact stays

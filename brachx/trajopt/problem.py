@@ -10,7 +10,7 @@ The nonlinear program, exactly as Eq. (6) of the paper::
                 dx_h(q_k) <= m_a + s_a dz_h(q_k)      t_k >= T - t_a  (approach, below)
 
 with ``t_k = (k - 1) T / (N - 1)``, ``dt = T / (N - 1)`` and ``f`` the simplified
-acrobot model :func:`brachx.dynamics.forward_dynamics`.
+acrobot model :func:`brachx.robot.acrobot.forward_dynamics`.
 
 Shapes (one problem; a batch adds a leading axis to every leaf)::
 

@@ -20,7 +20,6 @@ from brachx.envs import brachiation as E
 from brachx.eval import rollouts as ev
 from brachx.robot.config import default_robot
 from brachx.robot.perturb import sample_robots, start_angles
-from brachx.utils.stats import wilson
 
 SPEC = E.EnvSpec(max_swings=2, swing_timeout=1.5)
 
@@ -83,15 +82,6 @@ def test_summary_counts_faults_without_poisoning_means(batch):
     assert s["swing_success"][0] == pytest.approx(0.25)
     # Means are over successful swings only, hence episode 0's values.
     assert s["energy_J"][0] == pytest.approx(float(res["energy"][0, 0]), rel=1e-6)
-
-
-def test_wilson_interval():
-    p, lo, hi = wilson(128, 256)
-    assert (
-        p == 0.5 and lo == pytest.approx(0.439, abs=1e-3) and hi == pytest.approx(0.561, abs=1e-3)
-    )
-    p, lo, hi = wilson(256, 256)
-    assert p == 1.0 and hi == 1.0 and lo == pytest.approx(0.9852, abs=1e-3)
 
 
 def test_mjx_episode_agrees_with_mujoco_c(batch):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from brachx.utils.stats import fmt_count, fmt_rate, mean_ci, wilson
 
@@ -27,3 +28,12 @@ def test_mean_interval_and_formats():
     assert np.isnan(mean_ci(np.array([]))[0])
     assert fmt_rate(wilson(128, 256)).startswith("50.0% [")
     assert fmt_count(1, 2).startswith("1/2 = 50.0% [95% Wilson")
+
+
+def test_wilson_interval_of_an_evaluation_cell():
+    p, lo, hi = wilson(128, 256)
+    assert (
+        p == 0.5 and lo == pytest.approx(0.439, abs=1e-3) and hi == pytest.approx(0.561, abs=1e-3)
+    )
+    p, lo, hi = wilson(256, 256)
+    assert p == 1.0 and hi == 1.0 and lo == pytest.approx(0.9852, abs=1e-3)
