@@ -16,7 +16,8 @@ Z95 = 1.959964  # two-sided 95 % quantile of the standard normal
 def wilson(k: int, n: int, z: float = Z95) -> tuple[float, float, float]:
     """Rate k/n and its Wilson score interval ``(rate, lo, hi)``; 95 % for the default z.
 
-    With no trials the rate is NaN and the interval the whole of [0, 1].
+    With no trials the rate is NaN and the interval the whole of [0, 1].  The interval
+    always holds the rate (at k = n its upper end is 1 exactly, not 1 - 1e-16).
     """
     if n <= 0:
         return float("nan"), 0.0, 1.0
@@ -24,7 +25,7 @@ def wilson(k: int, n: int, z: float = Z95) -> tuple[float, float, float]:
     den = 1 + z * z / n
     centre = (p + z * z / (2 * n)) / den
     half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
-    return p, max(0.0, centre - half), min(1.0, centre + half)
+    return p, min(p, max(0.0, centre - half)), max(p, min(1.0, centre + half))
 
 
 def mean_ci(x: np.ndarray, z: float = Z95) -> tuple[float, float, float]:

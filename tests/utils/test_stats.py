@@ -16,6 +16,15 @@ def test_wilson_interval_known_values():
     assert wilson(0, 10)[1] == 0.0
 
 
+def test_the_interval_holds_the_rate_exactly():
+    """At k = 0 or k = n rounding must not leave the rate outside (plots draw p - lo, hi - p)."""
+    for n in range(1, 300):
+        for k in range(n + 1):
+            p, lo, hi = wilson(k, n)
+            assert 0.0 <= lo <= p <= hi <= 1.0, (k, n, lo, p, hi)
+    assert wilson(10, 10)[2] == 1.0 and wilson(0, 10)[1] == 0.0
+
+
 def test_no_trials_give_no_rate_and_the_whole_interval():
     p, lo, hi = wilson(0, 0)
     assert np.isnan(p) and (lo, hi) == (0.0, 1.0)
