@@ -5,7 +5,7 @@ programs of the full model take minutes to compile on a 2-core CPU), in
 ``$BRACHX_JAX_CACHE`` or ``~/.cache/brachx/jax``; set ``BRACHX_JAX_CACHE=off``
 to disable it.  It also warns when the JAX/MuJoCo stack differs from the
 pinned one, whose absence of the XLA CPU scheduler hang is tested in
-``tests/test_no_hang.py``.
+``tests/robot/test_no_hang.py``.
 """
 
 from __future__ import annotations

@@ -34,7 +34,7 @@ Two implementations of the same equations:
   explicit 2 x 2 inverse.  It is purely elementwise, so its first and second
   derivatives vectorise over batches of robots and collocation nodes; it is
   about an order of magnitude cheaper to differentiate twice than the nested
-  autodiff of the reference.  ``tests/test_dynamics.py`` checks that the two
+  autodiff of the reference.  ``tests/robot/test_acrobot.py`` checks that the two
   agree to round-off for random robots and states.
 
 All functions work on one robot; use ``jax.vmap`` over

@@ -24,7 +24,7 @@ import numpy as np
 # radius r: 1 mm in front of the palm's front face (x = -0.0093 + 0.0204 m) and just
 # below the knuckle line, so that the proximal phalanges close over the bar and the
 # medial and distal ones wrap its far side.  Found with the closing experiment that
-# tests/test_grasp_hold.py now checks (a higher bar, level with the proximal
+# tests/control/test_grasp_hold.py checks (a higher bar, level with the proximal
 # phalanges, let the robot slide out of the hook by 6 cm).
 GRASP_Z_PALM = -0.010  # [m]
 PALM_FRONT_X = 0.0111  # [m] front face of the palm box
