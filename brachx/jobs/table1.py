@@ -170,10 +170,12 @@ def render(
     return "\n".join(lines) + "\n" + note
 
 
-def run(config, workdir: str | Path) -> dict[str, Any]:
+def run(config, workdir: str | Path, runner: Runner | None = None) -> dict[str, Any]:
+    """The job: prints a line per controller and the table; ``runner`` as in
+    :func:`brachx.jobs.eval.run`."""
     settings = validate(config)
     workdir = Path(workdir)
-    runner = Runner(config)
+    runner = runner or Runner(config)
     results: dict[str, Any] = {}
     for ctrl in settings["controllers"]:
         cells = _cells(runner, ctrl, settings["recovery"], settings["scales"])

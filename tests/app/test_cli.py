@@ -2,8 +2,13 @@
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
+
+import pytest
+
+from brachx import trajopt
 
 
 def _run(args, timeout=900):
@@ -31,10 +36,19 @@ def test_demo_runs_end_to_end_at_tiny_size(tmp_path):
     table = out.stdout[out.stdout.index("| metric (per swing)") :]
     assert "PD (re-planned) (ours)" in table and "PD (paper)" in table
     row = next(line for line in table.splitlines() if line.startswith("| grasp success"))
-    assert row.count("%") >= 2, row  # our rate with its interval, and the paper's 100%
-    assert (tmp_path / "nominal.npz").stat().st_size > 1000
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    # ours: "rate% [lo, hi]" with lo <= rate <= hi; then the paper's "100%"
+    m = re.fullmatch(r"(\d+\.\d)% \[(\d+\.\d), (\d+\.\d)\]", cells[1])
+    assert m, row
+    rate, lo, hi = (float(v) for v in m.groups())
+    assert lo <= rate <= hi and rate >= 50.0, row  # PD re-planned catches >= 1 of 2 swings
+    assert cells[2] == "100%", row
+    problem, sol = trajopt.load_solution(tmp_path / "nominal.npz")
+    assert bool(sol["converged"]) and float(sol["objective"]) == pytest.approx(1.62561, rel=1e-5)
     png = tmp_path / "replay_pd" / "trail.png"
     assert png.stat().st_size > 10_000 and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    holds = re.search(r"pd: (\d+) holds reached", out.stdout)
+    assert holds and int(holds.group(1)) >= 1, out.stdout[-2000:]  # C replay caught its bar
 
 
 def test_demo_rejects_bad_sizes(tmp_path):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 
@@ -45,7 +46,8 @@ def test_experts_job_tiny(tmp_path):
     ]
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
     assert out.returncode == 0, out.stderr[-3000:]
-    assert "converged" in out.stdout and "stage" in out.stdout
+    printed = re.search(r"experts: (\d+) / 3 converged", out.stdout)
+    assert printed, out.stdout[-2000:]
     cfg = json.loads((tmp_path / "config.json").read_text())
     assert cfg["job"] == "experts" and cfg["num_experts"] == 3
     nominal = np.load(tmp_path / "nominal.npz")
@@ -58,6 +60,15 @@ def test_experts_job_tiny(tmp_path):
     assert k == 3 and data.config["num_experts"] == 3
     steps = int(round(cfg["horizon"] / 0.002))
     assert data.states.shape == (3, steps + 1, 5) and data.torques.shape == (3, steps, 1)
+    conv = data.arrays["converged"]
+    assert int(printed.group(1)) == int(conv.sum()) == 3  # all three small problems solve
     kept = experts.load_experts(tmp_path / "experts.npz")
-    assert kept.states.shape[0] == int(data.arrays["converged"].sum())
-    assert np.all(np.isfinite(kept.states)) and np.all(np.abs(kept.torques) <= 12.0)
+    assert kept.states.shape[0] == 3 and np.all(np.isfinite(kept.states))
+    a = data.arrays
+    # Each plan joins its robot's start to its target at rest, and PD follows it from the
+    # plan's own start: the rollout begins at x0 and the hand ends near the next bar.
+    np.testing.assert_allclose(a["x_opt"][:, 0], a["x0"], atol=1e-6)
+    np.testing.assert_allclose(a["x_opt"][:, -1], a["xF"], atol=1e-6)
+    np.testing.assert_allclose(kept.states[:, 0, 1:], a["x0"], atol=1e-5)
+    assert np.all(a["max_defect"] <= 1e-6) and np.all(a["hand_error"] < 0.10)
+    assert not np.allclose(a["x0"][0], a["x0"][1])  # perturbed starts, not copies

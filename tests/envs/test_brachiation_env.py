@@ -1,9 +1,11 @@
 """The MJX brachiation environment: one compiled, vmapped rollout over four episodes.
 
-Episode 0 is the nominal robot under PD; the other three must fail, each for
-its own reason, without touching episode 0's numbers: a NaN start state
-(fault), fingers too weak to hold (dropped), a trigger radius of zero
-(missed).
+Episode 0 is the nominal robot under PD for two swings (the third starts and is left
+unfinished); the other four must fail, each for its own reason, without touching
+episode 0's numbers: a NaN start state (fault), fingers far too weak to hold (dropped),
+a trigger radius of zero (missed), fingers at a quarter of their torque (the hold slides
+and rolls beyond its limits: slipped, and the episode goes on).  The same compiled rollout
+runs again with episode 1 nominal, and episode 0 must come out bit for bit the same.
 """
 
 from __future__ import annotations
@@ -21,12 +23,12 @@ from brachx.eval import rollouts as ev
 from brachx.robot.config import default_robot
 from brachx.robot.perturb import sample_robots, start_angles
 
-SPEC = E.EnvSpec(max_swings=2, swing_timeout=1.5)
+SPEC = E.EnvSpec(max_swings=3, swing_timeout=1.5)
 
 
 @pytest.fixture(scope="module")
 def batch():
-    cfg = default_robot().replace(bar_count=4)
+    cfg = default_robot().replace(bar_count=5)
     from brachx.robot import mjcf
 
     m = mjcf.build_full_model(cfg)
@@ -34,13 +36,13 @@ def batch():
     g = br.default_gains()
     policy = br.pd_swing(pd.load_reference(), g)
     q_nom = start_angles(cfg)
-    q0 = jnp.asarray(np.stack([q_nom, [np.nan, np.nan], q_nom, q_nom]), jnp.float32)
-    gains = jax.tree.map(lambda a: jnp.stack([a] * 4), g)
+    q0 = jnp.asarray(np.stack([q_nom, [np.nan, np.nan], q_nom, q_nom, q_nom]), jnp.float32)
+    gains = jax.tree.map(lambda a: jnp.stack([a] * 5), g)
     gains = gains._replace(
-        finger_limit=gains.finger_limit.at[2].set(0.02),
+        finger_limit=gains.finger_limit.at[2].set(0.02).at[4].set(0.3),
         trigger_radius=gains.trigger_radius.at[3].set(0.0),
     )
-    n = E.steps_for(1, g, SPEC, m.opt.timestep)
+    n = E.steps_for(2, g, SPEC, m.opt.timestep)
     mx = mjx.put_model(m)
     roll = jax.jit(
         jax.vmap(lambda q, gg: env.rollout(policy, E.EnvParams(mx, q), gg, n, record_every=5))
@@ -48,11 +50,13 @@ def batch():
     state, trace = roll(q0, gains)
     res = ev.Result({f: np.asarray(getattr(state.stats, f)) for f in E.SwingStats._fields})
     res["fault"] = np.asarray(state.fault)
-    return res, state, trace, (m, cfg, g, policy)
+    # The same program with a finite neighbour in place of the NaN start.
+    alone, _ = roll(q0.at[1].set(q0[0]), gains)
+    return res, state, trace, (m, cfg, g, policy), alone
 
 
 def test_nominal_swing_succeeds_with_physical_metrics(batch):
-    res, state, _, _ = batch
+    res, state, _, _, _ = batch
     assert res["success"][0, 0], f"cause {E.CAUSES[res['cause'][0, 0]]}"
     assert res["caught"][0, 0] and res["triggered"][0, 0]
     assert 0.5 < res["t_trigger"][0, 0] < 0.8 + 1e-3  # 0.10 m before the bar, within T
@@ -63,32 +67,62 @@ def test_nominal_swing_succeeds_with_physical_metrics(batch):
     assert not res["fault"][0]
 
 
+def test_two_swings_in_a_row_alternate_hands_and_the_third_is_unfinished(batch):
+    """Swing 2 hangs from hand B (caught in swing 1) and catches with hand A on the bar
+    after; the rollout ends during swing 3, which is counted as started but unfinished."""
+    res, state, trace, _, _ = batch
+    assert res["success"][0, :2].all(), [E.CAUSES[c] for c in res["cause"][0]]
+    assert res["started"][0].all() and not res["decided"][0, 2]
+    assert res["cause"][0, 2] == E.UNFINISHED and not res["success"][0, 2]
+    for k in (0, 1):
+        assert 1.8 <= res["cycle_time"][0, k] <= 2.0 and 0 < res["energy"][0, k]
+        assert res["slip"][0, k] < SPEC.max_slip
+    sw = np.asarray(trace.swing)[0]
+    assert set(np.unique(sw)) == {0, 1, 2}
+    assert int(state.holder_bar[0]) == default_robot().first_bar + 2  # two bars forward
+    s = ev.summarize(ev.Result({k: v[:1] for k, v in res.items()}), 3)
+    assert s["causes"]["unfinished"] == 1 and s["swing_success"][0] == pytest.approx(2 / 3)
+
+
 def test_faults_and_failures_have_their_causes(batch):
-    res, state, trace, _ = batch
+    res, state, trace, _, _ = batch
     assert res["fault"][1] and res["cause"][1, 0] == E.FAULT and res["decided"][1, 0]
     assert res["cause"][2, 0] in (E.DROPPED, E.FELL), E.CAUSES[res["cause"][2, 0]]
     assert not res["success"][2, 0]
     assert res["cause"][3, 0] == E.MISSED and not res["triggered"][3, 0]
+    # Measured at 0.3 N m: 4.1 cm of travel and 1.14 rad of roll in swing 1 (limits 3 cm,
+    # 1 rad); a slip fails the swing but not the episode, whose next swing starts.
+    assert res["cause"][4, 0] == E.SLIPPED and res["caught"][4, 0], E.CAUSES[res["cause"][4, 0]]
+    assert res["slip"][4, 0] > SPEC.max_slip or res["slip_roll"][4, 0] > SPEC.max_slip_roll
+    assert res["offset"][4, 0] < SPEC.fall_distance and res["started"][4, 1]
     # The faulted episode is frozen at its last finite state: nothing non-finite is carried.
     for f in ("energy", "energy_elbow", "u2", "cycle_time"):
         assert np.all(np.isfinite(res[f])), f
-    assert np.all(np.isfinite(np.asarray(trace.qpos)[[0, 2, 3]]))
+    assert np.all(np.isfinite(np.asarray(trace.qpos)[[0, 2, 3, 4]]))
 
 
 def test_summary_counts_faults_without_poisoning_means(batch):
-    res, _, _, _ = batch
+    res, _, _, _, _ = batch
     s = ev.summarize(res, 1)
     assert s["faults"] == 1 and s["causes"]["fault"] == 1 and s["causes"]["missed"] == 1
-    assert s["swing_success"][0] == pytest.approx(0.25)
+    assert s["causes"]["slipped"] == 1 and s["causes"]["dropped"] + s["causes"]["fell"] == 1
+    assert s["swing_success"][0] == pytest.approx(0.2)
     # Means are over successful swings only, hence episode 0's values.
     assert s["energy_J"][0] == pytest.approx(float(res["energy"][0, 0]), rel=1e-6)
+
+
+def test_a_nan_neighbour_leaves_the_nominal_episode_bit_for_bit_unchanged(batch):
+    res, _, _, _, alone = batch
+    assert not bool(alone.fault[1]) and bool(res["fault"][1])
+    for f in E.SwingStats._fields:
+        np.testing.assert_array_equal(res[f][0], np.asarray(getattr(alone.stats, f))[0], f)
 
 
 def test_mjx_episode_agrees_with_mujoco_c(batch):
     """The same nominal episode in MuJoCo C (float64) follows the MJX one through the swing."""
     from brachx.control import grasp
 
-    _, _, trace, (m, cfg, g, policy) = batch
+    _, _, trace, (m, cfg, g, policy), _ = batch
     n = 5 * 250  # 2.5 s: swing, catch and most of the hold
     teacher = lambda q, dq: grasp.close_torques(q, dq, cfg.finger_torque_limit)  # noqa: E731
     env = E.BrachiationEnv(m, SPEC, cfg=cfg)

@@ -25,10 +25,7 @@ from brachx.robot.config import default_robot
 from brachx.robot.perturb import Ranges
 from brachx.utils.configs import load_config
 from brachx.utils.errors import CheckpointError
-from brachx.utils.paths import CHECKPOINTS_DIR, CONFIGS_DIR
-
-SHIPPED = CHECKPOINTS_DIR / "gail"
-
+from brachx.utils.paths import CONFIGS_DIR
 
 _SMALL: dict[int, str] = {}
 
@@ -104,13 +101,6 @@ def test_discounted_returns_match_python_loop():
             want[i, t] = g
     got = np.asarray(gail.discounted_returns(jnp.asarray(r), 0.9))
     np.testing.assert_allclose(got, want, rtol=1e-5)
-
-
-def test_shipped_experts_cover_the_paper_distribution():
-    data = experts.load_experts(experts.SHIPPED_EXPERTS)
-    assert data.states.shape[0] >= 60 and data.states.shape[2] == 5
-    assert np.all(np.abs(data.arrays["mass_scale"] - 1) <= 0.2 + 1e-9)
-    assert np.all(np.abs(data.arrays["length_offset"]) <= 0.03 + 1e-9)
 
 
 def test_behaviour_cloning_fits_expert_torques(expert_data):
@@ -329,17 +319,6 @@ def test_resumed_run_equals_uninterrupted_run(tmp_path):
     # a different config in the same workdir is refused rather than mixed
     with pytest.raises(CheckpointError, match="different config"):
         gail_job.run(tiny_config(policy_lr=1e-2), tmp_path / "a")
-
-
-@pytest.mark.skipif(not (SHIPPED / "meta.json").is_file(), reason="no shipped GAIL checkpoint")
-def test_shipped_policy_loads_and_acts():
-    p = gail.load_policy(SHIPPED)
-    obs = jnp.asarray([[0.0, -np.pi / 4, -np.pi / 2, 0.0, 0.0], [0.4, 0.0, 0.0, 3.0, 5.0]])
-    if p.context:  # the robot inputs of the nominal robot
-        ctx = jnp.asarray(swing_env.robot_context(default_robot()))
-        obs = jnp.concatenate([obs, jnp.broadcast_to(ctx, (2, len(ctx)))], axis=1)
-    tau = np.asarray(jax.jit(jax.vmap(p))(obs))
-    assert tau.shape == (2, 1) and np.all(np.isfinite(tau)) and np.all(np.abs(tau) <= 12.0)
 
 
 def test_bad_dagger_and_handover_settings_are_refused():

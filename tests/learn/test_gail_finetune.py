@@ -86,16 +86,19 @@ def test_job_rolls_out_on_the_full_model_labels_both_hands_and_exports(tmp_path)
     n0, n1 = int(rows[0]["samples"]), int(rows[1]["samples"])
     # about 1 s of policy steps (2 ms) per swing, two swings per episode, two episodes per round
     assert 1500 < n0 < 4200 and n1 > 1.8 * n0
-    assert 0.0 <= metrics["round0/success_1x"] <= 1.0
-    assert np.isfinite(metrics["round1/fit_mse"])
+    # Round 0 is the pre-fine-tune policy on two in-distribution robots: both swings caught
+    # and held (it catches 84.8 % in Table 1; an untrained policy catches none).
+    assert metrics["round0/success_1x"] == 1.0
     q = gail.load_policy(tmp_path / "policy")
     assert q.context == swing_env.CONTEXT_NAMES
     meta = json.loads((tmp_path / "policy" / "meta.json").read_text())
     assert meta["info"]["finetuned_from"].endswith("checkpoints/gail_pre_finetune")
 
     # The labels: the holding frame swaps the links, so hand B's swing reads l2 first.
+    from brachx.control import plans
+    from brachx.envs.episodes import EpisodeSetup
     from brachx.robot.config import default_robot
-    from brachx.robot.perturb import sample_robots
+    from brachx.robot.perturb import sample_robots, swapped
 
     z = np.load(tmp_path / "labels.npz")
     x, y = z["x"], z["y"]
@@ -105,5 +108,23 @@ def test_job_rolls_out_on_the_full_model_labels_both_hands_and_exports(tmp_path)
     for r in cfgs:
         assert np.any(np.isclose(x[:, 5], r.link_length1, atol=1e-6))  # hand A holds
         assert np.any(np.isclose(x[:, 5], r.link_length2, atol=1e-6))  # hand B holds
-    assert np.all(np.abs(y) <= default_robot().elbow_torque_limit + 1e-5)
     assert np.std(y) > 0.1  # PD's torques along real swings, not a constant
+
+    # Every round-0 label is PD's torque there, recomputed here from the robot's own plan
+    # (re-planned for the robot and the holding hand that the state's context names).
+    x0, y0 = x[:n0], y[:n0]
+    q0 = sample_robots(2, 1.0, int(c.seed), default_robot())[1]
+    refs, conv, _ = plans.plan_references(cfgs, q0, hand_b=str(c.plan_model))
+    assert conv.all()
+    ctx = gail.contexts(cfgs)  # hand A holding; hand B holding swaps the links
+    robot, holding = np.full(n0, -1), np.full(n0, -1)
+    for i in range(2):
+        for h, cx in enumerate((ctx[i], swing_env.robot_context(swapped(cfgs[i])))):
+            hit = np.all(np.isclose(x0[:, 5:], cx, atol=1e-6), axis=1)
+            robot[hit], holding[hit] = i, h
+    assert np.all(robot >= 0) and set(holding) == {0, 1}
+    gains = EpisodeSetup.from_config(c, None).gains
+    law = jax.jit(jax.vmap(plans.pd_policy(gains), in_axes=(0, 0, 0)))
+    pick = jax.tree.map(lambda a: a[robot], refs)
+    y_hat = np.asarray(law(pick, jnp.asarray(x0[:, :5]), jnp.asarray(holding)))
+    np.testing.assert_allclose(y0, y_hat, atol=2e-4)

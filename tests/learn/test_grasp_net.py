@@ -209,11 +209,11 @@ def test_missing_and_incompatible_checkpoints_fail_clearly(tmp_path):
     _one_line_error(path, "meta.json missing")
 
 
-def test_shipped_checkpoint_describes_itself():
+def test_shipped_checkpoint_squeezes_like_the_teacher():
+    """Its layout, and its torques on the teacher's closed grasp (the grip it holds with is
+    measured in tests/test_shipped.py)."""
     meta = grasp_net.read_meta(SHIPPED)
     assert meta["hidden"] == [64, 64] and meta["torque_limit"] == 1.2
-    m = meta["info"]["metrics"]
-    assert m["eval/net_success_lo"] > 0.8 and m["val/mse"] < 0.1 * m["val/target_var"]
     net = grasp_net.load_grasp_net(SHIPPED)
     # On the teacher's closed grasp the regressor squeezes like the teacher.
     qpos = grasp.closed_start_qpos()

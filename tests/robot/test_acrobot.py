@@ -104,8 +104,11 @@ def test_params_vmap_over_perturbed_batch():
     ]
     batch = jax.tree.map(lambda *xs: jnp.stack(xs), *ps)
     x = jnp.array([-0.7, -1.5, 0.1, 0.0])
-    out = jax.vmap(acrobot.forward_dynamics, in_axes=(0, None, None))(batch, x, jnp.array([1.0]))
-    assert out.shape == (len(PERTURBED), 4) and bool(jnp.all(jnp.isfinite(out)))
+    u = jnp.array([1.0])
+    out = jax.vmap(acrobot.forward_dynamics, in_axes=(0, None, None))(batch, x, u)
+    assert out.shape == (len(PERTURBED), 4)
+    for i, p in enumerate(ps):  # each row is that robot's own, unbatched dynamics
+        np.testing.assert_allclose(out[i], acrobot.forward_dynamics(p, x, u), rtol=1e-5, atol=1e-5)
     assert not np.allclose(out[0], out[1])
 
 

@@ -39,10 +39,12 @@ def test_batched_mjx_model_is_exact():
     ]
     mx, in_axes = batch.batched_mjx_model(models)
     assert batch.check_batched_model(mx, in_axes, models, [0, 1, 2]) == 0.0
-    # One vmapped step equals each robot's own mjx.step.
+    # One vmapped step equals each robot's own mjx.step.  Both are jitted: op by op, the
+    # four steps took two minutes of dispatch.
     qpos = jnp.asarray([[-0.7, -1.5], [-0.8, -1.6], [-0.6, -1.4]])
-    step = jax.vmap(lambda m, q: mjx.step(m, make_data(m, q)).qvel, in_axes=(in_axes, 0))
-    batched = step(mx, qpos)
+    one = lambda m, q: mjx.step(m, make_data(m, q)).qvel  # noqa: E731
+    batched = jax.jit(jax.vmap(one, in_axes=(in_axes, 0)))(mx, qpos)
+    own_step = jax.jit(one)
     for i, m in enumerate(models):
         own = mjx.put_model(m)
-        np.testing.assert_array_equal(batched[i], mjx.step(own, make_data(own, qpos[i])).qvel)
+        np.testing.assert_array_equal(batched[i], own_step(own, qpos[i]))

@@ -155,8 +155,11 @@ def test_batch_is_per_problem_and_does_not_recompile():
     solver = trajopt.batch_solver(OPTS)
     sol = _solve([nominal, weak, far])
     size = solver._cache_size()
-    _solve([nominal, weak, far])
+    # Other robots, starts and bounds in a batch of the same shape: the same program.
+    other = _solve(_perturbed(3, seed=7))
     assert solver._cache_size() == size
+    assert bool(other.converged.all())
+    assert not np.allclose(np.asarray(other.objective), np.asarray(sol.objective[0]))
     assert bool(sol.converged[0]) and not bool(sol.converged[1]) and not bool(sol.converged[2])
     # A failure is reported with its violation, never as a usable trajectory.
     for i in (1, 2):
@@ -168,6 +171,25 @@ def test_batch_is_per_problem_and_does_not_recompile():
     # The others in the batch are unaffected by the failures.
     alone = _solve([nominal])
     assert float(alone.objective[0]) == pytest.approx(float(sol.objective[0]), rel=1e-12)
+
+
+def test_solution_file_round_trips_problem_and_arrays(tmp_path):
+    """save_solution / load_solution: the problem read back is the one solved (its re-solve
+    gives the same J), and the arrays are the solution's, bit for bit."""
+    problem = _perturbed(1, seed=3)[0]
+    sol = jax.tree.map(lambda a: a[0], _solve([problem]))
+    path = trajopt.save_solution(tmp_path / "one.npz", problem, sol)
+    back, data = trajopt.load_solution(path)
+    for a, b in zip(jax.tree.leaves(problem), jax.tree.leaves(back), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    for key, field in (("x", "x"), ("u", "u"), ("t", "t"), ("objective", "objective")):
+        np.testing.assert_array_equal(data[key], np.asarray(getattr(sol, field)))
+    assert int(data["N"]) == N and bool(data["converged"])
+    again = jax.tree.map(lambda a: a[0], _solve([back]))
+    assert float(again.objective) == float(sol.objective)
+    np.savez(tmp_path / "bad.npz", x=np.zeros(3))
+    with pytest.raises(ValueError, match="bad.npz is not a swing solution"):
+        trajopt.load_solution(tmp_path / "bad.npz")
 
 
 def test_bad_requests_end_with_a_clear_message():
@@ -271,6 +293,30 @@ def test_failed_problems_are_retried_and_true_failures_kept():
     np.testing.assert_allclose(sol.objective[0], line.objective[0], rtol=1e-8)
     assert "did not converge" in trajopt.report(jax.tree.map(lambda a: a[2], sol))
     assert float(sol.max_defect[2]) > 1e-3  # the violation is reported, not hidden
+
+
+def test_the_stiff_penalty_stage_rescues_what_the_line_does_not_solve():
+    """Two servo-model swings of robots perturbed at 1.5x (seed 5, draws 1 and 18) do not
+    converge from the straight line in 100 iterations at rho_0 = 1000, and no problem of
+    the batch converged to lend its solution: the last stage (rho_0 = STIFF_PENALTY)
+    solves both within the same 100 iterations.  (Measured beside it: 1500 iterations from
+    the line solve draw 1 to the same J and stop draw 18 in another local optimum, J 1.817
+    against the stiff stage's 1.556.)"""
+    cfgs, q0, _ = perturb.sample_robots(32, 1.5, 5, default_robot())
+    batch = trajopt.stack_problems(
+        [trajopt.swing_problem(cfgs[i], q0[i], hand_b="servo") for i in (1, 18)]
+    )
+    options = trajopt.SolverOptions(num_nodes=21, max_iterations=100)
+    line = trajopt.batch_solver(options)(batch)
+    assert not np.asarray(line.converged).any()
+    sol, stage = trajopt.retry_failures(
+        batch, line, options, retry_line=False, retry_iterations=100
+    )
+    assert stage.tolist() == [3, 3] and bool(np.asarray(sol.converged).all())
+    assert float(np.max(sol.iterations)) <= 100 and float(np.max(sol.max_defect)) <= 1e-6
+    assert float(np.max(sol.max_bound_violation)) <= 1e-9
+    # the rescued plans replace the failed attempts: these are other trajectories
+    assert np.abs(np.asarray(sol.x) - np.asarray(line.x)).max() > 1e-3
 
 
 def test_release_floor_holds_and_matches_slsqp():
