@@ -42,6 +42,14 @@ def validate(config) -> dict[str, Any]:
     for name in ("episodes", "swings", "chunk"):
         if int(getattr(config, name)) < 1:
             raise InputError(f"{name} = {getattr(config, name)!r} must be >= 1")
+    # gains and the success test: finite, and positive where a zero means nothing runs
+    check(config, "kp", lo=0)
+    check(config, "kd", lo=0)
+    check(config, "bar_count", lo=1)
+    for name in (
+        "hold_time", "trigger_radius", "check_time", "fall_distance", "max_slip", "max_slip_roll"
+    ):  # fmt: skip
+        check(config, name, lo=0, lo_open=True)
     check_choice(config, "plan_model", HAND_B_MODES)
     check(config, "release_tilt_deg", lo=-90.0, hi=90.0)
     check_choice(config, "grasp", GRASP_KINDS)

@@ -208,3 +208,33 @@ def test_replay_without_gl_writes_the_plots_and_fails_the_video(tmp_path, capsys
     err = capsys.readouterr().err.strip()
     assert code == 3 and "no video" in err and "setup.sh" in err and "\n" not in err
     assert sorted(p.name for p in out_dir.iterdir()) == ["joints.png", "replay.json", "trail.png"]
+
+
+@pytest.mark.parametrize(
+    "field, value, words",
+    [
+        ("kp", float("nan"), "config.kp=nan: must be finite and >= 0"),
+        ("kd", float("-inf"), "config.kd=-inf: must be finite and >= 0"),
+        ("trigger_radius", float("nan"), "config.trigger_radius=nan"),
+        ("hold_time", float("inf"), "config.hold_time=inf: must be finite and > 0"),
+        ("max_slip", -1.0, "config.max_slip=-1.0: must be > 0"),
+        ("check_time", 0.0, "config.check_time=0.0: must be > 0"),
+    ],
+)
+def test_eval_gains_and_success_test_must_be_finite_and_in_range(field, value, words):
+    from brachx.jobs import eval as eval_job
+    from brachx.utils.configs import load_config
+
+    c = load_config(REPO / "configs" / "eval.py")
+    setattr(c, field, value)
+    with pytest.raises(InputError) as err:
+        eval_job.validate(c)
+    assert words in str(err.value) and "\n" not in str(err.value)
+
+
+def test_eval_py_refuses_a_nan_gain_before_running(tmp_path):
+    workdir = tmp_path / "run"
+    out = _run(["eval.py", "--config=configs/eval.py", f"--workdir={workdir}", "--config.kp=nan"])
+    err = _one_line(out)
+    assert out.returncode == 2 and "config.kp=nan" in err, err
+    assert not workdir.exists()
