@@ -29,8 +29,11 @@ from brachx.envs.episodes import EpisodeSetup
 from brachx.eval import rollouts
 from brachx.learn import gail, grasp_net
 from brachx.robot.config import RobotConfig
+from brachx.utils.configs import config_dict
 
 CONTROLLERS = ("pd", "pd_nominal", "gail")
+# Fields that choose what a job evaluates, not how a cell runs: a Runner serves any values.
+JOB_FIELDS = ("job", "controllers", "scales", "recovery_scales")
 
 
 def swing_inference_seconds(policy, steps: int, repeats: int = 20) -> float:
@@ -58,6 +61,17 @@ class Runner:
         self.nominal_ref = pd.load_reference()
         self._gail: dict[str, Any] = {}
         self._pd = plans.pd_policy(self.gains)
+
+    def check_serves(self, config) -> None:
+        """Raise ``ValueError`` unless ``config`` agrees with the runner's own on every field
+        a cell reads (all but :data:`JOB_FIELDS`): :meth:`cell` takes episodes, seed,
+        swings, chunk and the environment from the runner's config, not the caller's."""
+        mine, theirs = config_dict(self.config), config_dict(config)
+        for k in sorted((set(mine) | set(theirs)) - set(JOB_FIELDS)):
+            if mine.get(k) != theirs.get(k):
+                raise ValueError(
+                    f"the runner was built for {k} = {mine.get(k)!r}, the job has {theirs.get(k)!r}"
+                )
 
     def gail(self, controller: str = "gail"):
         """A GAIL policy as ``policy(context, obs, holding)`` (see

@@ -116,14 +116,17 @@ def _plot(results: dict, path: Path, title: str) -> None:
 def run(config, workdir: str | Path, runner: Runner | None = None) -> dict[str, Any]:
     """The job; prints one table row per cell as it finishes.
 
-    ``runner``: a :class:`Runner` already built from a config with the same environment,
-    grasp and checkpoint fields, whose compiled rollouts are then reused (one process
-    running several jobs compiles each controller once); by default one is built from
-    ``config``.
+    ``runner``: a :class:`Runner` already built from a config that agrees with this one on
+    every field but the job's own choices (:meth:`Runner.check_serves`), whose compiled
+    rollouts are then reused (one process running several jobs compiles each controller
+    once); by default one is built from ``config``.
     """
     settings = validate(config)
     workdir = Path(workdir)
-    runner = runner or Runner(config)
+    if runner is None:
+        runner = Runner(config)
+    else:
+        runner.check_serves(config)
     kind = "start angles only" if config.angles_only else "robot and start angles"
     print(
         f"eval: {config.episodes} episodes x {config.swings} swings per cell; "

@@ -175,7 +175,10 @@ def run(config, workdir: str | Path, runner: Runner | None = None) -> dict[str, 
     :func:`brachx.jobs.eval.run`."""
     settings = validate(config)
     workdir = Path(workdir)
-    runner = runner or Runner(config)
+    if runner is None:
+        runner = Runner(config)
+    else:
+        runner.check_serves(config)
     results: dict[str, Any] = {}
     for ctrl in settings["controllers"]:
         cells = _cells(runner, ctrl, settings["recovery"], settings["scales"])

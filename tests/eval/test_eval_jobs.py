@@ -86,7 +86,7 @@ def test_table1_job_writes_its_table_and_metrics(table):
 
 def test_eval_job_writes_rows_metrics_and_plot(runner, tmp_path):
     c = _config("eval.py")
-    c.scales, c.episodes = "1", CHUNK  # one chunk
+    c.scales = "1"
     doc = eval_job.run(c, tmp_path, runner)
     s = doc["results"]["gail"]["1"]
     table = (tmp_path / "table.md").read_text().splitlines()
@@ -96,6 +96,11 @@ def test_eval_job_writes_rows_metrics_and_plot(runner, tmp_path):
     assert on_disk["results"]["gail"]["1"]["episode_success"] == pytest.approx(s["episode_success"])
     png = (tmp_path / "success.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
+    # a runner does not serve a config whose cells it would run differently
+    c.episodes = CHUNK
+    with pytest.raises(ValueError, match="runner was built for episodes = 10"):
+        eval_job.run(c, tmp_path / "other", runner)
+    assert not (tmp_path / "other").exists()
 
 
 def test_padded_chunks_give_every_episode_its_own_result(runner):
