@@ -15,6 +15,7 @@ Each test measures: a broken or untrained artefact fails it.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import re
 
@@ -30,7 +31,6 @@ from brachx.learn import grasp_net
 from brachx.robot.config import default_robot
 from brachx.robot.perturb import (
     PAPER_RANGES,
-    Ranges,
     perturbed_robot,
     sample_perturbations,
     start_angles,
@@ -46,26 +46,35 @@ def shipped_experts():
 
 
 @pytest.fixture(scope="module")
-def resolved(float64_module, shipped_experts):
+def drawn(shipped_experts):
+    """The experts job's settings as the set records them, and the perturbations they draw."""
+    cfg = json.loads(str(shipped_experts["config_json"]))
+    names = {f.name for f in dataclasses.fields(experts.ExpertSettings)}
+    settings = experts.ExpertSettings(**{k: v for k, v in cfg.items() if k in names})
+    pert = sample_perturbations(
+        jax.random.key(settings.seed), settings.num_experts, settings.ranges
+    )
+    return settings, pert
+
+
+@pytest.fixture(scope="module")
+def resolved(float64_module, drawn):
     """The shipped nominal problem solved again from the straight line, and three shipped
     experts' problems rebuilt from the set's config and solved again as the experts job
     solves them (warm-started from the nominal plan): (problems, nominal solution, experts'
     solutions, the nominal file's arrays)."""
     problem, nominal = trajopt.load_solution(NOMINAL_REFERENCE)
-    z = shipped_experts
-    cfg = json.loads(str(z["config_json"]))
-    ranges = Ranges(cfg["mass_range"], cfg["length_range"], cfg["angle_range_deg"])
-    pert = sample_perturbations(jax.random.key(cfg["seed"]), cfg["num_experts"], ranges)
+    s, pert = drawn
     probs = []
     for i in EXPERTS_RESOLVED:
         robot = perturbed_robot(default_robot(), pert, i)
         probs.append(
             trajopt.swing_problem(
-                robot, start_angles(robot, pert.angle_offset[i]), cfg["horizon"],
-                cfg["torque_limit"] or None, hand_b=cfg["hand_b"],
+                robot, start_angles(robot, pert.angle_offset[i]), s.horizon,
+                s.torque_limit or None, hand_b=s.hand_b,
             )
         )  # fmt: skip
-    options = trajopt.SolverOptions(num_nodes=int(nominal["N"]), max_iterations=400)
+    options = trajopt.SolverOptions(num_nodes=int(nominal["N"]), max_iterations=s.max_iterations)
     sol = trajopt.single_solver(options)(problem)
     warm = trajopt.batch_solver_warm(options)(trajopt.stack_problems(probs), sol.x, sol.u)
     return probs, sol, warm, nominal
@@ -80,19 +89,18 @@ def test_shipped_nominal_plan_is_the_optimum_of_its_problem(resolved):
     np.testing.assert_allclose(np.asarray(sol.x), nominal["x"], atol=1e-4)
 
 
-def test_shipped_experts_are_the_documented_set(shipped_experts):
+def test_shipped_experts_are_the_documented_set(shipped_experts, drawn):
     z = shipped_experts
-    cfg = json.loads(str(z["config_json"]))
+    settings, pert = drawn
     doc = (REPO_ROOT / "docs" / "gail.md").read_text()
     k = int(re.search(r"The\s+experts job: (\d+) of (\d+) converged", doc).group(2))
-    assert k == 1024 and cfg["num_experts"] == k  # what docs/gail.md says was shipped
+    assert k == 1024 and settings.num_experts == k  # what docs/gail.md says was shipped
     n = z["converged"].shape[0]
     assert n == k and z["states"].shape == (k, 401, 5) and z["torques"].shape == (k, 400, 1)
     assert z["converged"].all() and float(z["max_defect"].max()) <= 1e-8
     # The robots are the ones the config's seed draws, spread over the paper's ranges.
-    ranges = Ranges(cfg["mass_range"], cfg["length_range"], cfg["angle_range_deg"])
+    ranges = settings.ranges
     assert ranges == PAPER_RANGES
-    pert = sample_perturbations(jax.random.key(cfg["seed"]), k, ranges)
     np.testing.assert_allclose(z["mass_scale"], pert.mass_scale, rtol=1e-12)
     np.testing.assert_allclose(z["length_offset"], pert.length_offset, atol=1e-12)
     np.testing.assert_allclose(z["angle_offset"], pert.angle_offset, atol=1e-12)

@@ -104,7 +104,7 @@ def test_job_rolls_out_on_the_full_model_labels_both_hands_and_exports(tmp_path)
     x, y = z["x"], z["y"]
     assert x.shape == (n1, 9) and y.shape == (n1,)
     assert np.all(x[:, 0] <= float(c.gail_handover) + 1e-6)
-    cfgs, _, _ = sample_robots(2, 1.0, int(c.seed), default_robot())
+    cfgs, q0, _ = sample_robots(2, 1.0, int(c.seed), default_robot())
     for r in cfgs:
         assert np.any(np.isclose(x[:, 5], r.link_length1, atol=1e-6))  # hand A holds
         assert np.any(np.isclose(x[:, 5], r.link_length2, atol=1e-6))  # hand B holds
@@ -113,7 +113,6 @@ def test_job_rolls_out_on_the_full_model_labels_both_hands_and_exports(tmp_path)
     # Every round-0 label is PD's torque there, recomputed here from the robot's own plan
     # (re-planned for the robot and the holding hand that the state's context names).
     x0, y0 = x[:n0], y[:n0]
-    q0 = sample_robots(2, 1.0, int(c.seed), default_robot())[1]
     refs, conv, _ = plans.plan_references(cfgs, q0, hand_b=str(c.plan_model))
     assert conv.all()
     ctx = gail.contexts(cfgs)  # hand A holding; hand B holding swaps the links
