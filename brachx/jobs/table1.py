@@ -102,18 +102,19 @@ def _fmt_s(x: float) -> str:
 def render(
     results: dict[str, Any], recovery: list[float], episodes: int, scales: list[float] = (1.0,)
 ) -> str:
-    """The markdown table: metric rows, one column per controller, the paper's beside."""
-    ctrls = list(results)
-    head = ["metric (per swing)"]
-    for c in ctrls:
-        head += [f"{label(c)} (ours)", f"{label(c).split(' ')[0]} (paper)"]
+    """The markdown table: metric rows, one column per controller, and the paper's column
+    once per controller family (PD, GAIL), right after that family's columns."""
+    families: dict[str, list[str]] = {}
+    for c in results:
+        families.setdefault(paper_of(c), []).append(c)
+    columns = [(f, c) for f, cs in families.items() for c in [*cs, None]]  # None: the paper's
+    head = ["metric (per swing)"] + [
+        f"{label(c)} (ours)" if c else f"{_LABEL[fam].split(' ')[0]} (paper)" for fam, c in columns
+    ]
     rows = [head, ["---"] * len(head)]
 
     def add(name, ours, paper):
-        row = [name]
-        for c in ctrls:
-            row += [ours(c), paper(PAPER_TABLE1[paper_of(c)])]
-        rows.append(row)
+        rows.append([name] + [ours(c) if c else paper(PAPER_TABLE1[fam]) for fam, c in columns])
 
     ind = lambda c: results[c]["cells"]["in_distribution"]  # noqa: E731
     add("control mode", lambda c: mode(c), lambda p: p["control_mode"])

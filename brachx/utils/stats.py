@@ -11,6 +11,7 @@ import math
 import numpy as np
 
 Z95 = 1.959964  # two-sided 95 % quantile of the standard normal
+EMPTY = "- (n=0)"  # how a table prints a rate or mean with no samples
 
 
 def wilson(k: int, n: int, z: float = Z95) -> tuple[float, float, float]:
@@ -40,8 +41,10 @@ def mean_ci(x: np.ndarray, z: float = Z95) -> tuple[float, float, float]:
 
 
 def fmt_rate(r: tuple[float, float, float]) -> str:
-    """``95.3% [92.0, 97.3]`` for a :func:`wilson` triple."""
+    """``95.3% [92.0, 97.3]`` for a :func:`wilson` triple; ``- (n=0)`` with no trials."""
     p, lo, hi = r
+    if not math.isfinite(p):
+        return EMPTY
     return f"{100 * p:.1f}% [{100 * lo:.1f}, {100 * hi:.1f}]"
 
 
@@ -52,6 +55,9 @@ def fmt_count(k: int, n: int) -> str:
 
 
 def fmt_mean(r: tuple[float, float, float], digits: int = 2) -> str:
-    """``24.3 [23.9, 24.7]`` for a :func:`mean_ci` triple."""
+    """``24.3 [23.9, 24.7]`` for a :func:`mean_ci` triple; ``- (n=0)`` for an empty sample
+    (a cell with no successful swing has no energy or cycle time to average)."""
     m, lo, hi = r
+    if not math.isfinite(m):
+        return EMPTY
     return f"{m:.{digits}f} [{lo:.{digits}f}, {hi:.{digits}f}]"

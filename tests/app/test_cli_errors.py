@@ -28,6 +28,8 @@ def _one_line(out) -> str:
     err = out.stderr.strip()
     assert err and "\n" not in err, f"expected one line on stderr, got:\n{out.stderr[-2000:]}"
     assert "Traceback" not in err
+    # the command's first lines are its own: mujoco.mjx's Warp import messages are silenced
+    assert "Failed to import" not in out.stdout, out.stdout[:500]
     return err
 
 
