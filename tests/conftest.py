@@ -37,3 +37,61 @@ def float64_module():
     jax.config.update("jax_enable_x64", True)
     yield
     jax.config.update("jax_enable_x64", previous)
+
+
+def _kill_when(args, ready, timeout: float = 900.0, cwd=None) -> str:
+    """Run ``python *args`` and SIGKILL its process group once ``ready()`` is true (a real
+    signal to a real process: no handler runs, nothing is flushed); returns its output.
+    Fails if the process ended on its own before it could be killed."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    proc = subprocess.Popen(
+        [sys.executable, *map(str, args)],
+        cwd=cwd,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        start_new_session=True,
+    )
+    t_end = time.monotonic() + timeout
+    try:
+        while proc.poll() is None and not ready():
+            if time.monotonic() > t_end:
+                raise AssertionError(f"not ready after {timeout:.0f} s: {args}")
+            time.sleep(0.05)
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+        out, _ = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == -signal.SIGKILL, f"ended before the kill ({proc.returncode}):\n{out}"
+    return out
+
+
+@pytest.fixture(scope="session")
+def kill_when():
+    """``kill_when(args, ready, timeout)``: start ``python *args``, SIGKILL it mid-run once
+    ``ready()`` holds (e.g. its first unit's file exists); returns what it printed."""
+    return _kill_when
+
+
+def _without_timings(doc):
+    """``doc`` without the wall-clock fields (``timings``, ``compute_s*``, ``*_s`` times of
+    rounds), for comparing two runs' outputs bit for bit."""
+    drop = ("timings", "compute_s", "compute_s_per_trajectory", "rollout_s", "round_s", "seconds")
+    if isinstance(doc, dict):
+        return {k: _without_timings(v) for k, v in doc.items() if k not in drop}
+    if isinstance(doc, list):
+        return [_without_timings(v) for v in doc]
+    return doc
+
+
+@pytest.fixture(scope="session")
+def without_timings():
+    return _without_timings

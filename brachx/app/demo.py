@@ -66,17 +66,14 @@ def run(
     config = demo_config(episodes, swings, controllers)
     settings = table1.validate(config)
     runner = Runner(config)
-    results = {}
     print(
         f"[2/4] evaluating {settings['controllers']} on {episodes} perturbed robots x "
         f"{swings} swings (MJX, one compile per controller)",
         flush=True,
     )
-    for ctrl in settings["controllers"]:
-        t0 = time.perf_counter()
-        cells = table1._cells(runner, ctrl, settings["recovery"], settings["scales"])
-        results[ctrl] = {"cells": cells, "compute_s": table1.compute_seconds(runner, ctrl, cells)}
-        print(f"      {ctrl}: {time.perf_counter() - t0:.0f} s", flush=True)
+    t0 = time.perf_counter()
+    results = table1.evaluate(runner, settings, episodes, desc="      demo")
+    print(f"      {time.perf_counter() - t0:.0f} s", flush=True)
     print("[3/4] Table 1 (demo size)\n")
     print(
         table1.render(results, settings["recovery"], episodes).replace(

@@ -64,12 +64,13 @@ def run(
     q0: np.ndarray,
     n_swings: int,
     chunk: int = 64,
-    progress: Callable[[str], None] | None = None,
+    progress: Callable[[int], None] | None = None,
 ) -> tuple[Result, dict[str, float]]:
     """Evaluate ``policy(pp, obs, holding)`` on every robot of the batch; (arrays, timings).
 
     ``policy_params`` is either shared (``policy_axes = None``) or carries a
-    leading episode axis (``policy_axes = 0``), e.g. per-episode PD plans.
+    leading episode axis (``policy_axes = 0``), e.g. per-episode PD plans.  ``progress``
+    is called with the number of episodes of each chunk as it finishes.
     """
     n = int(q0.shape[0])
     n_steps = E.steps_for(n_swings, gains, env.spec, env.dt)
@@ -97,7 +98,7 @@ def run(
         keep = min(chunk, n - start)
         out.append(jax.tree.map(lambda a, k=keep: np.asarray(a)[:k], (s.stats, s.fault)))
         if progress:
-            progress(f"{min(start + chunk, n)}/{n} episodes")
+            progress(keep)  # episodes finished in this chunk
     stats = [o[0] for o in out]
     res = Result({f: np.concatenate([getattr(s, f) for s in stats]) for f in E.SwingStats._fields})
     res["fault"] = np.concatenate([o[1] for o in out])
@@ -114,6 +115,24 @@ def run(
         "s_per_chunk": per_chunk,
     }
     return res, timings
+
+
+def per_episode(res: Result, n_swings: int) -> dict[str, list]:
+    """Each episode's outcome over its first ``n_swings`` swings: ``success`` (n, swings)
+    bools, ``cause`` (n, swings) names ("ok", a failure cause of
+    :data:`brachx.envs.brachiation.CAUSES`, "not reached" after an earlier failure, "no plan"
+    for a PD episode whose plan did not converge), ``fault`` (n,) bools."""
+    sl = slice(0, n_swings)
+    ok = res["success"][:, sl].astype(bool)
+    never = ~res["started"][:, sl].astype(bool)
+    names = np.asarray(E.CAUSES)[res["cause"][:, sl]]
+    names = np.where(~ok & (names == "ok"), "no plan", names)
+    names = np.where(ok, "ok", np.where(never, "not reached", names))
+    return {
+        "success": ok.tolist(),
+        "cause": names.tolist(),
+        "fault": res["fault"].astype(bool).tolist(),
+    }
 
 
 def summarize(res: Result, n_swings: int) -> dict[str, Any]:

@@ -86,7 +86,9 @@ class Runner:
     def cell(
         self, controller: str, scale: float, angles_only: bool | None = None, progress=None
     ) -> dict[str, Any]:
-        """Evaluate one (controller, scale) cell; the summary plus timings."""
+        """Evaluate one (controller, scale) cell: the summary, ``per_episode`` (each episode's
+        outcome, :func:`brachx.eval.rollouts.per_episode`) and ``timings``.  ``progress``
+        is called with the episodes of each chunk as it finishes."""
         c = self.config
         angles_only = bool(c.angles_only) if angles_only is None else angles_only
         cell = self.setup.cell(int(c.episodes), scale, int(c.seed), angles_only)
@@ -123,6 +125,7 @@ class Runner:
         res["success"][no_plan] = False
         summary = rollouts.summarize(res, int(c.swings))
         summary["no_plan"] = int(no_plan.sum())
+        summary["per_episode"] = rollouts.per_episode(res, int(c.swings))
         summary.update(info)
         summary["timings"] = timings
         return summary

@@ -7,6 +7,11 @@ controller: every scale shares the same batch layout; :class:`brachx.eval.runner
 and :func:`brachx.eval.rollouts.summarize` gives rates with 95% intervals.  Outputs in the
 workdir: ``metrics.json`` (schema in ``docs/evaluation.md``), ``table.md`` and
 ``success.png``.
+
+Every finished cell is kept in ``<workdir>/cells/`` (:class:`brachx.utils.resume.UnitStore`,
+with each episode's outcome for replay), so a killed run restarted with the same command
+runs only the cells it lacks and writes the same ``metrics.json`` as an uninterrupted run
+(timings aside).  The Table 1 job keeps its cells there too.
 """
 
 from __future__ import annotations
@@ -18,13 +23,16 @@ from typing import Any
 import numpy as np
 
 from brachx.eval.paper import PAPER_TABLE1
-from brachx.eval.runner import CONTROLLERS, Runner
+from brachx.eval.runner import CONTROLLERS, JOB_FIELDS, Runner
 from brachx.jobs.checks import check, check_choice, floats
 from brachx.learn.gail.controller import check_handover
 from brachx.learn.grasp_net import GRASP_KINDS
 from brachx.robot.swing_model import HAND_B_MODES
+from brachx.utils.configs import config_dict
 from brachx.utils.errors import InputError
 from brachx.utils.files import atomic_path, write_text_atomic
+from brachx.utils.progress import Progress
+from brachx.utils.resume import UnitStore, roundtrip, unit_name
 from brachx.utils.stats import fmt_mean, fmt_rate
 
 
@@ -62,6 +70,52 @@ def validate(config) -> dict[str, Any]:
     if config.grasp == "regressor" and not Path(config.grasp_checkpoint).exists():
         raise InputError(f"grasp_checkpoint = {config.grasp_checkpoint!r}: no such checkpoint")
     return {"controllers": ctrls, "scales": floats(config, "scales")}
+
+
+CELLS = "cells"  # <workdir>/cells: the finished cells of a run
+PER_RUN = ("per_episode", "key")  # what a stored cell has beyond its summary
+
+
+def cell_store(config, workdir: str | Path) -> UnitStore:
+    """The finished cells of ``config``'s runs in ``workdir`` (any controllers and scales)."""
+    return UnitStore(Path(workdir) / CELLS, config_dict(config), free=JOB_FIELDS)
+
+
+def cell_key(ctrl: str, scale: float, angles_only: bool) -> dict[str, Any]:
+    return {"controller": ctrl, "scale": float(scale), "angles_only": bool(angles_only)}
+
+
+def cell_file(ctrl: str, scale: float, angles_only: bool) -> str:
+    """The name of a cell's file in the store (without ``.json``)."""
+    return unit_name(ctrl, "angles" if angles_only else "robots", f"{scale:g}x")
+
+
+def stored_cell(store: UnitStore | None, ctrl: str, scale: float, angles_only: bool) -> dict | None:
+    """The finished cell in ``store`` (None: not there, or no store)."""
+    if store is None:
+        return None
+    doc = store.get(cell_file(ctrl, scale, angles_only))
+    return doc if doc is not None and doc.get("key") == cell_key(ctrl, scale, angles_only) else None
+
+
+def run_cell(
+    runner: Runner,
+    store: UnitStore | None,
+    ctrl: str,
+    scale: float,
+    angles_only: bool,
+    bar: Progress,
+) -> dict[str, Any]:
+    """The cell's summary: read from the store, or run and stored (the progress bar counts
+    its episodes; with no store it is run and kept nowhere); without ``per_episode`` and
+    ``key``."""
+    doc = stored_cell(store, ctrl, scale, angles_only)
+    if doc is None:
+        note = f"{ctrl} {scale:g}x" + (" angles only" if angles_only else "")
+        s = runner.cell(ctrl, scale, angles_only, progress=lambda k: bar.update(note, k))
+        doc = {"key": cell_key(ctrl, scale, angles_only), **s}
+        doc = store.put(cell_file(ctrl, scale, angles_only), doc) if store else roundtrip(doc)
+    return {k: v for k, v in doc.items() if k not in PER_RUN}
 
 
 def _row(ctrl: str, scale: float, s: dict[str, Any]) -> str:
@@ -128,23 +182,27 @@ def run(config, workdir: str | Path, runner: Runner | None = None) -> dict[str, 
     else:
         runner.check_serves(config)
     kind = "start angles only" if config.angles_only else "robot and start angles"
+    angles = bool(config.angles_only)
+    store = cell_store(config, workdir)
+    cells = [(c, x) for c in settings["controllers"] for x in settings["scales"]]
+    have = [stored_cell(store, c, x, angles) is not None for c, x in cells]
+    n = int(config.episodes)
     print(
-        f"eval: {config.episodes} episodes x {config.swings} swings per cell; "
+        f"eval: {n} episodes x {config.swings} swings per cell; "
         f"perturbed: {kind}; grasp: {config.grasp}"
+        + (f"; {sum(have)} of {len(cells)} cells done before, in {store.folder}" * any(have))
     )
     print(TABLE_HEAD)
     results: dict[str, dict[str, Any]] = {}
-    for ctrl in settings["controllers"]:
-        results[ctrl] = {}
-        for scale in settings["scales"]:
-            s = runner.cell(ctrl, scale)
-            results[ctrl][f"{scale:g}"] = s
-            print(_row(ctrl, scale, s), flush=True)
+    with Progress(len(cells) * n, "episode", "eval", initial=sum(have) * n) as bar:
+        for ctrl, scale in cells:
+            s = run_cell(runner, store, ctrl, scale, angles, bar)
+            results.setdefault(ctrl, {})[f"{scale:g}"] = s
+            bar.write(_row(ctrl, scale, s))
             t = s["timings"]
-            print(
+            bar.write(
                 f"  ({t['episodes_per_s']:.2f} episodes/s, {t['steps_per_s']:.0f} env-steps/s, "
-                f"first chunk incl. compile {t['first_chunk_s']:.0f} s)",
-                flush=True,
+                f"first chunk incl. compile {t['first_chunk_s']:.0f} s)"
             )
     meta = {"config": config.to_dict(), "kind": kind, "paper_table1": PAPER_TABLE1}
     doc = {"meta": meta, "results": results}

@@ -11,7 +11,9 @@ controller in the loop and ``config.episodes`` episodes per cell:
   trajectory (re-planned PD) or one solve (nominal-plan PD, shared by all
   episodes); GAIL, the policy's inference over a whole swing.
 
-Writes ``table1.md`` and ``metrics.json`` to the workdir and prints the table.
+Writes ``table1.md`` and ``metrics.json`` to the workdir and prints the table.  Finished
+cells are kept in ``<workdir>/cells/`` as the eval job keeps them, so a killed run restarted
+with the same command runs only the cells it lacks.
 """
 
 from __future__ import annotations
@@ -32,6 +34,8 @@ from brachx.jobs import eval as eval_job
 from brachx.jobs.checks import floats
 from brachx.learn.gail import contexts
 from brachx.utils.files import write_text_atomic
+from brachx.utils.progress import Progress
+from brachx.utils.resume import UnitStore
 from brachx.utils.stats import fmt_mean, fmt_rate
 
 _LABEL = {"pd": "PD (re-planned)", "pd_nominal": "PD (nominal plan)", "gail": "GAIL"}
@@ -72,15 +76,12 @@ def _nominal_solve_seconds() -> float:
         return (time.perf_counter() - t0) / 3
 
 
-def _cells(
-    runner: Runner, ctrl: str, recovery: list[float], scales: list[float] = (1.0,)
-) -> dict[str, Any]:
-    out = {}
+def cell_plan(ctrl: str, recovery: list[float], scales: list[float] = (1.0,)):
+    """The cells of one controller's column: ``[(name, scale, angles_only)]``."""
+    out = []
     for s in sorted(set([1.0, *scales])):
-        key = "in_distribution" if s == 1.0 else f"robot_and_angles_{s:g}x"
-        out[key] = runner.cell(ctrl, s, angles_only=False)
-    for s in recovery:
-        out[f"recovery_{s:g}x"] = runner.cell(ctrl, s, angles_only=True)
+        out.append(("in_distribution" if s == 1.0 else f"robot_and_angles_{s:g}x", s, False))
+    out += [(f"recovery_{s:g}x", s, True) for s in recovery]
     return out
 
 
@@ -171,6 +172,41 @@ def render(
     return "\n".join(lines) + "\n" + note
 
 
+def evaluate(
+    runner: Runner,
+    settings: dict[str, Any],
+    episodes: int,
+    store: UnitStore | None = None,
+    desc: str = "table1",
+) -> dict[str, Any]:
+    """Every controller's cells and compute time (``store``: finished cells, read and
+    written; None keeps nothing); prints a line per controller."""
+    plan = {
+        c: cell_plan(c, settings["recovery"], settings["scales"]) for c in settings["controllers"]
+    }
+    todo = [(c, *cell) for c, cells in plan.items() for cell in cells]
+    have = sum(eval_job.stored_cell(store, c, x, a) is not None for c, _, x, a in todo)
+    if have:
+        print(f"{desc}: {have} of {len(todo)} cells done before, in {store.folder}", flush=True)
+    results: dict[str, Any] = {}
+    with Progress(len(todo) * episodes, "episode", desc, initial=have * episodes) as bar:
+        for ctrl, cells in plan.items():
+            done = {name: eval_job.run_cell(runner, store, ctrl, x, a, bar) for name, x, a in cells}
+            results[ctrl] = {"cells": done, "compute_s": compute_seconds(runner, ctrl, done)}
+            s = done["in_distribution"]
+            bar.write(
+                f"{desc}: {label(ctrl)}: in distribution {fmt_rate(s['swing_success'])}, "
+                f"energy {fmt_mean(s['energy_J'], 1)} J, "
+                f"recovery "
+                + ", ".join(
+                    f"{k}: {fmt_rate(v['swing_success'])}"
+                    for k, v in done.items()
+                    if k != "in_distribution"
+                )
+            )
+    return results
+
+
 def run(config, workdir: str | Path, runner: Runner | None = None) -> dict[str, Any]:
     """The job: prints a line per controller and the table; ``runner`` as in
     :func:`brachx.jobs.eval.run`."""
@@ -180,22 +216,8 @@ def run(config, workdir: str | Path, runner: Runner | None = None) -> dict[str, 
         runner = Runner(config)
     else:
         runner.check_serves(config)
-    results: dict[str, Any] = {}
-    for ctrl in settings["controllers"]:
-        cells = _cells(runner, ctrl, settings["recovery"], settings["scales"])
-        results[ctrl] = {"cells": cells, "compute_s": compute_seconds(runner, ctrl, cells)}
-        s = cells["in_distribution"]
-        print(
-            f"table1: {label(ctrl)}: in distribution {fmt_rate(s['swing_success'])}, "
-            f"energy {fmt_mean(s['energy_J'], 1)} J, "
-            f"recovery "
-            + ", ".join(
-                f"{k}: {fmt_rate(v['swing_success'])}"
-                for k, v in cells.items()
-                if k != "in_distribution"
-            ),
-            flush=True,
-        )
+    store = eval_job.cell_store(config, workdir)
+    results = evaluate(runner, settings, int(config.episodes), store)
     table = render(results, settings["recovery"], int(config.episodes), settings["scales"])
     print(table)
     workdir.mkdir(parents=True, exist_ok=True)

@@ -84,19 +84,36 @@ def test_table1_job_writes_its_table_and_metrics(table):
     assert 0.0 < compute < 100.0  # the policy's inference over one swing
 
 
-def test_eval_job_writes_rows_metrics_and_plot(runner, tmp_path):
+@pytest.fixture(scope="module")
+def evaluated(runner, tmp_path_factory):
+    """The eval job, uninterrupted, in this process: two cells (scales 1 and 2)."""
     c = _config("eval.py")
-    c.scales = "1"
-    doc = eval_job.run(c, tmp_path, runner)
+    c.scales = "1,2"
+    out = tmp_path_factory.mktemp("eval")
+    return c, eval_job.run(c, out, runner), out
+
+
+def test_eval_job_writes_rows_metrics_and_plot(evaluated, runner, tmp_path):
+    c, doc, out = evaluated
     s = doc["results"]["gail"]["1"]
-    table = (tmp_path / "table.md").read_text().splitlines()
+    table = (out / "table.md").read_text().splitlines()
     assert table[0] == eval_job.TABLE_HEAD.splitlines()[0]
     assert table[2].startswith(f"| gail | 1 | {fmt_rate(s['swing_success'])} |")
-    on_disk = json.loads((tmp_path / "metrics.json").read_text())
+    assert table[3].startswith("| gail | 2 | ")
+    on_disk = json.loads((out / "metrics.json").read_text())
     assert on_disk["results"]["gail"]["1"]["episode_success"] == pytest.approx(s["episode_success"])
-    png = (tmp_path / "success.png").read_bytes()
+    png = (out / "success.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
+    # each cell is kept with every episode's outcome, which agrees with the summary
+    cell = json.loads((out / "cells" / "gail_robots_1x.json").read_text())
+    per = cell["per_episode"]
+    assert len(per["success"]) == EPISODES and "per_episode" not in s
+    k = sum(map(sum, per["success"]))
+    assert k == round(s["swing_success"][0] * EPISODES)
+    failed = [c for row in per["cause"] for c in row if c != "ok"]
+    assert len(failed) == EPISODES - k and sum(s["causes"].values()) == EPISODES - k
     # a runner does not serve a config whose cells it would run differently
+    c = _config("eval.py")
     c.episodes = CHUNK
     with pytest.raises(ValueError, match="runner was built for episodes = 10"):
         eval_job.run(c, tmp_path / "other", runner)
@@ -124,3 +141,51 @@ def test_padded_chunks_give_every_episode_its_own_result(runner):
     for f, v in base.items():
         np.testing.assert_array_equal(moved[f], v[perm], f)
     assert len({float(e) for e in base["energy"][:, 0]}) > EPISODES // 2  # distinct robots
+
+
+def test_same_cell_in_two_jobs_is_bit_identical(evaluated, table, without_timings):
+    """The Table 1 job's in-distribution cell and the eval job's scale-1 cell are the same
+    config, seed and robots, run at different times in this process: identical to the bit."""
+    ours = evaluated[1]["results"]["gail"]["1"]
+    theirs = table[0]["results"]["gail"]["cells"]["in_distribution"]
+    assert without_timings(ours) == without_timings(theirs)
+
+
+def _eval_cli(workdir) -> list[str]:
+    """``eval.py`` with the fields of :func:`_config` ("eval.py", scales 1 and 2)."""
+    c = _config("eval.py")
+    return ["eval.py", "--config=configs/eval.py", f"--workdir={workdir}"] + [
+        f"--config.{k}={getattr(c, k)}"
+        for k in ("controllers", "episodes", "chunk", "seed", "swings", "gail_checkpoint",
+                  "grasp_checkpoint")
+    ] + ["--config.scales=1,2"]  # fmt: skip
+
+
+def test_killed_eval_resumes_and_ends_bit_identical(
+    evaluated, kill_when, without_timings, tmp_path
+):
+    """eval.py killed (SIGKILL) once its first cell is stored, then restarted with the same
+    command: it runs only the second cell, and its metrics.json equals the uninterrupted
+    in-process run's to the bit (timings aside), in another process."""
+    import subprocess
+    import sys
+
+    from brachx.utils.paths import REPO_ROOT
+
+    work = tmp_path / "run"
+    first = work / "cells" / "gail_robots_1x.json"
+    printed = kill_when(_eval_cli(work), first.exists, cwd=REPO_ROOT)
+    assert (
+        not (work / "metrics.json").exists()
+        and not (work / "cells" / "gail_robots_2x.json").exists()
+    ), printed
+    again = subprocess.run(
+        [sys.executable, *_eval_cli(work)], cwd=REPO_ROOT, capture_output=True, text=True,
+        timeout=900,
+    )  # fmt: skip
+    assert again.returncode == 0, again.stdout[-2000:] + again.stderr[-2000:]
+    assert "1 of 2 cells done before" in again.stdout, again.stdout
+    resumed = json.loads((work / "metrics.json").read_text())
+    uninterrupted = json.loads((evaluated[2] / "metrics.json").read_text())
+    assert without_timings(resumed) == without_timings(uninterrupted)
+    assert (work / "table.md").read_text() == (evaluated[2] / "table.md").read_text()
