@@ -7,7 +7,12 @@ Pipeline of :func:`build_dataset`:
    + U(-3, 3) cm, initial (q1, q2) + U(-10, 10) deg; :data:`brachx.robot.perturb.PAPER_RANGES`).
 2. Each perturbed MJCF is rebuilt and compiled into its swing model;
    the simplified-model parameters are read from it (one source of truth).
-3. All K NLPs (:mod:`brachx.trajopt`) are solved in one ``jit(vmap(solve))``.
+3. All K NLPs (:mod:`brachx.trajopt`) are solved by ``jit(vmap(solve))`` in chunks of
+   ``solve_chunk`` (one chunk when K <= solve_chunk; the last chunk padded to the same size,
+   so one compiled program serves all), then the failures are retried over the whole set.
+   With a :class:`~brachx.utils.resume.UnitStore` every solved chunk is kept, and a killed
+   job resumes from its last chunk with the same results (each problem's solve does not
+   depend on the others in its chunk).
 4. Each solution is executed with the PD law of Eq. (7) (:mod:`brachx.control.pd`) in
    the MJX swing model of *that* robot: the K models differ only in a few
    arrays (masses, inertias, positions), which :func:`brachx.robot.batch.batched_mjx_model`
@@ -48,6 +53,8 @@ from brachx.robot.perturb import (
 from brachx.robot.sim import make_data, mjx_rollout
 from brachx.utils.files import atomic_path
 from brachx.utils.paths import DATA_DIR
+from brachx.utils.progress import Progress
+from brachx.utils.resume import UnitStore
 
 SHIPPED_EXPERTS = DATA_DIR / "experts.npz"  # 1024 experts (the experts job, K = 1024)
 
@@ -107,6 +114,7 @@ class ExpertSettings:
     max_iterations: int = 400  # solver iterations (the approach wedge needs ~180) [-]
     warm_start: bool = True  # start every perturbed NLP from the nominal robot's solution
     retry: bool = True  # re-solve failures from the line, then from the nearest solved problem
+    solve_chunk: int = 256  # problems per batched solve (one resumable unit of the job) [-]
     # the swing model's swinging hand: "servo" (on its servoed wrist, as in the full model),
     # "upright" (a point mass at the wrist) or "rigid"
     hand_b: str = swing_model.DEFAULT_HAND_B
@@ -153,8 +161,44 @@ def track(
     }
 
 
-def build_dataset(settings: ExpertSettings, base: RobotConfig | None = None) -> dict[str, Any]:
-    """Run the whole pipeline; returns the arrays of :data:`SCHEMA` and stage timings [s]."""
+def _solve_chunks(
+    solver, problems, guess, k: int, size: int, store: UnitStore | None, progress: Progress | None
+):
+    """``solver`` over the k problems in chunks of ``size`` (stored and reused via ``store``);
+    the solutions of all k."""
+    starts = list(range(0, k, size))
+    pick = lambda s: np.minimum(np.arange(s, s + size), k - 1)  # noqa: E731 - pads the last
+    part = jax.tree.map(lambda a: a[pick(0)], problems)
+    abstract = jax.eval_shape(solver, part, *guess)
+    leaves_def = jax.tree.structure(abstract)
+    parts = []
+    for i, s in enumerate(starts):
+        stored = store.get_arrays(f"solve_{i}") if store is not None else None
+        if stored is None:
+            part = jax.tree.map(lambda a, s=s: a[pick(s)], problems)
+            sol = jax.block_until_ready(solver(part, *guess))
+            leaves = [np.asarray(v) for v in jax.tree.leaves(sol)]
+            if store is not None:
+                store.put_arrays(f"solve_{i}", {f"leaf_{j}": v for j, v in enumerate(leaves)})
+            if progress is not None:
+                progress.update(f"problems {s}-{min(s + size, k) - 1}")
+        else:
+            leaves = [stored[f"leaf_{j}"] for j in range(len(stored))]
+        parts.append(leaves)
+    cat = [np.concatenate(ls)[:k] for ls in zip(*parts, strict=True)]
+    return jax.tree.unflatten(leaves_def, [jnp.asarray(v) for v in cat])
+
+
+def build_dataset(
+    settings: ExpertSettings,
+    base: RobotConfig | None = None,
+    store: UnitStore | None = None,
+    progress: bool | None = None,
+) -> dict[str, Any]:
+    """Run the whole pipeline; returns the arrays of :data:`SCHEMA` and stage timings [s].
+
+    ``store``: solved chunks are kept there and read back (resume); ``progress``: a bar over
+    the chunks (None: on a terminal; otherwise a line per chunk; False: silent)."""
     trajopt.enable_float64()
     base = base or default_robot()
     k = settings.num_experts
@@ -200,10 +244,14 @@ def build_dataset(settings: ExpertSettings, base: RobotConfig | None = None) -> 
                 f" {trajopt.report(nominal_sol)}"
             )
         guess = (nominal_sol.x, nominal_sol.u)
-    if guess is not None:
-        sol = trajopt.batch_solver_warm(options)(problems, *guess)
-    else:
-        sol = trajopt.batch_solver(options)(problems)
+    solver = (
+        trajopt.batch_solver_warm(options) if guess is not None else trajopt.batch_solver(options)
+    )
+    size = min(int(settings.solve_chunk), k)
+    n_chunks = -(-k // size)
+    done = sum(store.get_arrays(f"solve_{i}") is not None for i in range(n_chunks)) if store else 0
+    with Progress(n_chunks, "chunk", "experts: solve", initial=done, enabled=progress) as bar:
+        sol = _solve_chunks(solver, problems, guess or (), k, size, store, bar)
     if settings.retry:
         sol, stage = trajopt.retry_failures(problems, sol, options, retry_line=guess is not None)
     else:

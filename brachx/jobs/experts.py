@@ -2,7 +2,9 @@
 
 Solves the nominal swing (``<workdir>/nominal.npz``), builds the dataset
 (:func:`brachx.datasets.experts.build_dataset`, ``<workdir>/experts.npz``) and prints a
-summary per stage.
+summary per stage.  Solved chunks of ``solve_chunk`` problems are kept in
+``<workdir>/chunks/``, so a killed run restarted with the same command solves only the
+chunks it lacks and writes the same ``experts.npz``.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from brachx.jobs.checks import check, check_choice
 from brachx.robot.config import default_robot
 from brachx.robot.swing_model import HAND_B_MODES
 from brachx.utils.configs import config_dict, settings_from
+from brachx.utils.resume import UnitStore
 
 
 def validate(c: Any) -> None:
@@ -54,7 +57,8 @@ def run(config: Any, workdir: str | Path) -> dict[str, Any]:
     if bool(sol.converged):
         print(f"nominal: wrote {trajopt.save_solution(workdir / 'nominal.npz', nominal, sol)}")
     print(f"stage nominal solve (compile + run): {time.perf_counter() - t0:.1f} s")
-    data = build_dataset(settings, base)
+    store = UnitStore(workdir / "chunks", config_dict(config))
+    data = build_dataset(settings, base, store)
     for stage, seconds in data["timings"].items():
         print(f"stage {stage}: {seconds:.1f} s")
     conv = data["converged"]

@@ -34,16 +34,21 @@ def test_reference_interpolation_and_pd_law():
     assert float(pd.pd_torque(g, 0.0, 0.0, -5.0, 0.0, 12.0)) == -12.0
 
 
-@pytest.mark.slow
-def test_experts_job_tiny(tmp_path):
-    cmd = [
-        sys.executable,
+def _experts_cli(workdir) -> list[str]:
+    """The experts job on 3 small problems (with ``--config.solve_chunk=2``: two chunks,
+    the second padded)."""
+    return [
         "train.py",
         "--config=configs/experts.py",
-        f"--workdir={tmp_path}",
+        f"--workdir={workdir}",
         "--config.num_experts=3",
         "--config.num_nodes=11",
     ]
+
+
+@pytest.mark.slow
+def test_experts_job_tiny_and_resumed_after_a_kill(tmp_path, kill_when):
+    cmd = [sys.executable, *_experts_cli(tmp_path), "--config.solve_chunk=2"]
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
     assert out.returncode == 0, out.stderr[-3000:]
     printed = re.search(r"experts: (\d+) / 3 converged", out.stdout)
@@ -72,3 +77,22 @@ def test_experts_job_tiny(tmp_path):
     np.testing.assert_allclose(kept.states[:, 0, 1:], a["x0"], atol=1e-5)
     assert np.all(a["max_defect"] <= 1e-6) and np.all(a["hand_error"] < 0.10)
     assert not np.allclose(a["x0"][0], a["x0"][1])  # perturbed starts, not copies
+    assert sorted(p.name for p in (tmp_path / "chunks").iterdir()) == [
+        "solve_0.npz", "solve_1.npz", "store.json"
+    ]  # fmt: skip
+    assert re.search(r"experts: solve: chunk 2/2 done", out.stdout), out.stdout[-2000:]
+
+    # Killed (SIGKILL) once its first chunk is solved, then restarted with the same command:
+    # the second run solves only the rest and writes the same experts.npz, to the bit.
+    from brachx.utils.paths import REPO_ROOT
+
+    again = tmp_path / "killed"
+    cmd = [*_experts_cli(again), "--config.solve_chunk=2"]
+    printed = kill_when(cmd, (again / "chunks" / "solve_0.npz").exists, cwd=REPO_ROOT)
+    assert not (again / "experts.npz").exists(), printed
+    out = subprocess.run([sys.executable, *cmd], capture_output=True, text=True, timeout=900)
+    assert out.returncode == 0, out.stderr[-3000:]
+    resumed = experts.load_experts(again / "experts.npz", converged_only=False)
+    assert resumed.config == data.config
+    for key, v in data.arrays.items():
+        np.testing.assert_array_equal(resumed.arrays[key], v, err_msg=key)
