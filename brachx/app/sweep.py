@@ -10,7 +10,10 @@ split), so a typo fails before anything runs with a one-line
 :func:`run_sweep` runs the cartesian product one after another, each run in
 its own subfolder named after its overrides (``seed=0,gail.lr=0.001``), then
 writes ``summary.csv`` and ``summary.md`` (one row per run: its overrides, its
-status and its final metrics) and ``sweep.json`` into the sweep's workdir.
+status and its final metrics) and ``sweep.json`` into the sweep's workdir.  A sweep
+restarted with the same command in the same workdir keeps the runs that ``sweep.json``
+records as ok and runs the rest (a run that was killed resumes from its own store when its
+job keeps one).
 
 Example::
 
@@ -363,11 +366,21 @@ def run_sweep(
     sweep goes on; any other propagates.  The summary files are rewritten
     after every run, so an interrupted sweep still has a table of what ran.
     """
+    from brachx.utils.progress import Progress
+
     workdir = Path(workdir)
     results: list[RunResult] = []
+    done = finished_runs(workdir, spec, base_config)
+    names = [run_name(o) for o, _ in runs]
+    if any(n in done for n in names):
+        log(f"sweep: {sum(n in done for n in names)} of {len(runs)} runs done before, kept")
+    bar = Progress(len(runs), "run", "sweep", initial=sum(n in done for n in names))
     for i, (overrides, config) in enumerate(runs):
-        name = run_name(overrides)
+        name = names[i]
         run_dir = workdir / name
+        if name in done:
+            results.append(done[name]._replace(overrides=dict(overrides)))
+            continue
         log(f"sweep: run {i + 1}/{len(runs)}: {name}")
         try:
             metrics = run_fn(config, run_dir)
@@ -382,4 +395,27 @@ def run_sweep(
             log(f"sweep: run {name} {status}")
         results.append(RunResult(name, dict(overrides), status, flat))
         write_summary(results, workdir, spec, base_config)
+        bar.update(f"{name}: {status}")
+    bar.close()
+    write_summary(results, workdir, spec, base_config)
     return results
+
+
+def finished_runs(
+    workdir: str | os.PathLike, spec: str, base_config: Mapping[str, Any] | None
+) -> dict[str, RunResult]:
+    """The runs that ``workdir/sweep.json`` records as ok, if it holds this sweep (the same
+    spec and base config); by name."""
+    path = Path(workdir) / SWEEP_JSON
+    try:
+        record = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return {}
+    base = json.loads(json.dumps(dict(base_config or {}), sort_keys=True, default=str))
+    if record.get("spec") != spec or record.get("base_config") != base:
+        return {}
+    return {
+        r["name"]: RunResult(r["name"], r["overrides"], r["status"], r["metrics"])
+        for r in record.get("runs", [])
+        if r.get("status") == "ok"
+    }

@@ -113,6 +113,38 @@ def test_run_sweep_writes_summaries(tmp_path):
         )
 
 
+def test_a_restarted_sweep_keeps_its_finished_runs(tmp_path):
+    """A sweep stopped in its third run and restarted with the same spec runs only the third
+    and fourth; the same spec with another base config, or another spec, starts over."""
+    spec = "seed=0,1,2,3"
+    calls = []
+
+    def run(config, run_dir, stop_at=None):
+        calls.append(config.seed)
+        if config.seed == stop_at:
+            raise KeyboardInterrupt  # killed: outside ``errors``, it ends the sweep
+        if config.seed == 1:
+            raise ValueError("seed 1 failed")
+        return {"loss": 0.5 + config.seed}
+
+    runs = sweep.plan(_config(), spec)
+    kw = dict(spec=spec, errors=(ValueError,), base_config={"lr": 1}, log=lambda s: None)
+    with pytest.raises(KeyboardInterrupt):
+        sweep.run_sweep(runs, tmp_path, lambda c, d: run(c, d, stop_at=2), **kw)
+    assert calls == [0, 1, 2]
+    calls.clear()
+    results = sweep.run_sweep(runs, tmp_path, run, **kw)
+    assert calls == [1, 2, 3]  # the failed run is tried again, the ok one kept
+    assert [r.status for r in results] == ["ok", "failed: seed 1 failed", "ok", "ok"]
+    assert [r.metrics.get("loss") for r in results] == [0.5, None, 2.5, 3.5]
+    uninterrupted = tmp_path / "fresh"
+    sweep.run_sweep(runs, uninterrupted, run, **kw)
+    assert (tmp_path / "summary.csv").read_text() == (uninterrupted / "summary.csv").read_text()
+    calls.clear()
+    sweep.run_sweep(runs, tmp_path, run, **(kw | {"base_config": {"lr": 2}}))
+    assert calls == [0, 1, 2, 3]
+
+
 @pytest.fixture
 def toy_job(monkeypatch):
     calls = []
@@ -172,7 +204,7 @@ def test_a_failing_run_leaves_nothing_behind(tmp_path, toy_job, capsys):
 
 
 @pytest.mark.slow
-def test_train_py_sweep_end_to_end_tiny_grasp(tmp_path):
+def test_train_py_sweep_end_to_end_tiny_grasp(tmp_path, kill_when):
     tiny = [
         "--config.num_train_scenarios=2",
         "--config.num_val_scenarios=2",
@@ -200,3 +232,18 @@ def test_train_py_sweep_end_to_end_tiny_grasp(tmp_path):
     assert (
         "| seed=1,learning_rate=0.001 | 1 | 0.001 | ok |" in (tmp_path / "summary.md").read_text()
     )
+
+    # killed (SIGKILL) in its second run and restarted with the same command: the first run
+    # is kept, the second run again, and the summary is the uninterrupted one
+    again = tmp_path / "killed"
+    cmd = [*cmd[1:-1], f"--workdir={again}", *tiny, "--sweep=seed=0,1 learning_rate=1e-3"]
+    kill_when(cmd, (again / "sweep.json").exists)
+    assert len(json.loads((again / "sweep.json").read_text())["runs"]) == 1
+    out = subprocess.run([sys.executable, *cmd], capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "1 of 2 runs done before, kept" in out.stdout, out.stdout
+    timing = lambda k: k.endswith("_s") or "seconds" in k or "time" in k  # noqa: E731
+    resumed = list(csv.DictReader((again / "summary.csv").open()))
+    assert [{k: v for k, v in r.items() if not timing(k)} for r in resumed] == [
+        {k: v for k, v in r.items() if not timing(k)} for r in rows
+    ]
