@@ -351,21 +351,23 @@ def run_scenarios(
     cfg: RobotConfig | None = None,
     ep: EpisodeSettings | None = None,
     record: bool = False,
+    progress: Callable[[int], None] | None = None,
 ) -> Outcome:
     """Simulate every scenario of ``sc`` (leading axis N) with ``controller`` on hand A.
 
     With ``record`` the finger states and commanded torques of every
     ``ep.record_every``-th control step (close and hold) are returned,
-    shape (N, T, 16).
+    shape (N, T, 16).  ``progress`` is called with the scenarios of each chunk as it ends.
     """
     cfg = cfg or default_robot()
     ep = ep or EpisodeSettings()
     sc = jax.tree.map(lambda x: np.asarray(x, np.float64), sc)
     n = sc.bar_radius.shape[0]
-    parts = [
-        _run_chunk(take(sc, slice(s, s + ep.chunk)), controller, cfg, ep, record)
-        for s in range(0, n, ep.chunk)
-    ]
+    parts = []
+    for s in range(0, n, ep.chunk):
+        parts.append(_run_chunk(take(sc, slice(s, s + ep.chunk)), controller, cfg, ep, record))
+        if progress is not None:
+            progress(min(ep.chunk, n - s))
     return Outcome(
         *(None if parts[0][j] is None else np.concatenate([p[j] for p in parts]) for j in range(9))
     )

@@ -1,10 +1,11 @@
 """The ``gail`` job (``configs/gail.py``): train the GAIL swing policy, log, export, evaluate.
 
-The run is :func:`brachx.learn.gail.make_trainer`'s pure epoch, scanned in jitted chunks
-of ``checkpoint_every`` epochs; after each chunk the job writes the Orbax checkpoint, the
-CSV log, TensorBoard events and the progress bar (tqdm).  A killed run restarted with the
-same command resumes from its latest checkpoint and ends bit-identical to an uninterrupted
-one; a different config in the same workdir is refused.
+The run is :func:`brachx.learn.gail.make_trainer`'s pure epoch, scanned in jitted chunks of
+``checkpoint_every`` epochs; after each chunk the job writes the Orbax checkpoint, the CSV
+log, TensorBoard events and the progress (a tqdm bar on a terminal, a line per checkpoint
+elsewhere). A killed run restarted with the same command resumes from its latest checkpoint
+and ends bit-identical to an uninterrupted one; a different config in the same workdir is
+refused.
 """
 
 from __future__ import annotations
@@ -43,6 +44,7 @@ from brachx.robot.perturb import PAPER_RANGES
 from brachx.utils.configs import config_dict
 from brachx.utils.errors import CheckpointError, InputError
 from brachx.utils.files import atomic_path, write_json_atomic
+from brachx.utils.progress import Progress
 
 # Config fields that may change between a run and its resumption (they do not affect results).
 RESUMABLE_FIELDS = ("halt_after_epochs", "checkpoint_dir", "progress", "eval_envs")
@@ -53,7 +55,7 @@ JOB_FIELDS = {
     "checkpoint_every": 20,  # epochs per jitted chunk, Orbax checkpoint and log flush [-]
     "checkpoint_dir": "",  # exported policy; "" = <workdir>/policy
     "halt_after_epochs": 0,  # stop as if killed after this many epochs (tests); 0 = never
-    "progress": True,  # tqdm progress bar
+    "progress": True,  # progress: a bar on a terminal, else a line per checkpoint
     "eval_envs": 1024,  # deterministic evaluation swings after training (0 = none) [-]
 }
 
@@ -144,7 +146,6 @@ def run(config: Any, workdir: str | os.PathLike) -> dict[str, Any]:
     """
     import orbax.checkpoint as ocp
     from tensorboardX import SummaryWriter
-    from tqdm import tqdm
 
     t_start = time.perf_counter()
     workdir = Path(workdir).resolve()
@@ -205,12 +206,8 @@ def run(config: Any, workdir: str | os.PathLike) -> dict[str, Any]:
 
     halt = int(config.halt_after_epochs)
     writer = SummaryWriter(str(workdir / "tb"))
-    bar = tqdm(
-        total=s.epochs,
-        initial=start,
-        desc="gail",
-        unit="epoch",
-        disable=not config.progress,
+    bar = Progress(
+        s.epochs, "epoch", "gail", initial=start, enabled=None if config.progress else False
     )
     t_train = time.perf_counter()
     epoch_times = []
@@ -246,13 +243,11 @@ def run(config: Any, workdir: str | os.PathLike) -> dict[str, Any]:
         mgr.wait_until_finished()
         _write_csv(csv_path, rows, keys)
         last = rows[-1]
-        bar.set_postfix(
-            D=f"{last['disc/loss']:.3f}",
-            acc_e=f"{last['disc/acc_expert']:.2f}",
-            acc_p=f"{last['disc/acc_policy']:.2f}",
-            succ=f"{last['swing/success']:.2f}",
+        bar.update(
+            f"D {last['disc/loss']:.3f}, acc_e {last['disc/acc_expert']:.2f},"
+            f" acc_p {last['disc/acc_policy']:.2f}, succ {last['swing/success']:.2f}",
+            n,
         )
-        bar.update(n)
         if halt and e >= halt and e < s.epochs:
             halted = True
             break

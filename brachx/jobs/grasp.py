@@ -25,6 +25,7 @@ from brachx.learn import grasp_net as gn
 from brachx.robot.config import default_robot
 from brachx.utils.configs import config_dict
 from brachx.utils.files import atomic_path, write_json_atomic
+from brachx.utils.progress import Progress
 from brachx.utils.stats import fmt_count, wilson
 
 
@@ -123,17 +124,19 @@ def run(config: Any, workdir: str | os.PathLike) -> dict[str, Any]:
     sc_val = gd.sample_scenarios(k_val, int(config.num_val_scenarios), ranges, robot)
     teacher = gd.teacher(lim)
 
+    n_tr, n_val = int(config.num_train_scenarios), int(config.num_val_scenarios)
+    # the scenarios simulated: teacher data (training, held out), then the regressor held out
+    bar = Progress(n_tr + 2 * n_val, "scenario", "grasp")
+    tick = lambda k: bar.update("", k)  # noqa: E731
     t0 = time.perf_counter()
-    out_train = gd.run_scenarios(sc_train, teacher, robot, episode, record=True)
-    out_val = gd.run_scenarios(sc_val, teacher, robot, episode, record=True)
+    out_train = gd.run_scenarios(sc_train, teacher, robot, episode, record=True, progress=tick)
+    out_val = gd.run_scenarios(sc_val, teacher, robot, episode, record=True, progress=tick)
     t_collect = time.perf_counter() - t0
     d_train, d_val = gd.to_dataset(out_train), gd.to_dataset(out_val)
-    n_tr, n_val = len(out_train.success), len(out_val.success)
-    print(
+    bar.write(
         f"teacher data: {int(out_train.success.sum())}/{n_tr} training and"
         f" {int(out_val.success.sum())}/{n_val} held-out scenarios succeeded;"
-        f" {len(d_train.q)} + {len(d_val.q)} samples ({t_collect:.0f} s)",
-        flush=True,
+        f" {len(d_train.q)} + {len(d_val.q)} samples ({t_collect:.0f} s)"
     )
     if len(d_train.q) == 0 or len(d_val.q) == 0:
         raise ValueError("no successful teacher scenario to train or validate on")
@@ -145,10 +148,9 @@ def run(config: Any, workdir: str | os.PathLike) -> dict[str, Any]:
     t_train = time.perf_counter() - t0
     every = max(1, settings.epochs // 10)
     for e in range(every - 1, settings.epochs, every):
-        print(
+        bar.write(
             f"epoch {e + 1:4d}  train MSE {hist['train/mse'][e]:.3e}"
-            f"  val MSE {hist['val/mse'][e]:.3e} N^2 m^2",
-            flush=True,
+            f"  val MSE {hist['val/mse'][e]:.3e} N^2 m^2"
         )
     y_val = np.asarray(data.y_val)
     q_val, dq_val = data.x_val[:, : gn.HAND_DOF], data.x_val[:, gn.HAND_DOF :]
@@ -180,8 +182,9 @@ def run(config: Any, workdir: str | os.PathLike) -> dict[str, Any]:
     loaded = gn.load_grasp_net(ckpt)  # evaluate what was saved
 
     t0 = time.perf_counter()
-    out_net = gd.run_scenarios(sc_val, gn.controller(loaded), robot, episode)
+    out_net = gd.run_scenarios(sc_val, gn.controller(loaded), robot, episode, progress=tick)
     t_eval = time.perf_counter() - t0
+    bar.close()
     for name, out in (("teacher", out_val), ("net", out_net)):
         k = int(out.success.sum())
         _, lo, hi = wilson(k, n_val)
