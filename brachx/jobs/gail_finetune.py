@@ -6,6 +6,12 @@ are the ones ``eval.py`` runs.  Outputs in the workdir: ``policy/`` (the fine-tu
 the GAIL checkpoint format, loadable by :func:`brachx.learn.gail.load_policy` and as
 ``gail@DIR`` in ``eval.py``), ``rounds.csv``, ``metrics.json`` and, with ``save_labels``,
 ``labels.npz`` (the aggregate: inputs ``x`` (N, D), PD's torques ``y`` (N,) [N m]).
+
+After every round the policy, the aggregate and the round's row are kept in
+``<workdir>/rounds/`` (the row last, atomically: a round is done when its row is there), so
+a killed run restarted with the same command goes on from its last finished round and ends
+with the same policy and ``rounds.csv`` as an uninterrupted run (times aside).  Each
+round's fit draws from the key the uninterrupted run would have at that round.
 """
 
 from __future__ import annotations
@@ -27,6 +33,10 @@ from brachx.robot.config import RobotConfig
 from brachx.utils.configs import config_dict
 from brachx.utils.errors import InputError
 from brachx.utils.files import atomic_path
+from brachx.utils.progress import Progress
+from brachx.utils.resume import UnitStore
+
+ROUNDS = "rounds"  # <workdir>/rounds: the finished rounds of a run
 
 
 def validate(config) -> dict[str, Any]:
@@ -46,6 +56,39 @@ def validate(config) -> dict[str, Any]:
     return settings
 
 
+def _round_dir(store: UnitStore, r: int) -> Path:
+    return store.folder / f"round_{r}"
+
+
+def _keep_round(store: UnitStore, r: int, net, data: Labelled, row: dict) -> dict:
+    """Store round ``r`` (its policy and aggregate, then its row); returns the row as stored."""
+    where = _round_dir(store, r)
+    save_policy(where / "policy", net, {"round": r})
+    with atomic_path(where / "labels.npz") as tmp:
+        np.savez(tmp, x=data.x, y=data.y)
+    stored = store.put(f"round_{r}", row)
+    if r > 0:  # the aggregate of the round before is part of this one
+        (_round_dir(store, r - 1) / "labels.npz").unlink(missing_ok=True)
+    return stored
+
+
+def _resume(store: UnitStore, net, rounds: int) -> tuple[list[dict], list[Labelled], Any]:
+    """The rows, aggregate and policy after the finished rounds in ``store`` (none: the
+    starting policy and nothing aggregated)."""
+    rows = []
+    for r in range(rounds):
+        row = store.get(f"round_{r}")
+        if row is None:
+            break
+        rows.append(row)
+    if not rows:
+        return [], [], net
+    last = _round_dir(store, len(rows) - 1)
+    with np.load(last / "labels.npz") as f:
+        data = Labelled(f["x"], f["y"])
+    return rows, [data], load_policy(last / "policy")
+
+
 def run(config, workdir: str | Path) -> dict[str, Any]:
     """The job: ``rounds`` of roll out, label, aggregate, refit; then export the policy."""
     settings = validate(config)
@@ -59,15 +102,19 @@ def run(config, workdir: str | Path) -> dict[str, Any]:
     net = load_policy(config.gail_checkpoint)
     scales = settings["scales"]
     n = int(config.episodes)
-    rows: list[dict[str, Any]] = []
-    agg: list[Labelled] = []
+    store = UnitStore(workdir / ROUNDS, config_dict(config))
+    rows, agg, net = _resume(store, net, int(config.rounds))
     record = None
     key = jax.random.key(int(config.seed))
+    for _ in rows:  # the key the uninterrupted run has after these rounds
+        key, _ = jax.random.split(key)
     print(
         f"gail_finetune: {config.rounds} rounds x {n} episodes at scales {scales};"
         f" policy {config.gail_checkpoint}"
+        + (f"; {len(rows)} rounds done before, in {store.folder}" if rows else "")
     )
-    for r in range(int(config.rounds)):
+    bar = Progress(int(config.rounds), "round", "gail_finetune", initial=len(rows))
+    for r in range(len(rows), int(config.rounds)):
         t0 = time.perf_counter()
         succ = {}
         for j, scale in enumerate(scales):
@@ -87,6 +134,7 @@ def run(config, workdir: str | Path) -> dict[str, Any]:
             succ[f"success_{scale:g}x"] = rate
         t_roll = time.perf_counter() - t0
         all_data = Labelled(*(np.concatenate(a) for a in zip(*agg, strict=True)))
+        agg = [all_data]
         key, k_fit = jax.random.split(key)
         net, loss = fit(
             net, all_data, int(config.fit_steps), int(config.fit_batch), float(config.fit_lr), k_fit
@@ -99,14 +147,10 @@ def run(config, workdir: str | Path) -> dict[str, Any]:
             "rollout_s": t_roll,
             "round_s": time.perf_counter() - t0,
         }
-        rows.append(row)
-        print(
-            "  "
-            + ", ".join(
-                f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in row.items()
-            ),
-            flush=True,
-        )
+        rows.append(_keep_round(store, r, net, all_data, row))
+        bar.update(", ".join(f"{k} {v:.3g}" for k, v in succ.items()) + f", mse {loss:.3g}")
+    bar.close()
+    all_data = agg[0]
     info = {
         "finetuned_from": str(config.gail_checkpoint),
         "rounds": rows,

@@ -63,23 +63,33 @@ def test_bad_settings_are_refused(override, words):
         finetune_job.validate(_config(**override))
 
 
-def test_job_rolls_out_on_the_full_model_labels_both_hands_and_exports(tmp_path):
+TINY = dict(
+    rounds=2,
+    episodes=2,
+    chunk=2,
+    scales="1",
+    fit_steps=5,
+    fit_batch=64,
+    save_labels=True,
+    gail_checkpoint=str(REPO / "checkpoints" / "gail_pre_finetune"),
+    grasp_checkpoint=str(REPO / "checkpoints" / "grasp_net"),
+)
+
+
+@pytest.fixture(scope="module")
+def finetuned(tmp_path_factory):
+    """The job at tiny size (two rounds of two episodes), uninterrupted, in this process."""
+    c = _config(**TINY)
+    cli.validate(c)
+    out = tmp_path_factory.mktemp("finetune")
+    return c, cli.run_one(c, out), out
+
+
+def test_job_rolls_out_on_the_full_model_labels_both_hands_and_exports(finetuned):
     """Two rounds of two episodes with the shipped policy through the train.py job: the
     labelled states cover the swing (hand A holding) and the next swing's first second
     (hand B holding), the aggregate grows, and the exported policy loads."""
-    c = _config(
-        rounds=2,
-        episodes=2,
-        chunk=2,
-        scales="1",
-        fit_steps=5,
-        fit_batch=64,
-        save_labels=True,
-        gail_checkpoint=str(REPO / "checkpoints" / "gail_pre_finetune"),
-        grasp_checkpoint=str(REPO / "checkpoints" / "grasp_net"),
-    )
-    cli.validate(c)
-    metrics = cli.run_one(c, tmp_path)
+    c, metrics, tmp_path = finetuned
     with open(tmp_path / "rounds.csv") as f:
         rows = list(csv.DictReader(f))
     assert [int(r["round"]) for r in rows] == [0, 1]
@@ -127,3 +137,34 @@ def test_job_rolls_out_on_the_full_model_labels_both_hands_and_exports(tmp_path)
     pick = jax.tree.map(lambda a: a[robot], refs)
     y_hat = np.asarray(law(pick, jnp.asarray(x0[:, :5]), jnp.asarray(holding)))
     np.testing.assert_allclose(y0, y_hat, atol=2e-4)
+
+
+def test_killed_job_resumes_from_its_last_round_and_ends_the_same(finetuned, kill_when, tmp_path):
+    """train.py killed (SIGKILL) once its first round is stored, then restarted with the same
+    command: it runs the second round only and ends with the uninterrupted run's policy,
+    labels and rounds.csv (times aside), bit for bit."""
+    import subprocess
+    import sys
+
+    _, _, straight = finetuned
+    work = tmp_path / "run"
+    cmd = ["train.py", "--config=configs/gail_finetune.py", f"--workdir={work}"]
+    cmd += [f"--config.{k}={v}" for k, v in TINY.items()]
+    kill_when(cmd, (work / "rounds" / "round_0.json").exists, cwd=REPO)
+    assert not (work / "rounds" / "round_1.json").exists() and not (work / "policy").exists()
+    out = subprocess.run([sys.executable, *cmd], cwd=REPO, capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "1 rounds done before" in out.stdout, out.stdout[-2000:]
+    times = ("rollout_s", "round_s")
+
+    def rows(d):
+        with open(d / "rounds.csv") as f:
+            return [{k: v for k, v in r.items() if k not in times} for r in csv.DictReader(f)]
+
+    assert rows(work) == rows(straight)
+    a, b = gail.load_policy(straight / "policy"), gail.load_policy(work / "policy")
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    la, lb = np.load(straight / "labels.npz"), np.load(work / "labels.npz")
+    np.testing.assert_array_equal(la["x"], lb["x"])
+    np.testing.assert_array_equal(la["y"], lb["y"])
