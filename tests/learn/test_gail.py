@@ -9,6 +9,9 @@ from __future__ import annotations
 
 import csv
 import json
+import re
+import subprocess
+import sys
 import tempfile
 from pathlib import Path
 
@@ -23,9 +26,11 @@ from brachx.jobs import gail as gail_job
 from brachx.learn import gail
 from brachx.robot.config import default_robot
 from brachx.robot.perturb import Ranges
-from brachx.utils.configs import load_config
+from brachx.utils.configs import config_dict, load_config
 from brachx.utils.errors import CheckpointError
-from brachx.utils.paths import CONFIGS_DIR
+from brachx.utils.paths import CONFIGS_DIR, REPO_ROOT
+
+REPO = REPO_ROOT
 
 _SMALL: dict[int, str] = {}
 
@@ -273,16 +278,28 @@ def _rows(path):
 
 
 @pytest.mark.slow
-def test_resumed_run_equals_uninterrupted_run(tmp_path):
-    straight = gail_job.run(tiny_config(), tmp_path / "a")
-    assert straight["epochs_done"] == 4 and not straight["halted"]
+def test_resumed_run_equals_uninterrupted_run(tmp_path, kill_when):
+    """train.py killed (SIGKILL) after its first checkpoint and restarted with the same
+    command ends with the policy and metrics.csv of the uninterrupted run, bit for bit."""
+    over = dict(epochs=12)
+    straight = gail_job.run(tiny_config(**over), tmp_path / "a")
+    assert straight["epochs_done"] == 12 and not straight["halted"]
 
-    halted = gail_job.run(tiny_config(halt_after_epochs=2), tmp_path / "b")
-    assert halted["halted"] and halted["epochs_done"] == 2
-    assert not (tmp_path / "b" / "policy").exists()
-    # the "killed" run left a latest checkpoint; a second call resumes from it
-    resumed = gail_job.run(tiny_config(), tmp_path / "b")
-    assert resumed["epochs_done"] == 4
+    work = tmp_path / "b"
+    default = config_dict(load_config(CONFIGS_DIR / "gail.py"))
+    cmd = ["train.py", "--config=configs/gail.py", f"--workdir={work}"] + [
+        f"--config.{k}={v}" for k, v in config_dict(tiny_config(**over)).items() if v != default[k]
+    ]
+    kill_when(cmd, (work / "checkpoints" / "2").is_dir, cwd=REPO)
+    assert not (work / "policy").exists()  # killed mid-run
+    out = subprocess.run([sys.executable, *cmd], cwd=REPO, capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert re.search(r"gail: resumed from epoch (2|4|6|8|10)", out.stdout), out.stdout[-2000:]
+    # the job's own halt (a stop at a checkpoint, without a signal) resumes the same way
+    halted = gail_job.run(tiny_config(**over, halt_after_epochs=4), tmp_path / "c")
+    assert halted["halted"] and halted["epochs_done"] == 4
+    assert gail_job.run(tiny_config(**over), tmp_path / "c")["epochs_done"] == 12
+    assert _rows(tmp_path / "c" / "metrics.csv") == _rows(tmp_path / "a" / "metrics.csv")
 
     pa, pb = (
         gail.load_policy(tmp_path / "a" / "policy"),
@@ -291,7 +308,7 @@ def test_resumed_run_equals_uninterrupted_run(tmp_path):
     for x, y in zip(jax.tree.leaves(pa), jax.tree.leaves(pb), strict=True):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     ra, rb = _rows(tmp_path / "a" / "metrics.csv"), _rows(tmp_path / "b" / "metrics.csv")
-    assert [int(float(r["epoch"])) for r in rb] == [0, 1, 2, 3]
+    assert [int(float(r["epoch"])) for r in rb] == list(range(12))
     assert ra == rb  # every logged metric of every epoch, bit for bit
 
     # the training checkpoint directory loads as a policy too (its latest step)
