@@ -13,10 +13,11 @@ non-zero exit code and nothing half-written:
   run created in its workdir is removed again (entries that existed before
   are kept), so a rejected run leaves no files behind.
 
-Range checks: every job module has its ``validate(config)`` (:mod:`brachx.jobs`),
-and a config file may define its own ``validate(config)`` next to ``get_config()``;
-both run.  Each raises
-:class:`InputError` with a message like ``config.epochs=0: must be >= 1``.
+Range checks: every job module has its ``validate(config)`` (:mod:`brachx.jobs`), driven by
+its table of field domains (:mod:`brachx.jobs.checks`: type, finite, range, choice) plus its
+checks of combinations and of the input checkpoints' ``meta.json``, and a config file may
+define its own ``validate(config)`` next to ``get_config()``; both run.  Each raises
+:class:`InputError` with a message like ``config.epochs=0: must be >= 1 and <= 100000``.
 Fields named ``checkpoint`` or ``*_checkpoint`` are *input* checkpoints and
 ``*_path`` input files: when non-empty they must exist (output folders are
 called ``*_dir``).
@@ -164,7 +165,7 @@ def validate(config: Any, module: Any = None) -> None:
     """All checks of ``config``: its job's validator, the config module's ``validate``, paths."""
     if "job" not in config.keys():
         raise InputError("config has no 'job' field")
-    if config.job not in JOBS:
+    if not (isinstance(config.job, str) and config.job in JOBS):
         raise InputError(f"unknown job {config.job!r} (known: {', '.join(sorted(JOBS))})")
     for hook in (job_module(config.job).validate, getattr(module, "validate", None)):
         if not callable(hook):

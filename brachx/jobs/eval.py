@@ -12,6 +12,7 @@ workdir: ``metrics.json`` (schema in ``docs/evaluation.md``), ``table.md`` and
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 from typing import Any
 
@@ -19,49 +20,89 @@ import numpy as np
 
 from brachx.eval.paper import PAPER_TABLE1
 from brachx.eval.runner import CONTROLLERS, Runner
-from brachx.jobs.checks import check, check_choice, floats
-from brachx.learn.gail.controller import check_handover
+from brachx.jobs.checks import (
+    MAX_SEED,
+    PD_FIELDS,
+    Choice,
+    Flag,
+    Int,
+    Names,
+    Numbers,
+    Real,
+    check_fields,
+    names,
+)
+from brachx.learn.gail.checkpoint import read_policy_meta
 from brachx.learn.grasp_net import GRASP_KINDS
+from brachx.learn.grasp_net import check_checkpoint as check_grasp_checkpoint
+from brachx.robot.config import RobotConfig
 from brachx.robot.swing_model import HAND_B_MODES
-from brachx.utils.errors import InputError
+from brachx.utils.errors import CheckpointError, InputError
 from brachx.utils.files import atomic_path, write_text_atomic
 from brachx.utils.stats import fmt_mean, fmt_rate
+
+# The domain of every field of configs/eval.py (gail_finetune and table1 take these and
+# change a few).  Upper bounds: a perturbation scale of at most 4 keeps every robot physical
+# (brachx.robot.perturb: masses x (1 - 0.2 s) > 0); an episode is simulated in full at
+# 2 ms steps, so swings, times and the bar row are bounded to what ends; a chunk is one
+# vmapped batch of the full model in memory.
+FIELDS: dict[str, Any] = {
+    "controllers": Names(CONTROLLERS, ("gail@",)),
+    "scales": Numbers(lo=0, hi=4),  # x the paper's ranges
+    "angles_only": Flag(),
+    "episodes": Int(1, 1_000_000),  # per cell
+    "swings": Int(1, 50),
+    "seed": Int(0, MAX_SEED),
+    "chunk": Int(1, 8192),
+    "bar_count": Int(1, 200),  # raised to swings + 3 if fewer
+    "grasp": Choice(GRASP_KINDS),
+    "gail_handover": Real(lo=0, lo_open=True, hi=10),  # [s]
+    **PD_FIELDS,
+    "hold_time": Real(lo=0, lo_open=True, hi=10),  # [s]
+    "plan_model": Choice(HAND_B_MODES),
+    "release_tilt_deg": Real(lo=-90.0, hi=90.0),
+    "trigger_radius": Real(lo=0, lo_open=True, hi=1),  # [m]
+    "check_time": Real(lo=0, lo_open=True, hi=10),  # [s]
+    "fall_distance": Real(lo=0, lo_open=True, hi=1),  # [m]
+    "max_slip": Real(lo=0, lo_open=True, hi=1),  # [m]
+    "max_slip_roll": Real(lo=0, lo_open=True, hi=math.pi),  # [rad]
+}
+# Free: the job's name and the input checkpoints, which validate() reads cheaply
+# (meta.json) when a controller or the grasp uses them.
+FREE = ("job", "grasp_checkpoint", "gail_checkpoint")
 
 
 def validate(config) -> dict[str, Any]:
     """Checked settings of the job (one-line errors naming the field and value)."""
-    ctrls = [c.strip() for c in str(config.controllers).split(",") if c.strip()]
-    bad = [c for c in ctrls if c not in CONTROLLERS and not c.startswith("gail@")]
-    if not ctrls or bad:
-        raise InputError(
-            f"controllers = {config.controllers!r}: choose from {list(CONTROLLERS)} or gail@DIR"
-        )
+    return validate_with(config, FIELDS, FREE)
+
+
+def validate_with(config, fields: dict[str, Any], free: tuple[str, ...]) -> dict[str, Any]:
+    """The checks of an eval-style job whose fields are ``fields`` and ``free``: every
+    domain, then the checkpoints the controllers and the grasp use (their ``meta.json``,
+    nothing compiled).  Returns the controllers and scales."""
+    check_fields(config, fields, free)
+    ctrls = names(config, "controllers")
     for c in ctrls:
-        if c.startswith("gail@") and not Path(c[5:]).is_dir():
-            raise InputError(f"controllers: {c!r}: no checkpoint directory {c[5:]!r}")
-    for name in ("episodes", "swings", "chunk"):
-        if int(getattr(config, name)) < 1:
-            raise InputError(f"{name} = {getattr(config, name)!r} must be >= 1")
-    # gains and the success test: finite, and positive where a zero means nothing runs
-    check(config, "kp", lo=0)
-    check(config, "kd", lo=0)
-    check(config, "bar_count", lo=1)
-    for name in (
-        "hold_time", "trigger_radius", "check_time", "fall_distance", "max_slip", "max_slip_roll"
-    ):  # fmt: skip
-        check(config, name, lo=0, lo_open=True)
-    check_choice(config, "plan_model", HAND_B_MODES)
-    check(config, "release_tilt_deg", lo=-90.0, hi=90.0)
-    check_choice(config, "grasp", GRASP_KINDS)
+        if c.startswith("gail@"):
+            _check_policy(config, "controllers", c[5:])
+    if "gail" in ctrls:
+        _check_policy(config, "gail_checkpoint", config.gail_checkpoint)
+    if config.grasp == "regressor":
+        try:
+            check_grasp_checkpoint(config.grasp_checkpoint, RobotConfig.finger_torque_limit)
+        except CheckpointError as err:
+            raise InputError(
+                f"config.grasp_checkpoint={config.grasp_checkpoint!r}: {err}"
+            ) from None
+    return {"controllers": ctrls, "scales": fields["scales"].values(config, "scales")}
+
+
+def _check_policy(config, key: str, path: str) -> None:
     try:
-        check_handover(float(config.gail_handover))
-    except ValueError as err:
-        raise InputError(str(err)) from None
-    if "gail" in ctrls and not Path(config.gail_checkpoint).exists():
-        raise InputError(f"gail_checkpoint = {config.gail_checkpoint!r}: no such checkpoint")
-    if config.grasp == "regressor" and not Path(config.grasp_checkpoint).exists():
-        raise InputError(f"grasp_checkpoint = {config.grasp_checkpoint!r}: no such checkpoint")
-    return {"controllers": ctrls, "scales": floats(config, "scales")}
+        read_policy_meta(path)
+    except CheckpointError as err:
+        raise InputError(f"config.{key}={config[key]!r}: {err}") from None
 
 
 def _row(ctrl: str, scale: float, s: dict[str, Any]) -> str:

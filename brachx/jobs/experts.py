@@ -15,25 +15,43 @@ import numpy as np
 
 from brachx import trajopt
 from brachx.datasets.experts import ExpertSettings, build_dataset, save_experts
-from brachx.jobs.checks import check, check_choice
+from brachx.jobs.checks import (
+    MAX_SEED,
+    MAX_TORQUE,
+    PD_FIELDS,
+    PERTURBATION_FIELDS,
+    Choice,
+    Flag,
+    Int,
+    Real,
+    check_fields,
+)
 from brachx.robot.config import default_robot
 from brachx.robot.swing_model import HAND_B_MODES
 from brachx.utils.configs import config_dict, settings_from
 
+# The domain of every field.  Upper bounds: the perturbation ranges keep every robot
+# physical (masses x (1 - r) > 0, links shortened by at most 15 cm, start angles within 90
+# deg); the rest bound the size of one run (NLPs, nodes, iterations) to something that ends.
+FIELDS = {
+    "num_experts": Int(1, 100_000),
+    "seed": Int(0, MAX_SEED),
+    **PERTURBATION_FIELDS,
+    "horizon": Real(lo=0, lo_open=True, hi=5.0),  # swing time T [s]
+    "num_nodes": Int(3, 1000),
+    "torque_limit": Real(lo=0, hi=MAX_TORQUE),  # 0 = the robot's own limit
+    **PD_FIELDS,
+    "max_iterations": Int(1, 100_000),
+    "warm_start": Flag(),
+    "retry": Flag(),
+    "hand_b": Choice(HAND_B_MODES),
+}
+FREE = ("job",)
+
 
 def validate(c: Any) -> None:
-    """Ranges of the config's fields."""
-    check(c, "num_experts", lo=1)
-    check(c, "mass_range", lo=0, hi=1, hi_open=True)
-    check(c, "length_range", lo=0, hi=0.15)
-    check(c, "angle_range_deg", lo=0, hi=90)
-    check(c, "horizon", lo=0, lo_open=True)
-    check(c, "num_nodes", lo=3)
-    check(c, "torque_limit", lo=0)
-    check(c, "kp", lo=0)
-    check(c, "kd", lo=0)
-    check(c, "max_iterations", lo=1)
-    check_choice(c, "hand_b", HAND_B_MODES)
+    """Every field against its domain (:data:`FIELDS`)."""
+    check_fields(c, FIELDS, FREE)
 
 
 def run(config: Any, workdir: str | Path) -> dict[str, Any]:

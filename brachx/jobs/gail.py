@@ -25,6 +25,19 @@ import numpy as np
 
 from brachx.datasets import experts
 from brachx.envs.swing import RobotPool
+from brachx.jobs.checks import (
+    MAX_SEED,
+    MAX_TORQUE,
+    PERTURBATION_FIELDS,
+    Choice,
+    ConflictError,
+    Flag,
+    Int,
+    Real,
+    Widths,
+    check_fields,
+    check_order,
+)
 from brachx.learn.gail import (
     ExpertPairs,
     Settings,
@@ -39,9 +52,10 @@ from brachx.learn.gail import (
     save_policy,
 )
 from brachx.learn.gail.checkpoint import REMAKE, manager, policy_arrays
+from brachx.learn.gail.settings import REWARD_TYPES
 from brachx.robot.perturb import PAPER_RANGES
 from brachx.utils.configs import config_dict
-from brachx.utils.errors import CheckpointError, InputError
+from brachx.utils.errors import CheckpointError
 from brachx.utils.files import atomic_path, write_json_atomic
 
 # Config fields that may change between a run and its resumption (they do not affect results).
@@ -58,14 +72,81 @@ JOB_FIELDS = {
 }
 
 
+# The domain of every field (brachx.learn.gail.settings.Settings for the meaning and unit
+# of each).  Upper bounds: sizes (robots, batches, steps, widths) that fit in memory and end
+# in reasonable time; times of at most 10 s; Adam step sizes <= 1; loss weights <= 1000.
+FIELDS: dict[str, Any] = {
+    "seed": Int(0, MAX_SEED),
+    "epochs": Int(0, 100_000),
+    "num_envs": Int(1, 65_536),
+    "pool_size": Int(1, 16_384),
+    "pool_seed": Int(0, MAX_SEED),
+    **PERTURBATION_FIELDS,
+    "curriculum_epochs": Int(0, 100_000),
+    "curriculum_start": Real(lo=0, hi=1),
+    "sim_dt": Real(lo=0, lo_open=True, hi=0.02),  # [s]
+    "substeps": Int(1, 100),
+    "horizon": Real(lo=0, lo_open=True, hi=10),  # [s]
+    "swing_time": Real(lo=0, lo_open=True, hi=10),  # [s]; at most horizon
+    "torque_limit": Real(lo=0, lo_open=True, hi=MAX_TORQUE),
+    "success_radius": Real(lo=0, lo_open=True, hi=1),  # [m]
+    "success_speed": Real(lo=0, lo_open=True, hi=10),  # [m/s]
+    "success_early": Real(lo=0, hi=10),  # [s]; at most swing_time
+    "hidden": Widths(),
+    "robot_inputs": Flag(),
+    "disc_hidden": Widths(),
+    "init_std": Real(lo=0, lo_open=True, hi=10),  # [N m]; its log is a parameter
+    "noise_corr_time": Real(lo=0, hi=10),  # [s]
+    "min_std": Real(lo=0, lo_open=True, hi=10),  # [N m]; its log is the floor
+    "policy_lr": Real(lo=0, lo_open=True, hi=1),
+    "disc_lr": Real(lo=0, lo_open=True, hi=1),
+    "disc_steps": Int(1, 1000),
+    "disc_batch": Int(1, 1_048_576),
+    "pg_steps": Int(1, 1000),
+    "pg_batch": Int(1, 4_194_304),
+    "gamma": Real(lo=0, hi=1),
+    "entropy_coef": Real(lo=0, hi=1000),
+    "reward_type": Choice(REWARD_TYPES),
+    "gail_weight": Real(lo=0, hi=1000),
+    "arrival_weight": Real(lo=0, hi=1000),
+    "arrival_radius": Real(lo=0, lo_open=True, hi=1),  # [m]
+    "arrival_speed": Real(lo=0, lo_open=True, hi=10),  # [m/s]
+    "energy_weight": Real(lo=0, hi=1000),  # [1/J]
+    "bc_steps": Int(0, 1_000_000),
+    "bc_batch": Int(1, 1_048_576),
+    "bc_lr": Real(lo=0, lo_open=True, hi=1),
+    "bc_coef": Real(lo=0, hi=1000),
+    "dagger_rounds": Int(0, 1000),
+    "dagger_envs": Int(0, 65_536),  # >= 1 with DAgger
+    "dagger_steps": Int(0, 1_000_000),
+    "dagger_coef": Real(lo=0, hi=1000),
+    "dagger_loop_envs": Int(0, 65_536),  # >= 1 with DAgger
+    # the job's own
+    "checkpoint_every": Int(1, 100_000),
+    "halt_after_epochs": Int(0, 100_000),
+    "progress": Flag(),
+    "eval_envs": Int(0, 65_536),
+}
+FREE = ("job", "experts_path", "checkpoint_dir")
+MAX_CONTROL_STEPS = 10_000  # control steps of one rollout (horizon / (sim_dt * substeps))
+
+
 def validate(config: Any) -> None:
-    """The run's settings are consistent (one line naming the field otherwise)."""
+    """Every field against its domain (:data:`FIELDS`), then the combinations (one line
+    naming the fields otherwise)."""
+    check_fields(config, FIELDS, FREE)
+    check_order(config, "swing_time", "horizon")
+    check_order(config, "success_early", "swing_time")
     try:
-        Settings.from_config(config)
+        s = Settings.from_config(config)
     except (TypeError, ValueError) as err:
-        raise InputError(str(err)) from None
-    if int(config.checkpoint_every) < 1:
-        raise InputError(f"config.checkpoint_every={config.checkpoint_every!r}: must be >= 1")
+        raise ConflictError(str(err)) from None
+    if s.env.num_steps > MAX_CONTROL_STEPS:
+        raise ConflictError(
+            f"config.horizon={config.horizon!r} over config.sim_dt={config.sim_dt!r} x"
+            f" config.substeps={config.substeps!r} is {s.env.num_steps} control steps;"
+            f" at most {MAX_CONTROL_STEPS}"
+        )
 
 
 def _plot_curves(rows: list[dict], path: Path) -> None:

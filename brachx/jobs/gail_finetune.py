@@ -20,30 +20,33 @@ import numpy as np
 
 from brachx.envs.episodes import EpisodeSetup
 from brachx.jobs import eval as eval_job
+from brachx.jobs.checks import MAX_SEED, Flag, Int, Names, Real
 from brachx.learn.gail import load_policy, save_policy
 from brachx.learn.gail.finetune import Labelled, collect, fit
 from brachx.learn.grasp_net import grasp_controller
 from brachx.robot.config import RobotConfig
 from brachx.utils.configs import config_dict
-from brachx.utils.errors import InputError
 from brachx.utils.files import atomic_path
+
+# The domain of every field: the eval job's (brachx.jobs.eval.FIELDS), narrowed where the
+# fine-tune needs it, and the fit's own.  Upper bounds: sizes that end in reasonable time.
+FIELDS: dict[str, Any] = {
+    **eval_job.FIELDS,
+    "controllers": Names(("gail",), note="the fine-tune job runs 'gail'"),
+    "swings": Int(1, 1, note="the fine-tune job rolls out 1 swing"),
+    "seed": Int(1, MAX_SEED, note="0 draws the evaluation's robots (eval.py, seed 0)"),
+    "rounds": Int(1, 1000),
+    "fit_steps": Int(1, 1_000_000),
+    "fit_batch": Int(1, 1_048_576),
+    "fit_lr": Real(lo=0, lo_open=True, hi=1),
+    "save_labels": Flag(),
+}
+FREE = eval_job.FREE
 
 
 def validate(config) -> dict[str, Any]:
     """Checked settings (one-line errors naming the field and value)."""
-    settings = eval_job.validate(config)
-    if settings["controllers"] != ["gail"]:
-        raise InputError(f"controllers = {config.controllers!r}: the fine-tune job runs 'gail'")
-    if int(config.swings) != 1:
-        raise InputError(f"swings = {config.swings!r}: the fine-tune job rolls out 1 swing")
-    for name in ("rounds", "fit_steps", "fit_batch"):
-        if int(getattr(config, name)) < 1:
-            raise InputError(f"{name} = {getattr(config, name)!r} must be >= 1")
-    if not float(config.fit_lr) > 0:
-        raise InputError(f"fit_lr = {config.fit_lr!r} must be > 0")
-    if int(config.seed) == 0:
-        raise InputError("seed = 0 draws the evaluation's robots (eval.py, seed 0); use another")
-    return settings
+    return eval_job.validate_with(config, FIELDS, FREE)
 
 
 def run(config, workdir: str | Path) -> dict[str, Any]:

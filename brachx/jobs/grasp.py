@@ -9,6 +9,7 @@ scenarios.
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import sys
 import time
@@ -20,7 +21,7 @@ import jax
 import numpy as np
 
 from brachx.datasets import grasp_data as gd
-from brachx.jobs.checks import check, check_order, check_positive_ints
+from brachx.jobs.checks import MAX_SEED, Int, Real, Widths, check_fields, check_order
 from brachx.learn import grasp_net as gn
 from brachx.robot.config import default_robot
 from brachx.utils.configs import config_dict
@@ -78,28 +79,43 @@ def settings_of(config: Any) -> tuple[gd.ScenarioRanges, gd.EpisodeSettings, gn.
     return ranges, episode, train
 
 
+# The domain of every field.  Upper bounds: the bar fits the hand (radius <= 10 cm, offsets
+# <= 10 cm), noise stays within the joints' reach, an episode phase lasts at most 10 s
+# (MuJoCo steps of 2 ms), a chunk of scenarios at most 1024 (~16 MB each), and training
+# sizes end in reasonable time.
+FIELDS = {
+    "seed": Int(0, MAX_SEED),
+    "num_train_scenarios": Int(1, 1_000_000),
+    "num_val_scenarios": Int(1, 1_000_000),
+    "bar_radius_min": Real(lo=0, lo_open=True, hi=0.1),  # [m]
+    "bar_radius_max": Real(lo=0, lo_open=True, hi=0.1),  # [m]
+    "offset_x_min": Real(lo=0, hi=0.1),  # [m]
+    "offset_x_max": Real(lo=0, hi=0.1),  # [m]
+    "offset_z": Real(lo=0, hi=0.1),  # [m]
+    "finger_q_noise": Real(lo=0, hi=math.pi),  # [rad]; clipped to the joint ranges anyway
+    "finger_dq_noise": Real(lo=0, hi=100),  # [rad/s]
+    "arm_q_noise_deg": Real(lo=0, hi=90),  # [deg]
+    "arm_dq_range": Real(lo=0, hi=100),  # [rad/s]
+    "close_time": Real(lo=0, lo_open=True, hi=10),  # [s]
+    "hold_time": Real(lo=0, lo_open=True, hi=10),  # [s]
+    "settle_time": Real(lo=0, hi=10),  # [s]; at most hold_time
+    "max_slip": Real(lo=0, lo_open=True, hi=1),  # [m]
+    "record_every": Int(1, 1000),
+    "chunk": Int(1, 1024),
+    "hidden": Widths(),
+    "learning_rate": Real(lo=0, lo_open=True, hi=1),
+    "epochs": Int(1, 100_000),
+    "batch_size": Int(1, 1_048_576),
+}
+FREE = ("job", "checkpoint_dir")
+
+
 def validate(c: Any) -> None:
-    """Ranges of the config's fields."""
-    check(c, "num_train_scenarios", lo=1)
-    check(c, "num_val_scenarios", lo=1)
-    check(c, "bar_radius_min", lo=0, lo_open=True, hi=0.1)
-    check(c, "bar_radius_max", lo=0, lo_open=True, hi=0.1)
+    """Every field against its domain (:data:`FIELDS`), then the ranges' order."""
+    check_fields(c, FIELDS, FREE)
     check_order(c, "bar_radius_min", "bar_radius_max")
-    check(c, "offset_x_min", lo=0)
-    check(c, "offset_x_max", lo=0)
     check_order(c, "offset_x_min", "offset_x_max")
-    for key in ("offset_z", "finger_q_noise", "finger_dq_noise", "arm_dq_range"):
-        check(c, key, lo=0)
-    check(c, "arm_q_noise_deg", lo=0, hi=90)
-    check(c, "close_time", lo=0, lo_open=True)
-    check(c, "hold_time", lo=0, lo_open=True)
-    check(c, "settle_time", lo=0)
     check_order(c, "settle_time", "hold_time")
-    check(c, "max_slip", lo=0, lo_open=True)
-    for key in ("record_every", "chunk", "epochs", "batch_size"):
-        check(c, key, lo=1)
-    check(c, "learning_rate", lo=0, lo_open=True)
-    check_positive_ints(c, "hidden")
 
 
 def run(config: Any, workdir: str | os.PathLike) -> dict[str, Any]:

@@ -29,7 +29,7 @@ from brachx import trajopt
 from brachx.eval.paper import PAPER_TABLE1
 from brachx.eval.runner import Runner, swing_inference_seconds
 from brachx.jobs import eval as eval_job
-from brachx.jobs.checks import floats
+from brachx.jobs.checks import Numbers
 from brachx.learn.gail import contexts
 from brachx.utils.files import write_text_atomic
 from brachx.utils.stats import fmt_mean, fmt_rate
@@ -53,10 +53,16 @@ def paper_of(ctrl: str) -> str:
     return "pd" if ctrl.startswith("pd") else "gail"
 
 
+# The eval job's fields plus the recovery cells: start angles only, so up to 9 x the
+# 10 deg range (90 deg, the experts' bound).
+FIELDS: dict[str, Any] = {**eval_job.FIELDS, "recovery_scales": Numbers(lo=0, hi=9)}
+FREE = eval_job.FREE
+
+
 def validate(config) -> dict[str, Any]:
     """Checked settings (the eval job's checks plus the recovery scales)."""
-    settings = eval_job.validate(config)
-    settings["recovery"] = floats(config, "recovery_scales")
+    settings = eval_job.validate_with(config, FIELDS, FREE)
+    settings["recovery"] = FIELDS["recovery_scales"].values(config, "recovery_scales")
     return settings
 
 

@@ -48,7 +48,7 @@ from flax import struct
 
 from brachx.control import grasp
 from brachx.robot import hand
-from brachx.utils.checkpoints import META, restore_state, save_export
+from brachx.utils.checkpoints import META, STATE, restore_state, save_export
 from brachx.utils.checkpoints import read_meta as read_export_meta
 from brachx.utils.errors import CheckpointError, InputError
 from brachx.utils.paths import CHECKPOINTS_DIR
@@ -279,10 +279,21 @@ def grasp_controller(
     if kind != "regressor":
         raise InputError(f"grasp = {kind!r}: choose one of {GRASP_KINDS}")
     path = Path(checkpoint or SHIPPED)
-    net = load_grasp_net(path)
-    if abs(net.torque_limit - finger_limit) > 1e-9:
+    check_checkpoint(path, finger_limit)
+    return load_grasp_net(path)
+
+
+def check_checkpoint(path: str | os.PathLike | None, finger_limit: float) -> dict:
+    """The checked ``meta.json`` of the regressor checkpoint ``path`` (default: the shipped
+    one), trained for ``finger_limit`` [N m], without restoring any array: a cheap test before
+    anything compiles.  Raises :class:`CheckpointError` (one line) otherwise."""
+    path = Path(path or SHIPPED)
+    meta = read_meta(path)
+    if not (path / STATE).is_dir():
+        raise CheckpointError(f"incomplete {KIND} checkpoint at {path}: {STATE}/ missing")
+    if abs(float(meta["torque_limit"]) - finger_limit) > 1e-9:
         raise CheckpointError(
             f"incompatible grasp-net checkpoint at {path}: trained for a finger torque limit of"
-            f" {net.torque_limit} N m, this robot's is {finger_limit} N m"
+            f" {meta['torque_limit']} N m, this robot's is {finger_limit} N m"
         )
-    return net
+    return meta

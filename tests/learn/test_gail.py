@@ -330,7 +330,7 @@ def test_bad_dagger_and_handover_settings_are_refused():
 
     c = load_config(CONFIGS_DIR / "eval.py")
     c.gail_handover = 0.0
-    with pytest.raises(ValueError, match="gail_handover = 0.0"):
+    with pytest.raises(ValueError, match="config.gail_handover=0.0"):
         eval_job.validate(c)
 
 

@@ -51,11 +51,11 @@ def test_fit_regresses_the_mean_on_the_labels():
 @pytest.mark.parametrize(
     "override, words",
     [
-        ({"seed": 0}, "seed = 0"),
-        ({"swings": 2}, "swings = 2"),
-        ({"rounds": 0}, "rounds = 0"),
-        ({"fit_lr": 0.0}, "fit_lr = 0.0"),
-        ({"controllers": "pd"}, "controllers = 'pd'"),
+        ({"seed": 0}, "config.seed=0"),
+        ({"swings": 2}, "config.swings=2"),
+        ({"rounds": 0}, "config.rounds=0"),
+        ({"fit_lr": 0.0}, "config.fit_lr=0.0"),
+        ({"controllers": "pd"}, "config.controllers='pd'"),
     ],
 )
 def test_bad_settings_are_refused(override, words):

@@ -15,7 +15,14 @@ import numpy as np
 
 from brachx.envs.swing import CONTEXT_NAMES, OBS_DIM
 from brachx.learn.gail.networks import MLP, OBS_NAMES, GailPolicy
-from brachx.utils.checkpoints import META, check_header, read_meta, restore_state, save_export
+from brachx.utils.checkpoints import (
+    META,
+    STATE,
+    check_header,
+    read_meta,
+    restore_state,
+    save_export,
+)
 from brachx.utils.errors import CheckpointError
 
 FORMAT = "brachx.gail_policy"
@@ -110,6 +117,48 @@ def _from_arrays(arr: dict, meta: dict) -> GailPolicy:
     )
 
 
+def read_policy_meta(path: str | os.PathLike) -> dict:
+    """The checked ``meta.json`` of the policy at ``path`` (an exported policy or a training
+    checkpoint directory, as :func:`load_policy` takes), without restoring any array: a
+    cheap test that ``path`` holds a policy this brachx reads.  Raises
+    :class:`CheckpointError` (one line) otherwise."""
+    path = Path(path).resolve()
+    if not path.is_dir():
+        raise CheckpointError(f"no {KIND} checkpoint at {path}: directory does not exist")
+    if (path / META).is_file():
+        meta = _check_meta(read_meta(path, KIND, FORMAT, VERSION), path)
+        if not (path / STATE).is_dir():
+            raise CheckpointError(f"incomplete {KIND} checkpoint at {path}: {STATE}/ missing")
+        return meta
+    mgr, step = _latest_step(path)
+    return _check_meta(_restore_meta(mgr, step, path), path)
+
+
+def _latest_step(path: Path) -> tuple[Any, int]:
+    """The manager of the training checkpoints in directory ``path`` and their latest step;
+    a directory without step folders is refused before Orbax looks at it."""
+    if not any(p.is_dir() and p.name.isdigit() for p in path.iterdir()):
+        raise CheckpointError(f"no {KIND} checkpoint at {path}: no {META} and no training steps")
+    mgr = manager(path, create=False)
+    step = mgr.latest_step()
+    if step is None:
+        raise CheckpointError(f"no {KIND} checkpoint at {path}: no {META} and no training steps")
+    return mgr, step
+
+
+def _restore_meta(mgr: Any, step: int, path: Path) -> Any:
+    import orbax.checkpoint as ocp
+
+    try:
+        return mgr.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))["meta"]
+    except Exception as err:  # Orbax raises many types; all mean "not a readable step"
+        first = (str(err).strip().splitlines() or [""])[0]
+        raise CheckpointError(
+            f"unreadable {KIND} checkpoint at {path}: step {step}"
+            f" ({type(err).__name__}: {first[:200]})"
+        ) from None
+
+
 def load_policy(path: str | os.PathLike) -> GailPolicy:
     """The policy at ``path``: ``policy(obs (..., D)) -> tau (..., 1)`` [N m], jittable.
 
@@ -122,19 +171,11 @@ def load_policy(path: str | os.PathLike) -> GailPolicy:
     import orbax.checkpoint as ocp
 
     path = Path(path).resolve()
-    if not path.is_dir():
-        raise CheckpointError(f"no {KIND} checkpoint at {path}: directory does not exist")
+    meta = read_policy_meta(path)
     if (path / META).is_file():
-        meta = _check_meta(read_meta(path, KIND, FORMAT, VERSION), path)
         abstract = _abstract_policy(tuple(meta["hidden"]), meta["in_dim"])
         return _from_arrays(restore_state(path, abstract, KIND, meta["hidden"]), meta)
-    mgr = manager(path, create=False)
-    step = mgr.latest_step()
-    if step is None:
-        raise CheckpointError(f"no {KIND} checkpoint at {path}: no {META} and no training steps")
-    meta = _check_meta(
-        mgr.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))["meta"], path
-    )
+    mgr, step = _latest_step(path)
     arr = mgr.restore(
         step,
         args=ocp.args.Composite(
