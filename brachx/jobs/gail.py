@@ -54,7 +54,7 @@ from brachx.learn.gail import (
 from brachx.learn.gail.checkpoint import REMAKE, manager, policy_arrays
 from brachx.learn.gail.settings import REWARD_TYPES
 from brachx.robot.perturb import PAPER_RANGES
-from brachx.utils.configs import config_dict
+from brachx.utils.configs import config_dict, settings_from
 from brachx.utils.errors import CheckpointError
 from brachx.utils.files import atomic_path, write_json_atomic
 
@@ -75,6 +75,7 @@ JOB_FIELDS = {
 # The domain of every field (brachx.learn.gail.settings.Settings for the meaning and unit
 # of each).  Upper bounds: sizes (robots, batches, steps, widths) that fit in memory and end
 # in reasonable time; times of at most 10 s; Adam step sizes <= 1; loss weights <= 1000.
+# Lower bounds above 0 where a value divides or is logged in float32.
 FIELDS: dict[str, Any] = {
     "seed": Int(0, MAX_SEED),
     "epochs": Int(0, 100_000),
@@ -84,7 +85,7 @@ FIELDS: dict[str, Any] = {
     **PERTURBATION_FIELDS,
     "curriculum_epochs": Int(0, 100_000),
     "curriculum_start": Real(lo=0, hi=1),
-    "sim_dt": Real(lo=0, lo_open=True, hi=0.02),  # [s]
+    "sim_dt": Real(lo=1e-4, hi=0.02),  # [s]
     "substeps": Int(1, 100),
     "horizon": Real(lo=0, lo_open=True, hi=10),  # [s]
     "swing_time": Real(lo=0, lo_open=True, hi=10),  # [s]; at most horizon
@@ -95,9 +96,9 @@ FIELDS: dict[str, Any] = {
     "hidden": Widths(),
     "robot_inputs": Flag(),
     "disc_hidden": Widths(),
-    "init_std": Real(lo=0, lo_open=True, hi=10),  # [N m]; its log is a parameter
+    "init_std": Real(lo=1e-6, hi=10),  # [N m]; its log is a parameter
     "noise_corr_time": Real(lo=0, hi=10),  # [s]
-    "min_std": Real(lo=0, lo_open=True, hi=10),  # [N m]; its log is the floor
+    "min_std": Real(lo=1e-6, hi=10),  # [N m]; its log is the floor
     "policy_lr": Real(lo=0, lo_open=True, hi=1),
     "disc_lr": Real(lo=0, lo_open=True, hi=1),
     "disc_steps": Int(1, 1000),
@@ -109,8 +110,8 @@ FIELDS: dict[str, Any] = {
     "reward_type": Choice(REWARD_TYPES),
     "gail_weight": Real(lo=0, hi=1000),
     "arrival_weight": Real(lo=0, hi=1000),
-    "arrival_radius": Real(lo=0, lo_open=True, hi=1),  # [m]
-    "arrival_speed": Real(lo=0, lo_open=True, hi=10),  # [m/s]
+    "arrival_radius": Real(lo=1e-3, hi=1),  # [m]; divides a distance
+    "arrival_speed": Real(lo=1e-3, hi=10),  # [m/s]; divides a speed
     "energy_weight": Real(lo=0, hi=1000),  # [1/J]
     "bc_steps": Int(0, 1_000_000),
     "bc_batch": Int(1, 1_048_576),
@@ -137,16 +138,25 @@ def validate(config: Any) -> None:
     check_fields(config, FIELDS, FREE)
     check_order(config, "swing_time", "horizon")
     check_order(config, "success_early", "swing_time")
-    try:
-        s = Settings.from_config(config)
-    except (TypeError, ValueError) as err:
-        raise ConflictError(str(err)) from None
-    if s.env.num_steps > MAX_CONTROL_STEPS:
+    if config.dagger_rounds > 0 or config.dagger_coef > 0:
+        for key in ("dagger_envs", "dagger_loop_envs"):
+            if config[key] < 1:
+                raise ConflictError(
+                    f"config.{key}={config[key]!r}: must be >= 1 with DAgger on"
+                    f" (config.dagger_rounds={config.dagger_rounds!r},"
+                    f" config.dagger_coef={config.dagger_coef!r})"
+                )
+    steps = settings_from(Settings, config).env.num_steps
+    if not 2 <= steps <= MAX_CONTROL_STEPS:
         raise ConflictError(
             f"config.horizon={config.horizon!r} over config.sim_dt={config.sim_dt!r} x"
-            f" config.substeps={config.substeps!r} is {s.env.num_steps} control steps;"
-            f" at most {MAX_CONTROL_STEPS}"
+            f" config.substeps={config.substeps!r} is {steps} control steps;"
+            f" must be >= 2 and <= {MAX_CONTROL_STEPS}"
         )
+    try:
+        Settings.from_config(config)  # its own checks, all covered above
+    except (TypeError, ValueError) as err:
+        raise ConflictError(str(err)) from None
 
 
 def _plot_curves(rows: list[dict], path: Path) -> None:
