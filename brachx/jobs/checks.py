@@ -117,8 +117,8 @@ def check_positive_ints(config: Any, key: str, hi: int | None = None, max_len: i
     )
     if not ok:
         what = "integers >= 1" + (f" and <= {hi}" if hi else "")
-        count = f" of at most {max_len}" if max_len else ""
-        raise InputError(f"config.{key}={show(v)}: must be a non-empty tuple{count} of {what}")
+        count = f"at most {max_len} " if max_len else ""
+        raise InputError(f"config.{key}={show(v)}: must be a non-empty tuple of {count}{what}")
 
 
 def floats(config: Any, key: str, lo: float = 0.0, hi: float | None = None) -> list[float]:

@@ -37,7 +37,7 @@ FIELDS = {
     "num_experts": Int(1, 100_000),
     "seed": Int(0, MAX_SEED),
     **PERTURBATION_FIELDS,
-    "horizon": Real(lo=0.1, hi=5.0),  # swing time T [s]
+    "horizon": Real(lo=0, lo_open=True, hi=5.0),  # swing time T [s]
     "num_nodes": Int(3, 1000),
     "torque_limit": Real(lo=0, hi=MAX_TORQUE),  # 0 = the robot's own limit
     **PD_FIELDS,

@@ -34,7 +34,7 @@ FIELDS: dict[str, Any] = {
     **eval_job.FIELDS,
     "controllers": Names(("gail",), note="the fine-tune job runs 'gail'"),
     "swings": Int(1, 1, note="the fine-tune job rolls out 1 swing"),
-    "seed": Int(1, MAX_SEED, note="0 draws the evaluation's robots (eval.py, seed 0)"),
+    "seed": Int(1, MAX_SEED, note="seed 0 draws the evaluation's robots"),
     "rounds": Int(1, 1000),
     "fit_steps": Int(1, 1_000_000),
     "fit_batch": Int(1, 1_048_576),
