@@ -24,7 +24,9 @@ called ``*_dir``).
 
 Each job is ``run(config, workdir) -> metrics`` (a flat dict); the metrics
 are also written to ``<workdir>/metrics.json`` when the job did not write one.
-A ``--sweep`` runs the job once per point (:mod:`brachx.app.sweep`).
+A ``--sweep`` runs the job once per point (:mod:`brachx.app.sweep`), here one after
+another or, with ``--sweep_backend=ray``, one Ray task per point
+(:mod:`brachx.app.sweep_ray`; ``--ray_address`` joins a cluster).
 """
 
 from __future__ import annotations
@@ -226,11 +228,25 @@ def train(
     sweep_spec: str = "",
     config_module: Any = None,
     prog: str = "train.py",
+    backend: str = "local",
+    address: str = "",
 ) -> int:
-    """Validate, then run one job or a sweep of it; returns the exit code."""
+    """Validate, then run one job or a sweep of it (``backend``: where a sweep's runs go,
+    :data:`brachx.app.sweep.BACKENDS`; ``address``: a Ray cluster); returns the exit code."""
     workdir = Path(workdir)
     if workdir.exists() and not workdir.is_dir():
         return fail(prog, f"--workdir {str(workdir)!r} exists and is not a directory")
+    if backend not in sweep.BACKENDS:
+        return fail(prog, f"--sweep_backend={backend!r}: choose one of {list(sweep.BACKENDS)}")
+    if backend != "local" and not sweep_spec.strip():
+        return fail(prog, f"--sweep_backend={backend} needs a --sweep")
+    if address and backend != "ray":
+        return fail(prog, "--ray_address needs --sweep_backend=ray")
+    if backend == "ray":
+        from brachx.app import sweep_ray
+
+        if not sweep_ray.available():
+            return fail(prog, "--sweep_backend=ray: ray is not installed (pip install -e .[ray])")
     try:
         validate(config, config_module)
         runs = sweep.plan(config, sweep_spec) if sweep_spec.strip() else []
@@ -256,6 +272,8 @@ def train(
         spec=sweep_spec,
         errors=JOB_INPUT_ERRORS,
         base_config=config_dict(config),
+        backend=backend,
+        address=address,
     )
     failed = [r for r in results if r.status != "ok"]
     summary = workdir / sweep.SUMMARY_MD
@@ -279,6 +297,19 @@ def entry_point(prog: str, jobs: Sequence[str] | None = None) -> Callable[[list[
     holder = config_flags.DEFINE_config_file("config", None, "job config file", lock_config=True)
     workdir = flags.DEFINE_string("workdir", None, "output directory")
     spec = flags.DEFINE_string("sweep", "", "space-separated 'key=v1,v2,...' axes to sweep")
+    backend = flags.DEFINE_enum(
+        "sweep_backend",
+        "local",
+        list(sweep.BACKENDS),
+        "run a sweep here, one run after"
+        " another (local), or one Ray task per run (ray; pip install -e .[ray])",
+    )
+    address = flags.DEFINE_string(
+        "ray_address",
+        "",
+        "with --sweep_backend=ray: an existing Ray cluster (host:port or"
+        " 'auto'); empty starts a local Ray instance",
+    )
     flags.mark_flags_as_required(["config", "workdir"])
 
     def main(argv: list[str]) -> int:
@@ -293,6 +324,14 @@ def entry_point(prog: str, jobs: Sequence[str] | None = None) -> Callable[[list[
             return fail(prog, err)
         if jobs is not None and config.get("job") not in jobs:
             return fail(prog, f"job {config.get('job')!r} is not one of {', '.join(jobs)}")
-        return train(config, workdir.value, spec.value, module, prog=prog)
+        return train(
+            config,
+            workdir.value,
+            spec.value,
+            module,
+            prog=prog,
+            backend=backend.value,
+            address=address.value,
+        )
 
     return main

@@ -350,6 +350,26 @@ def plan(config: Any, spec: str) -> list[tuple[dict[str, Any], Any]]:
     return [(o, apply(config, o)) for o in combos]
 
 
+def execute(
+    run_fn: RunFn, config: Any, run_dir: Path, errors: tuple[type[BaseException], ...]
+) -> tuple[str, dict[str, Any]]:
+    """One run: ``(status, flat final metrics)``.  Its metrics are ``run_fn``'s returned
+    mapping, else its ``metrics.json``; an exception in ``errors`` gives status
+    ``failed: <one line>``, any other propagates."""
+    try:
+        metrics = run_fn(config, run_dir)
+        flat = flatten_metrics(metrics) if metrics is not None else read_metrics(run_dir)
+        return "ok", flat
+    except Exception as err:
+        if not isinstance(err, errors):
+            raise
+        msg = " ".join(str(err).split()) or type(err).__name__
+        return f"failed: {msg[:300]}", read_metrics(run_dir)
+
+
+BACKENDS = ("local", "ray")
+
+
 def run_sweep(
     runs: Sequence[tuple[dict[str, Any], Any]],
     workdir: str | os.PathLike,
@@ -358,45 +378,54 @@ def run_sweep(
     errors: tuple[type[BaseException], ...] = (Exception,),
     base_config: Mapping[str, Any] | None = None,
     log: Callable[[str], None] = print,
+    backend: str = "local",
+    address: str = "",
 ) -> list[RunResult]:
-    """Run ``run_fn(config, workdir/<name>)`` for each planned run, one after another.
+    """Run ``run_fn(config, workdir/<name>)`` for each planned run: one after another
+    (``backend="local"``), or one Ray task per run (``"ray"``: :mod:`brachx.app.sweep_ray`,
+    on a local Ray instance or the cluster at ``address``).
 
-    A run's final metrics are ``run_fn``'s returned mapping, else its
-    ``metrics.json``.  An exception in ``errors`` marks that run failed and the
-    sweep goes on; any other propagates.  The summary files are rewritten
-    after every run, so an interrupted sweep still has a table of what ran.
+    Each run is :func:`execute`d: an exception in ``errors`` marks that run failed and the
+    sweep goes on; any other propagates.  The summary files (in the planned order) are
+    rewritten after every run, so an interrupted sweep still has a table of what ran.
     """
     from brachx.utils.progress import Progress
 
     workdir = Path(workdir)
-    results: list[RunResult] = []
     done = finished_runs(workdir, spec, base_config)
     names = [run_name(o) for o, _ in runs]
-    if any(n in done for n in names):
-        log(f"sweep: {sum(n in done for n in names)} of {len(runs)} runs done before, kept")
-    bar = Progress(len(runs), "run", "sweep", initial=sum(n in done for n in names))
-    for i, (overrides, config) in enumerate(runs):
-        name = names[i]
-        run_dir = workdir / name
-        if name in done:
-            results.append(done[name]._replace(overrides=dict(overrides)))
-            continue
-        log(f"sweep: run {i + 1}/{len(runs)}: {name}")
-        try:
-            metrics = run_fn(config, run_dir)
-            flat = flatten_metrics(metrics) if metrics is not None else read_metrics(run_dir)
-            status = "ok"
-        except Exception as err:
-            if not isinstance(err, errors):
-                raise
-            flat = read_metrics(run_dir)
-            msg = " ".join(str(err).split()) or type(err).__name__
-            status = f"failed: {msg[:300]}"
-            log(f"sweep: run {name} {status}")
-        results.append(RunResult(name, dict(overrides), status, flat))
-        write_summary(results, workdir, spec, base_config)
-        bar.update(f"{name}: {status}")
-    bar.close()
+    kept = sum(n in done for n in names)
+    if kept:
+        log(f"sweep: {kept} of {len(runs)} runs done before, kept")
+    slots: list[RunResult | None] = [
+        done[n]._replace(overrides=dict(o)) if n in done else None
+        for n, (o, _) in zip(names, runs, strict=True)
+    ]
+    todo = [(i, names[i], c) for i, (_, c) in enumerate(runs) if slots[i] is None]
+    bar = Progress(len(runs), "run", "sweep", initial=kept)
+
+    def finished(i: int, status: str, flat: dict[str, Any]) -> None:
+        slots[i] = RunResult(names[i], dict(runs[i][0]), status, flat)
+        if status != "ok":
+            log(f"sweep: run {names[i]} {status}")
+        write_summary([r for r in slots if r is not None], workdir, spec, base_config)
+        bar.update(f"{names[i]}: {status}")
+
+    try:
+        if backend == "ray":
+            from brachx.app import sweep_ray
+
+            for i, status, flat in sweep_ray.run_remote(
+                todo, workdir, execute, run_fn, errors, address, log
+            ):
+                finished(i, status, flat)
+        else:
+            for i, name, config in todo:
+                log(f"sweep: run {i + 1}/{len(runs)}: {name}")
+                finished(i, *execute(run_fn, config, workdir / name, errors))
+    finally:
+        bar.close()
+    results = [r for r in slots if r is not None]
     write_summary(results, workdir, spec, base_config)
     return results
 

@@ -7,8 +7,10 @@ import json
 import subprocess
 import sys
 import types
+from pathlib import Path
 
 import ml_collections
+import numpy as np
 import pytest
 
 from brachx.app import cli, sweep
@@ -247,3 +249,65 @@ def test_train_py_sweep_end_to_end_tiny_grasp(tmp_path, kill_when):
     assert [{k: v for k, v in r.items() if not timing(k)} for r in resumed] == [
         {k: v for k, v in r.items() if not timing(k)} for r in rows
     ]
+
+
+@pytest.mark.slow
+def test_sweep_on_ray_matches_the_local_runs(tmp_path):
+    """A sweep of the experts job as Ray tasks on a Ray instance this test starts (joined
+    by address, as a cluster is): each run's folder, config and metrics as the local
+    backend writes them, and the same experts.npz as the run made here, to the bit."""
+    pytest.importorskip("ray")
+    from brachx.datasets import experts
+
+    ray = Path(sys.executable).with_name("ray")
+    port = 6391
+    tiny = ["--config.num_experts=3", "--config.num_nodes=11"]
+    cmd = [sys.executable, "train.py", "--config=configs/experts.py", *tiny]
+    started = subprocess.run(
+        [str(ray), "start", "--head", f"--port={port}", "--num-cpus=2",
+         "--include-dashboard=false"],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert started.returncode == 0, started.stderr[-2000:]
+    try:
+        out = subprocess.run(
+            [*cmd, f"--workdir={tmp_path / 'ray'}", "--sweep=seed=0,1", "--sweep_backend=ray",
+             f"--ray_address=127.0.0.1:{port}"],
+            capture_output=True, text=True, timeout=900,
+        )  # fmt: skip
+    finally:
+        subprocess.run([str(ray), "stop", "--force"], capture_output=True, timeout=120)
+    assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-3000:]
+    assert "2 runs as Ray tasks on 2 CPUs" in out.stdout, out.stdout[-2000:]
+    rows = list(csv.DictReader((tmp_path / "ray" / "summary.csv").open()))
+    assert [(r["run"], r["status"]) for r in rows] == [("seed=0", "ok"), ("seed=1", "ok")]
+    assert [r["experts/converged"] for r in rows] == ["3", "3"]
+    local = subprocess.run(
+        [*cmd, f"--workdir={tmp_path / 'local'}", "--config.seed=1"],
+        capture_output=True, text=True, timeout=900,
+    )  # fmt: skip
+    assert local.returncode == 0, local.stderr[-3000:]
+    a = experts.load_experts(tmp_path / "ray" / "seed=1" / "experts.npz", converged_only=False)
+    b = experts.load_experts(tmp_path / "local" / "experts.npz", converged_only=False)
+    assert a.config == b.config
+    for key, v in b.arrays.items():
+        np.testing.assert_array_equal(a.arrays[key], v, err_msg=key)
+
+
+@pytest.mark.parametrize(
+    "flags, words",
+    [
+        (["--sweep_backend=ray"], "--sweep_backend=ray needs a --sweep"),
+        (["--ray_address=auto", "--sweep=seed=0,1"], "--ray_address needs --sweep_backend=ray"),
+        (["--sweep_backend=slurm", "--sweep=seed=0,1"], "--sweep_backend"),
+    ],
+)
+def test_bad_backend_flags_are_one_line_and_exit_2(tmp_path, flags, words):
+    out = subprocess.run(
+        [sys.executable, "train.py", "--config=configs/experts.py",
+         f"--workdir={tmp_path / 'w'}", *flags],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    err = out.stderr.strip()
+    assert out.returncode == 2 and "\n" not in err and words in err, err
+    assert not (tmp_path / "w").exists()
