@@ -246,7 +246,7 @@ class BrachiationEnv:
         ctrl, cs_next = br.control(
             lay, gains, self.grasp_fn, cs, d.qpos, d.qvel, gp, self.bar_xz, dt, action
         )
-        d_new = mjx.step(params.mx, d.replace(ctrl=ctrl))
+        d_new = self.physics(params.mx, d.replace(ctrl=ctrl))
         ok = (
             jnp.all(jnp.isfinite(d_new.qpos))
             & jnp.all(jnp.isfinite(d_new.qvel))
@@ -378,6 +378,12 @@ class BrachiationEnv:
             fault=state.fault | new_fault,
             steps=state.steps + 1,
         )
+
+    def physics(self, mx: mjx.Model, d: mjx.Data) -> mjx.Data:
+        """One physics step, ``mjx.step``.  :meth:`step` reads only ``qpos``, ``qvel`` and
+        ``site_xpos`` of the result, so a subclass may step another simulator here (the
+        soak benchmark steps MuJoCo C) and keep the controller and the metrics."""
+        return mjx.step(mx, d)
 
     # -- rollout ---------------------------------------------------------------------------
 
