@@ -19,8 +19,9 @@ checks of combinations and of the input checkpoints' ``meta.json``, and a config
 define its own ``validate(config)`` next to ``get_config()``; both run.  Each raises
 :class:`InputError` with a message like ``config.epochs=0: must be >= 1 and <= 100000``.
 Fields named ``checkpoint`` or ``*_checkpoint`` are *input* checkpoints and
-``*_path`` input files: when non-empty they must exist (output folders are
-called ``*_dir``).
+``*_path`` input files: when non-empty they must exist.  Output folders are called
+``*_dir``; they and ``--workdir`` must be writable (a folder, or creatable in the nearest
+existing folder above), checked before the job starts.
 
 Each job is ``run(config, workdir) -> metrics`` (a flat dict); the metrics
 are also written to ``<workdir>/metrics.json`` when the job did not write one.
@@ -163,6 +164,36 @@ def check_input_checkpoints(config: Any) -> None:
             raise InputError(f"config.{key}={v!r}: no such file")
 
 
+def writable_problem(path: str | os.PathLike) -> str | None:
+    """Why ``path`` cannot be an output folder (None if it can): it is not a folder, or the
+    nearest folder that exists above it takes no new entry.  The probe makes and removes one
+    empty temporary folder there; nothing else is written."""
+    import tempfile
+
+    path = Path(path).absolute()
+    if path.exists() and not path.is_dir():
+        return "exists and is not a directory"
+    base = path
+    while not base.exists():
+        base = base.parent
+    if not base.is_dir():
+        return f"{str(base)!r} is not a directory"
+    try:
+        os.rmdir(tempfile.mkdtemp(prefix=".brachx-probe-", dir=base))
+    except OSError as err:
+        return f"cannot write in {str(base)!r} ({err.strerror or err})"
+    return None
+
+
+def check_output_dirs(config: Any) -> None:
+    """Non-empty output folders of the config (``*_dir`` fields) can be written."""
+    for key, v in _walk(config):
+        if key.rsplit(".", 1)[-1].endswith("_dir") and isinstance(v, str) and v:
+            problem = writable_problem(v)
+            if problem:
+                raise InputError(f"config.{key}={v!r}: {problem}")
+
+
 def validate(config: Any, module: Any = None) -> None:
     """All checks of ``config``: its job's validator, the config module's ``validate``, paths."""
     if "job" not in config.keys():
@@ -179,6 +210,7 @@ def validate(config: Any, module: Any = None) -> None:
         except (ValueError, TypeError, KeyError) as err:
             raise InputError(one_line(err)) from None
     check_input_checkpoints(config)
+    check_output_dirs(config)
 
 
 # --- running ------------------------------------------------------------------------------
@@ -234,8 +266,9 @@ def train(
     """Validate, then run one job or a sweep of it (``backend``: where a sweep's runs go,
     :data:`brachx.app.sweep.BACKENDS`; ``address``: a Ray cluster); returns the exit code."""
     workdir = Path(workdir)
-    if workdir.exists() and not workdir.is_dir():
-        return fail(prog, f"--workdir {str(workdir)!r} exists and is not a directory")
+    problem = writable_problem(workdir)
+    if problem:
+        return fail(prog, f"--workdir {str(workdir)!r}: {problem}")
     if backend not in sweep.BACKENDS:
         return fail(prog, f"--sweep_backend={backend!r}: choose one of {list(sweep.BACKENDS)}")
     if backend != "local" and not sweep_spec.strip():

@@ -240,3 +240,34 @@ def test_eval_py_refuses_a_nan_gain_before_running(tmp_path):
     err = _one_line(out)
     assert out.returncode == 2 and "config.kp=nan" in err, err
     assert not workdir.exists()
+
+
+@pytest.mark.parametrize(
+    "workdir, words",
+    [("/proc/nope/run", "cannot write in '/proc'"), ("{file}/run", "is not a directory")],
+)
+def test_an_unwritable_output_is_refused_before_the_job_starts(
+    tmp_path, monkeypatch, capsys, workdir, words
+):
+    """An output that cannot be written (the workdir, a ``*_dir`` field) is bad input: one
+    line and exit 2 before the job runs, not a failure after its work (the grasp job trained
+    for 90 s before finding that it could not write its checkpoint)."""
+    from brachx.app import cli
+    from brachx.jobs import grasp as grasp_job
+    from brachx.utils.configs import load_config
+
+    def never(*_):
+        raise AssertionError("the job started")
+
+    monkeypatch.setattr(grasp_job, "run", never)
+    (tmp_path / "file").write_text("")
+    out = workdir.format(file=tmp_path / "file")
+    c = load_config(GRASP_CONFIG)
+    assert cli.train(c, out) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and f"--workdir {out!r}" in err and words in err, err
+    c.checkpoint_dir = out
+    assert cli.train(c, tmp_path / "run") == 2
+    err = capsys.readouterr().err.strip()
+    assert f"config.checkpoint_dir={out!r}" in err and words in err, err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["file"]  # the probe left nothing
