@@ -147,6 +147,15 @@ class State(NamedTuple):
     steps: jax.Array  # int32 physics steps taken
 
 
+class Sensed(NamedTuple):
+    """What the controller and the success test read of a physics state; stands in for an
+    ``mjx.Data`` when the physics is MuJoCo C (:meth:`BrachiationEnv.start`)."""
+
+    qpos: jax.Array  # (nq,)
+    qvel: jax.Array  # (nv,)
+    site_xpos: jax.Array  # (nsite, 3) [m]
+
+
 class Trace(NamedTuple):
     """Optional per-step records of :meth:`BrachiationEnv.rollout` (leading time axis)."""
 
@@ -209,7 +218,11 @@ class BrachiationEnv:
         """Start of an episode: hand A holds bar ``first_bar`` at arm angles ``params.q0``."""
         del rng  # start states are inputs (params.q0); kept for the usual signature
         qpos = start_qpos(self.lay, self.qpos_template, params.q0)
-        data = mjx.forward(params.mx, mjx.make_data(params.mx).replace(qpos=qpos))
+        return self.start(mjx.forward(params.mx, mjx.make_data(params.mx).replace(qpos=qpos)))
+
+    def start(self, data) -> State:
+        """The state at the start of an episode whose physics is ``data`` (an ``mjx.Data``,
+        or any pytree with ``qpos``, ``qvel`` and ``site_xpos``, e.g. :class:`Sensed`)."""
         cs = br.initial_state(self.first_bar + 1)
         n = self.spec.max_swings
         i32 = jnp.int32
@@ -240,13 +253,27 @@ class BrachiationEnv:
 
     def step(self, params: EnvParams, gains: br.Gains, state: State, action: jax.Array) -> State:
         """One physics step with elbow torque ``action`` [N m] (holding frame) during SWING."""
+        ctrl, cs_next = self.command(gains, state, action)
+        d_new = mjx.step(params.mx, state.data.replace(ctrl=ctrl))
+        return self.advance(state, ctrl, cs_next, d_new)
+
+    def command(
+        self, gains: br.Gains, state: State, action: jax.Array
+    ) -> tuple[jax.Array, br.CtrlState]:
+        """The actuator commands (nu,) of this step and the controller's next state."""
+        d = state.data
+        gp = d.site_xpos[self.sites]
+        return br.control(
+            self.lay, gains, self.grasp_fn, state.ctrl, d.qpos, d.qvel, gp, self.bar_xz,
+            self.dt, action,
+        )  # fmt: skip
+
+    def advance(self, state: State, ctrl: jax.Array, cs_next: br.CtrlState, d_new) -> State:
+        """The state after the physics stepped to ``d_new`` under ``ctrl``: the fault check,
+        the metrics and the success test.  ``d_new`` is of the kind of ``state.data`` (an
+        ``mjx.Data``, or a :class:`Sensed` of a MuJoCo C step)."""
         sp, lay, dt = self.spec, self.lay, self.dt
         d, cs = state.data, state.ctrl
-        gp = d.site_xpos[self.sites]
-        ctrl, cs_next = br.control(
-            lay, gains, self.grasp_fn, cs, d.qpos, d.qvel, gp, self.bar_xz, dt, action
-        )
-        d_new = mjx.step(params.mx, d.replace(ctrl=ctrl))
         ok = (
             jnp.all(jnp.isfinite(d_new.qpos))
             & jnp.all(jnp.isfinite(d_new.qvel))
