@@ -1,5 +1,9 @@
 """Replay a brachiation episode in MuJoCo C and write its video, joint plot and motion trail.
 
+``python -m brachx.replay --run WORKDIR --cell NAME --episode I --out DIR`` instead replays
+episode I of a cell of an eval or Table 1 run in MJX and in MuJoCo C
+(:mod:`brachx.app.replay_episode`).
+
 ``python -m brachx.replay --out DIR [--seconds S] [--grasp teacher|regressor]
 [--grasp-checkpoint DIR] [--no-video]`` runs the shipped reference with the PD
 swing controller (paper Eq. 7) and writes into ``DIR``:
@@ -85,9 +89,10 @@ def run_episode(
     return Trajectory(qs, ph[:, 0], ph[:, 1], ph[:, 2], float(m.opt.timestep))
 
 
-def joint_series(m: Any, traj: Trajectory, ref: Any) -> dict[str, np.ndarray]:
+def joint_series(m: Any, traj: Trajectory, ref: Any, ref_b: Any = None) -> dict[str, np.ndarray]:
     """Holding-frame q (T, 2) of the trajectory, the reference at each row's swing time, events.
 
+    ``ref_b``: the reference of the swings in which hand B holds (default: ``ref``).
     Returns t (T,), q (T, 2), ref_q (T, 2) [rad] and swap_t (k,) [s], the times
     at which the holding hand changed.
     """
@@ -107,8 +112,11 @@ def joint_series(m: Any, traj: Trajectory, ref: Any) -> dict[str, np.ndarray]:
     for i in starts:
         start_t[traj.swing[i]] = t[i] - traj.dt if i == 0 else t[i]
     t_swing = t - start_t[traj.swing]
-    at = jax.jit(jax.vmap(lambda tk: pd.reference_at(ref, tk)[0][:2]))
-    ref_q = np.asarray(at(jnp.asarray(t_swing, jnp.float32)), np.float64)
+    ts = jnp.asarray(t_swing, jnp.float32)
+    at = jax.jit(jax.vmap(lambda r, tk: pd.reference_at(r, tk)[0][:2], in_axes=(None, 0)))
+    ref_q = np.asarray(at(ref, ts), np.float64)
+    if ref_b is not None:
+        ref_q = np.where(traj.holding[:, None] == 1, np.asarray(at(ref_b, ts), np.float64), ref_q)
     swap = np.flatnonzero(np.diff(traj.holding) != 0) + 1
     return {"t": t, "q": q, "ref_q": ref_q, "swap_t": t[swap]}
 
@@ -133,8 +141,13 @@ def write_outputs(
     height: int = 480,
     trail_frames: int = 8,
     label: str = "PD swing",
+    ref_b: Any = None,
+    seconds: float | None = None,
 ) -> dict[str, Any]:
     """Write joints.png, trail.png and (if ``video``) the video of ``traj`` into ``out``.
+
+    ``ref_b``: the reference while hand B holds (default ``ref``); ``seconds``: show only
+    the first ``seconds`` of ``traj`` (default: all of it).
 
     Returns what was written.  A missing GL backend raises
     :class:`brachx.app.render.RenderError` *after* the two pictures are written.
@@ -142,7 +155,10 @@ def write_outputs(
     from brachx.app import render
 
     out = Path(out)
-    js = joint_series(m, traj, ref)
+    if seconds is not None:
+        traj = traj._replace(**{f: getattr(traj, f)[: max(1, int(round(seconds / traj.dt)))]
+                                for f in ("qpos", "phase", "swing", "holding")})  # fmt: skip
+    js = joint_series(m, traj, ref, ref_b)
     written: dict[str, Any] = {}
     written["joints"] = str(
         render.plot_joints(
@@ -243,7 +259,12 @@ def run(
 
 def main(argv: Sequence[str] | None = None) -> int:
     prog = "brachx.replay"
-    ap = argparse.ArgumentParser(prog=prog, description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(
+        prog=prog,
+        description=__doc__.splitlines()[0],
+        epilog="With --run WORKDIR: an episode of an evaluation run in MJX and MuJoCo C"
+        " (python -m brachx.replay --run WORKDIR --help).",
+    )
     ap.add_argument("--out", type=Path, required=True, help="output folder")
     ap.add_argument("--seconds", type=float, default=4.5, help="simulated time [s]")
     ap.add_argument("--grasp", choices=("teacher", "regressor"), default="teacher")
