@@ -220,7 +220,7 @@ def report(prog: str, doc: dict[str, Any], out: Path) -> None:
     print(f"  recorded: {describe(doc['recorded'])}")
     print(
         f"  MJX:      {describe(doc['mjx'])} ({doc['mjx']['holds_reached']} holds reached,"
-        f" {tim['mjx_s']:.1f} s incl. compile)"
+        f" {tim['mjx_s']:.1f} s incl. tracing and compiling)"
     )
     print(
         f"  MuJoCo C: {describe(doc['c'])} ({doc['c']['holds_reached']} holds reached,"
@@ -228,7 +228,9 @@ def report(prog: str, doc: dict[str, Any], out: Path) -> None:
     )
     a = doc["agree"]
     verdict = [
-        "MJX " + ("reproduces" if a["mjx_recorded"] else "does NOT reproduce") + " the recorded",
+        "MJX "
+        + ("reproduces" if a["mjx_recorded"] else "does NOT reproduce")
+        + " the recorded outcome",
         "MuJoCo C " + ("agrees" if a["c_mjx"] else "DISAGREES") + " with MJX",
     ]
     print(f"  verdict: {'; '.join(verdict)} (per-swing success)")
