@@ -138,17 +138,18 @@ class CellEpisodes:
             refs, conv, _ = plans.plan_references(self.cfgs, self.q0, hand_b=config.plan_model)
             self.params, self.converged = refs, conv.all(axis=1)
             self.policy = plans.pd_policy(self.gains)
-            self.refs = [tuple(jax.tree.map(lambda a, i=i, h=h: a[i, h], refs) for h in (0, 1))
-                         for i in range(self.n)]  # fmt: skip
+            self.plot_refs = lambda i: tuple(
+                jax.tree.map(lambda a, h=h: a[i, h], refs) for h in (0, 1)
+            )
         elif controller == "pd_nominal":
             self.params = plans.nominal_references(nominal, self.n)
             self.policy = plans.pd_policy(self.gains)
-            self.refs = [(nominal, nominal)] * self.n
+            self.plot_refs = lambda i: (nominal, nominal)
         else:
             ckpt = gail_checkpoint(config, controller)
             self.policy = gail.gail_policy(ckpt, self.gains.kd, float(config.gail_handover))
             self.params = jnp.asarray(gail.contexts(self.cfgs))
-            self.refs = [(nominal, nominal)] * self.n  # the plot compares with the nominal plan
+            self.plot_refs = lambda i: (nominal, nominal)  # the plot shows the nominal plan
         self._roll: Callable | None = None
 
     def episode(self, index: int) -> Episode:
@@ -166,6 +167,7 @@ class CellEpisodes:
             E.seat_old_bar(mk, self.cfgs[k], self.q0[k])
         mx, axes = batched_mjx_model(models, self.setup.always)
         mx, m = take(mx, axes, np.array([1])), models[1]
+        ref, ref_b = self.plot_refs(i)
         return Episode(
             controller=self.controller,
             scale=self.scale,
@@ -183,8 +185,8 @@ class CellEpisodes:
             plan_converged=bool(self.converged[i]),
             swings=self.swings,
             n_steps=self.n_steps,
-            ref=self.refs[i][0],
-            ref_b=self.refs[i][1],
+            ref=ref,
+            ref_b=ref_b,
         )
 
     def rollout(self, axes: Any) -> Callable:
