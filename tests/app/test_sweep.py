@@ -251,18 +251,29 @@ def test_train_py_sweep_end_to_end_tiny_grasp(tmp_path, kill_when):
     ]
 
 
+GRASP_TINY = [
+    "--config.num_train_scenarios=2",
+    "--config.num_val_scenarios=2",
+    "--config.chunk=2",
+    "--config.epochs=1",
+    "--config.close_time=0.1",
+    "--config.hold_time=0.1",
+    "--config.settle_time=0.05",
+    "--config.batch_size=16",
+    "--config.record_every=10",
+]
+
+
 @pytest.mark.slow
 def test_sweep_on_ray_matches_the_local_runs(tmp_path):
-    """A sweep of the experts job as Ray tasks on a Ray instance this test starts (joined
-    by address, as a cluster is): each run's folder, config and metrics as the local
-    backend writes them, and the same experts.npz as the run made here, to the bit."""
+    """A sweep of the grasp job (tiny) as Ray tasks on a Ray instance this test starts
+    (joined by address, as a cluster is): each run's folder and summary row as the local
+    backend writes them, with the same metrics (timings aside) and the same weights."""
     pytest.importorskip("ray")
-    from brachx.datasets import experts
-
     ray = Path(sys.executable).with_name("ray")
     port = 6391
-    tiny = ["--config.num_experts=3", "--config.num_nodes=11"]
-    cmd = [sys.executable, "train.py", "--config=configs/experts.py", *tiny]
+    cmd = [sys.executable, "train.py", "--config=configs/grasp.py", *GRASP_TINY]
+    spec = "--sweep=seed=0,1"
     started = subprocess.run(
         [str(ray), "start", "--head", f"--port={port}", "--num-cpus=2",
          "--include-dashboard=false"],
@@ -271,7 +282,7 @@ def test_sweep_on_ray_matches_the_local_runs(tmp_path):
     assert started.returncode == 0, started.stderr[-2000:]
     try:
         out = subprocess.run(
-            [*cmd, f"--workdir={tmp_path / 'ray'}", "--sweep=seed=0,1", "--sweep_backend=ray",
+            [*cmd, f"--workdir={tmp_path / 'ray'}", spec, "--sweep_backend=ray",
              f"--ray_address=127.0.0.1:{port}"],
             capture_output=True, text=True, timeout=900,
         )  # fmt: skip
@@ -279,19 +290,22 @@ def test_sweep_on_ray_matches_the_local_runs(tmp_path):
         subprocess.run([str(ray), "stop", "--force"], capture_output=True, timeout=120)
     assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-3000:]
     assert "2 runs as Ray tasks on 2 CPUs" in out.stdout, out.stdout[-2000:]
-    rows = list(csv.DictReader((tmp_path / "ray" / "summary.csv").open()))
-    assert [(r["run"], r["status"]) for r in rows] == [("seed=0", "ok"), ("seed=1", "ok")]
-    assert [r["experts/converged"] for r in rows] == ["3", "3"]
     local = subprocess.run(
-        [*cmd, f"--workdir={tmp_path / 'local'}", "--config.seed=1"],
+        [*cmd, f"--workdir={tmp_path / 'local'}", spec],
         capture_output=True, text=True, timeout=900,
     )  # fmt: skip
     assert local.returncode == 0, local.stderr[-3000:]
-    a = experts.load_experts(tmp_path / "ray" / "seed=1" / "experts.npz", converged_only=False)
-    b = experts.load_experts(tmp_path / "local" / "experts.npz", converged_only=False)
-    assert a.config == b.config
-    for key, v in b.arrays.items():
-        np.testing.assert_array_equal(a.arrays[key], v, err_msg=key)
+    timing = lambda k: k.startswith("time/") or k == "status"  # noqa: E731
+    rows = {}
+    for where in ("ray", "local"):
+        with (tmp_path / where / "summary.csv").open() as f:
+            rows[where] = [{k: v for k, v in r.items() if not timing(k)} for r in csv.DictReader(f)]
+    assert [r["run"] for r in rows["ray"]] == ["seed=0", "seed=1"]
+    assert rows["ray"] == rows["local"]
+    for name in ("seed=0", "seed=1"):
+        a, b = (np.load(tmp_path / w / name / "held_out.npz") for w in ("ray", "local"))
+        for key in b.files:
+            np.testing.assert_array_equal(a[key], b[key], err_msg=f"{name} {key}")
 
 
 @pytest.mark.parametrize(
