@@ -257,6 +257,45 @@ def run(
     return summary
 
 
+def add_video_args(ap: argparse.ArgumentParser) -> None:
+    """The video flags of both replays: ``--no-video``, ``--fps``, ``--width``, ``--height``."""
+    ap.add_argument("--no-video", action="store_true", help="write only the pictures")
+    ap.add_argument("--fps", type=float, default=30.0, help="video frame rate [1/s]")
+    ap.add_argument("--width", type=int, default=640, help="video width [px] (multiple of 16)")
+    ap.add_argument("--height", type=int, default=480, help="video height [px] (multiple of 16)")
+
+
+def output_args_problem(args: argparse.Namespace) -> str | None:
+    """What is wrong with the video flags or ``--out`` (None: nothing)."""
+    if not 0 < args.fps <= 240:
+        return f"--fps must be in (0, 240], got {args.fps}"
+    if not (16 <= args.width <= 4096 and 16 <= args.height <= 4096):
+        return f"--width/--height must be in [16, 4096], got {args.width}x{args.height}"
+    if args.out.exists() and not args.out.is_dir():
+        return f"--out {str(args.out)!r} exists and is not a directory"
+    return None
+
+
+def probe_video(no_video: bool) -> Exception | None:
+    """Why no video can be rendered (None: it can, or none is asked for).  Call it before
+    JAX starts its threads: the GL probe forks a subprocess."""
+    from brachx.app import render
+
+    if no_video:
+        return None
+    try:
+        render.gl_backend()
+    except render.RenderError as err:
+        return err
+    return None
+
+
+def no_video_exit(prog: str, err: BaseException, out: Path) -> int:
+    """The one line and exit code of a replay whose plots were written but not its video."""
+    msg = f"no video: {one_line(err)} (the plots are in {out})"
+    return cli.fail(prog, msg, EXIT_NO_VIDEO)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     prog = "brachx.replay"
     ap = argparse.ArgumentParser(
@@ -271,23 +310,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--grasp-checkpoint", type=Path, default=None, help="regressor checkpoint")
     ap.add_argument("--swing", choices=("pd", "gail"), default="pd", help="swing controller")
     ap.add_argument("--gail-checkpoint", type=Path, default=None, help="GAIL policy checkpoint")
-    ap.add_argument("--no-video", action="store_true", help="write only the pictures")
-    ap.add_argument("--fps", type=float, default=30.0, help="video frame rate [1/s]")
-    ap.add_argument("--width", type=int, default=640, help="video width [px] (multiple of 16)")
-    ap.add_argument("--height", type=int, default=480, help="video height [px] (multiple of 16)")
+    add_video_args(ap)
     args = ap.parse_args(argv)
     if not 0 < args.seconds <= 120:
         return cli.fail(prog, f"--seconds must be in (0, 120], got {args.seconds}")
-    if not 0 < args.fps <= 240:
-        return cli.fail(prog, f"--fps must be in (0, 240], got {args.fps}")
-    if not (16 <= args.width <= 4096 and 16 <= args.height <= 4096):
-        return cli.fail(
-            prog, f"--width/--height must be in [16, 4096], got {args.width}x{args.height}"
-        )
+    problem = output_args_problem(args)
+    if problem:
+        return cli.fail(prog, problem)
     if args.grasp_checkpoint is not None and args.grasp != "regressor":
         return cli.fail(prog, "--grasp-checkpoint needs --grasp regressor")
-    if args.out.exists() and not args.out.is_dir():
-        return cli.fail(prog, f"--out {str(args.out)!r} exists and is not a directory")
     ckpt = args.grasp_checkpoint or DEFAULT_CHECKPOINT
     if args.grasp == "regressor" and not Path(ckpt).is_dir():  # before the slow imports
         return cli.fail(prog, f"no grasp-net checkpoint at {ckpt}: directory does not exist")
@@ -296,12 +327,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return cli.fail(prog, f"no GAIL checkpoint at {gail_ckpt}: directory does not exist")
     from brachx.app import render
 
-    video_error = None
-    if not args.no_video:
-        try:  # probe GL before JAX starts its threads (the probe forks a subprocess)
-            render.gl_backend()
-        except render.RenderError as err:
-            video_error = err
+    video_error = probe_video(args.no_video)
     try:
         s = run(
             args.out,
@@ -324,8 +350,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except render.RenderError as err:
         video_error = err
     if video_error is not None:
-        msg = f"no video: {one_line(video_error)} (the plots are in {args.out})"
-        return cli.fail(prog, msg, EXIT_NO_VIDEO)
+        return no_video_exit(prog, video_error, args.out)
     print(
         f"{prog}: {s['seconds']:g} s, {s['swings_started']} swings started,"
         f" {s['holds_reached']} holds reached ({s['swing']} swing, {s['grasp']} grasp)"

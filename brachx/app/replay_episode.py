@@ -28,14 +28,10 @@ from typing import Any
 
 import numpy as np
 
-from brachx.app import cli
-from brachx.utils.errors import CheckpointError, InputError, one_line
+from brachx.app import cli, replay
+from brachx.utils.errors import CheckpointError, InputError
 from brachx.utils.files import write_json_atomic
 from brachx.utils.paths import REPO_ROOT
-
-CONFIG_JSON = "config.json"
-CELLS = "cells"
-EXIT_NO_VIDEO = 3  # as brachx.app.replay: no offscreen OpenGL, the pictures are written
 
 
 @dataclasses.dataclass
@@ -65,11 +61,11 @@ def load_run_config(workdir: Path):
     """``WORKDIR/config.json`` as a ConfigDict, its checkpoint paths resolved."""
     import ml_collections
 
-    path = workdir / CONFIG_JSON
+    path = workdir / cli.CONFIG_JSON
     try:
         doc = json.loads(path.read_text())
     except FileNotFoundError:
-        raise InputError(f"no evaluation run at {workdir}: {CONFIG_JSON} is missing") from None
+        raise InputError(f"no evaluation run at {workdir}: {cli.CONFIG_JSON} is missing") from None
     except (OSError, ValueError) as err:
         raise InputError(f"{path}: unreadable ({err})") from None
     if doc.get("job") not in ("eval", "table1"):
@@ -104,7 +100,9 @@ def find(
         raise InputError(str(err)) from None
     names = store.names()
     if not names:
-        raise InputError(f"{workdir} has no finished cells ({CELLS}/*.json): nothing to replay")
+        raise InputError(
+            f"{workdir} has no finished cells ({eval_job.CELLS}/*.json): nothing to replay"
+        )
     if cell is None:
         cell = eval_job.cell_file(controller, float(scale), angles_only)
     doc = store.get(cell)
@@ -158,7 +156,6 @@ def run(
     A missing GL backend raises :class:`brachx.app.render.RenderError` (replay.json and
     the pictures written so far stay).
     """
-    from brachx.app.replay import write_outputs
     from brachx.eval import episode as E
 
     t0 = time.perf_counter()
@@ -200,7 +197,7 @@ def run(
     try:
         for sim, rec in (("mjx", r_mjx), ("c", r_c)):
             label = f"{t.controller}, {'MJX' if sim == 'mjx' else 'MuJoCo C'}"
-            doc[sim]["files"] = write_outputs(
+            doc[sim]["files"] = replay.write_outputs(
                 ep.m, rec, ep.ref, out / sim, video, fps, width, height, label=label,
                 ref_b=ep.ref_b, seconds=seconds,
             )  # fmt: skip
@@ -252,10 +249,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--episode", type=int, default=None, help="episode index in the cell (0..)")
     ap.add_argument("--out", type=Path, required=True, help="output folder")
     ap.add_argument("--seconds", type=float, default=None, help="show only the first S [s]")
-    ap.add_argument("--no-video", action="store_true", help="write only the pictures")
-    ap.add_argument("--fps", type=float, default=30.0, help="video frame rate [1/s]")
-    ap.add_argument("--width", type=int, default=640, help="video width [px] (multiple of 16)")
-    ap.add_argument("--height", type=int, default=480, help="video height [px] (multiple of 16)")
+    replay.add_video_args(ap)
     try:
         args = ap.parse_args(argv)
     except SystemExit as exc:  # argparse printed its usage and message
@@ -270,14 +264,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return cli.fail(prog, "--scale and --angles-only go with --controller, not --cell")
     if args.seconds is not None and not 0 < args.seconds <= 120:
         return cli.fail(prog, f"--seconds must be in (0, 120], got {args.seconds}")
-    if not 0 < args.fps <= 240:
-        return cli.fail(prog, f"--fps must be in (0, 240], got {args.fps}")
-    if not (16 <= args.width <= 4096 and 16 <= args.height <= 4096):
-        return cli.fail(
-            prog, f"--width/--height must be in [16, 4096], got {args.width}x{args.height}"
-        )
-    if args.out.exists() and not args.out.is_dir():
-        return cli.fail(prog, f"--out {str(args.out)!r} exists and is not a directory")
+    problem = replay.output_args_problem(args)
+    if problem:
+        return cli.fail(prog, problem)
     try:
         target = find(
             args.run, args.episode, args.cell, args.controller, args.scale, args.angles_only
@@ -286,12 +275,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return cli.fail(prog, err)
     from brachx.app import render
 
-    video_error = None
-    if not args.no_video:
-        try:  # probe GL before JAX starts its threads (the probe forks a subprocess)
-            render.gl_backend()
-        except render.RenderError as err:
-            video_error = err
+    video_error = replay.probe_video(args.no_video)
     video = not args.no_video and video_error is None
     doc = None
     try:
@@ -303,6 +287,5 @@ def main(argv: Sequence[str] | None = None) -> int:
     if doc is not None:
         report(prog, doc, Path(args.out))
     if video_error is not None:
-        msg = f"no video: {one_line(video_error)} (the plots are in {args.out})"
-        return cli.fail(prog, msg, EXIT_NO_VIDEO)
+        return replay.no_video_exit(prog, video_error, args.out)
     return 0
