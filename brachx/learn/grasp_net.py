@@ -48,7 +48,7 @@ from flax import struct
 
 from brachx.control import grasp
 from brachx.robot import hand
-from brachx.utils.checkpoints import META, STATE, restore_state, save_export
+from brachx.utils.checkpoints import META, require_state, restore_state, save_export
 from brachx.utils.checkpoints import read_meta as read_export_meta
 from brachx.utils.errors import CheckpointError, InputError
 from brachx.utils.paths import CHECKPOINTS_DIR
@@ -289,8 +289,7 @@ def check_checkpoint(path: str | os.PathLike | None, finger_limit: float) -> dic
     anything compiles.  Raises :class:`CheckpointError` (one line) otherwise."""
     path = Path(path or SHIPPED)
     meta = read_meta(path)
-    if not (path / STATE).is_dir():
-        raise CheckpointError(f"incomplete {KIND} checkpoint at {path}: {STATE}/ missing")
+    require_state(path, KIND)
     if abs(float(meta["torque_limit"]) - finger_limit) > 1e-9:
         raise CheckpointError(
             f"incompatible grasp-net checkpoint at {path}: trained for a finger torque limit of"

@@ -63,18 +63,28 @@ def read_meta(path: Path, kind: str, fmt: str, version: int) -> dict:
     return check_header(meta, path, kind, fmt, version)
 
 
+def require_state(path: Path, kind: str) -> None:
+    """``path/state`` exists (an export whose arrays were written), else CheckpointError."""
+    if not (path / STATE).is_dir():
+        raise CheckpointError(f"incomplete {kind} checkpoint at {path}: {STATE}/ missing")
+
+
+def orbax_reason(err: BaseException) -> str:
+    """An Orbax exception as ``Type: first line`` (at most 200 characters of it)."""
+    first = (str(err).strip().splitlines() or [""])[0]
+    return f"{type(err).__name__}: {first[:200]}"
+
+
 def restore_state(path: Path, target: Any, kind: str, hidden: list[int]) -> Any:
     """The arrays of ``path/state`` restored into the abstract pytree ``target``."""
     import orbax.checkpoint as ocp
 
-    if not (path / STATE).is_dir():
-        raise CheckpointError(f"incomplete {kind} checkpoint at {path}: {STATE}/ missing")
+    require_state(path, kind)
     try:
         with ocp.StandardCheckpointer() as ckptr:
             return ckptr.restore(path / STATE, target)
     except Exception as err:  # Orbax raises many types; all mean "does not fit"
-        first = (str(err).strip().splitlines() or [""])[0]
         raise CheckpointError(
             f"incompatible {kind} checkpoint at {path}: {STATE}/ does not match"
-            f" hidden={list(hidden)} ({type(err).__name__}: {first[:200]})"
+            f" hidden={list(hidden)} ({orbax_reason(err)})"
         ) from None

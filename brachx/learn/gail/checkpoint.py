@@ -17,9 +17,10 @@ from brachx.envs.swing import CONTEXT_NAMES, OBS_DIM
 from brachx.learn.gail.networks import MLP, OBS_NAMES, GailPolicy
 from brachx.utils.checkpoints import (
     META,
-    STATE,
     check_header,
+    orbax_reason,
     read_meta,
+    require_state,
     restore_state,
     save_export,
 )
@@ -122,16 +123,20 @@ def read_policy_meta(path: str | os.PathLike) -> dict:
     checkpoint directory, as :func:`load_policy` takes), without restoring any array: a
     cheap test that ``path`` holds a policy this brachx reads.  Raises
     :class:`CheckpointError` (one line) otherwise."""
-    path = Path(path).resolve()
+    return _open(Path(path).resolve())[0]
+
+
+def _open(path: Path) -> tuple[dict, Any, int | None]:
+    """``(meta, manager, step)`` of the policy at ``path``: an export has no manager (None,
+    None); a training directory's latest step has its meta restored."""
     if not path.is_dir():
         raise CheckpointError(f"no {KIND} checkpoint at {path}: directory does not exist")
     if (path / META).is_file():
         meta = _check_meta(read_meta(path, KIND, FORMAT, VERSION), path)
-        if not (path / STATE).is_dir():
-            raise CheckpointError(f"incomplete {KIND} checkpoint at {path}: {STATE}/ missing")
-        return meta
+        require_state(path, KIND)
+        return meta, None, None
     mgr, step = _latest_step(path)
-    return _check_meta(_restore_meta(mgr, step, path), path)
+    return _check_meta(_restore_meta(mgr, step, path), path), mgr, step
 
 
 def _latest_step(path: Path) -> tuple[Any, int]:
@@ -152,10 +157,8 @@ def _restore_meta(mgr: Any, step: int, path: Path) -> Any:
     try:
         return mgr.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))["meta"]
     except Exception as err:  # Orbax raises many types; all mean "not a readable step"
-        first = (str(err).strip().splitlines() or [""])[0]
         raise CheckpointError(
-            f"unreadable {KIND} checkpoint at {path}: step {step}"
-            f" ({type(err).__name__}: {first[:200]})"
+            f"unreadable {KIND} checkpoint at {path}: step {step} ({orbax_reason(err)})"
         ) from None
 
 
@@ -171,11 +174,10 @@ def load_policy(path: str | os.PathLike) -> GailPolicy:
     import orbax.checkpoint as ocp
 
     path = Path(path).resolve()
-    meta = read_policy_meta(path)
-    if (path / META).is_file():
+    meta, mgr, step = _open(path)
+    if mgr is None:
         abstract = _abstract_policy(tuple(meta["hidden"]), meta["in_dim"])
         return _from_arrays(restore_state(path, abstract, KIND, meta["hidden"]), meta)
-    mgr, step = _latest_step(path)
     arr = mgr.restore(
         step,
         args=ocp.args.Composite(
