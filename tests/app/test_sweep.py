@@ -205,19 +205,30 @@ def test_a_failing_run_leaves_nothing_behind(tmp_path, toy_job, capsys):
     assert [r["status"] for r in rows] == ["ok", "failed: gail.lr=2.0 diverged"]
 
 
+GRASP_TINY = [
+    "--config.num_train_scenarios=2",
+    "--config.num_val_scenarios=2",
+    "--config.chunk=2",
+    "--config.epochs=1",
+    "--config.close_time=0.1",
+    "--config.hold_time=0.1",
+    "--config.settle_time=0.05",
+    "--config.batch_size=16",
+    "--config.record_every=10",
+]
+
+
+def _untimed(summary_csv: Path) -> list[dict[str, str]]:
+    """The rows of a sweep's summary.csv without the wall-clock columns (``time/...``)."""
+    with summary_csv.open() as f:
+        return [
+            {k: v for k, v in r.items() if not k.startswith("time/")} for r in csv.DictReader(f)
+        ]
+
+
 @pytest.mark.slow
 def test_train_py_sweep_end_to_end_tiny_grasp(tmp_path, kill_when):
-    tiny = [
-        "--config.num_train_scenarios=2",
-        "--config.num_val_scenarios=2",
-        "--config.chunk=2",
-        "--config.epochs=1",
-        "--config.close_time=0.1",
-        "--config.hold_time=0.1",
-        "--config.settle_time=0.05",
-        "--config.batch_size=16",
-        "--config.record_every=10",
-    ]
+    tiny = GRASP_TINY
     cmd = [sys.executable, "train.py", "--config=configs/grasp.py", f"--workdir={tmp_path}"]
     out = subprocess.run(
         [*cmd, *tiny, "--sweep=seed=0,1 learning_rate=1e-3"],
@@ -244,24 +255,7 @@ def test_train_py_sweep_end_to_end_tiny_grasp(tmp_path, kill_when):
     out = subprocess.run([sys.executable, *cmd], capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-3000:]
     assert "1 of 2 runs done before, kept" in out.stdout, out.stdout
-    timing = lambda k: k.endswith("_s") or "seconds" in k or "time" in k  # noqa: E731
-    resumed = list(csv.DictReader((again / "summary.csv").open()))
-    assert [{k: v for k, v in r.items() if not timing(k)} for r in resumed] == [
-        {k: v for k, v in r.items() if not timing(k)} for r in rows
-    ]
-
-
-GRASP_TINY = [
-    "--config.num_train_scenarios=2",
-    "--config.num_val_scenarios=2",
-    "--config.chunk=2",
-    "--config.epochs=1",
-    "--config.close_time=0.1",
-    "--config.hold_time=0.1",
-    "--config.settle_time=0.05",
-    "--config.batch_size=16",
-    "--config.record_every=10",
-]
+    assert _untimed(again / "summary.csv") == _untimed(tmp_path / "summary.csv")
 
 
 @pytest.mark.slow
@@ -295,12 +289,8 @@ def test_sweep_on_ray_matches_the_local_runs(tmp_path):
         capture_output=True, text=True, timeout=900,
     )  # fmt: skip
     assert local.returncode == 0, local.stderr[-3000:]
-    timing = lambda k: k.startswith("time/") or k == "status"  # noqa: E731
-    rows = {}
-    for where in ("ray", "local"):
-        with (tmp_path / where / "summary.csv").open() as f:
-            rows[where] = [{k: v for k, v in r.items() if not timing(k)} for r in csv.DictReader(f)]
-    assert [r["run"] for r in rows["ray"]] == ["seed=0", "seed=1"]
+    rows = {where: _untimed(tmp_path / where / "summary.csv") for where in ("ray", "local")}
+    assert [(r["run"], r["status"]) for r in rows["ray"]] == [("seed=0", "ok"), ("seed=1", "ok")]
     assert rows["ray"] == rows["local"]
     for name in ("seed=0", "seed=1"):
         a, b = (np.load(tmp_path / w / name / "held_out.npz") for w in ("ray", "local"))
