@@ -15,7 +15,7 @@ swing controller (paper Eq. 7) and writes into ``DIR``:
 * ``replay.json``: what was run and what was written.
 
 The pieces are separate so another swing controller plugs in:
-:func:`run_episode` takes any ``swing_fn(obs (5,), holding) -> elbow torque`` (see
+:func:`run_episode` takes any ``swing_fn(obs (5,), ctrl) -> elbow torque`` (see
 :func:`brachx.control.brachiation.observe`), and :func:`write_outputs` takes any
 trajectory.  With no OpenGL backend the plots are still written and the video
 step fails with a one-line message (exit 3); ``--no-video`` skips it.
@@ -74,7 +74,7 @@ def run_episode(
 ) -> Trajectory:
     """``seconds`` of brachiation in MuJoCo C from hand A's closed grip on bar ``first_bar``.
 
-    ``swing_fn(obs (5,), holding) -> elbow torque [N m]`` defaults to the PD tracker of
+    ``swing_fn(obs (5,), ctrl) -> elbow torque [N m]`` defaults to the PD tracker of
     ``ref`` (default: the shipped reference) with ``gains`` (default gains).
     """
     from brachx.control import brachiation, grasp, pd

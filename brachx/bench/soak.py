@@ -122,7 +122,7 @@ class CPhysicsEnv(E.BrachiationEnv):
 
 
 def swing_policy(runner: Runner, controller: str, cfgs: list) -> tuple[Any, Any]:
-    """(policy(pp, obs, holding), per-episode parameters pp with a leading episode axis)."""
+    """(policy(pp, obs, ctrl), per-episode parameters pp with a leading episode axis)."""
     if controller == "pd_nominal":
         return plans.pd_policy(runner.gains), plans.nominal_references(
             runner.nominal_ref, len(cfgs)
@@ -149,7 +149,7 @@ class Program:
 
         def chunk(p, pp_, s):
             def one(s, _):
-                a = policy(pp_, env.observe(s), s.ctrl.holding)
+                a = policy(pp_, env.observe(s), s.ctrl)
                 return env.step(p, gains, s, a), None
 
             return jax.lax.scan(one, s, None, length=self.chunk_steps)[0]

@@ -158,8 +158,8 @@ def observe(lay: Layout, cs: CtrlState, qpos: jax.Array, qvel: jax.Array) -> jax
 def pd_swing(ref: pd.Reference, g: Gains):
     """The PD swing policy of paper Eq. (7): ``obs (5,) -> elbow torque`` [N m] (holding frame)."""
 
-    def policy(obs: jax.Array, holding: jax.Array | None = None) -> jax.Array:
-        del holding  # one reference serves both hands (holding frame)
+    def policy(obs: jax.Array, ctrl: CtrlState | None = None) -> jax.Array:
+        del ctrl  # one reference serves both hands (holding frame)
         return pd.elbow_command(ref, g, g.elbow_limit, obs[0], obs[1:3], obs[3:5])[0]
 
     return policy
@@ -243,14 +243,17 @@ def control(
     return ctrl, nxt
 
 
+def bar_geoms(m: mujoco.MjModel) -> np.ndarray:
+    """Geom ids (n_bars,) of the bars ``bar0``, ``bar1``, ... in bar order."""
+    bars = [m.geom(i) for i in range(m.ngeom) if m.geom(i).name.startswith("bar")]
+    return np.array([g.id for g in sorted(bars, key=lambda g: int(g.name[3:]))])
+
+
 def sites_and_bars(m: mujoco.MjModel) -> tuple[np.ndarray, jax.Array]:
     """Site ids of grasp_a, grasp_b (2,) and bar axes (x, z) (n_bars, 2) [m] in bar order."""
     sites = np.array([m.site("grasp_a").id, m.site("grasp_b").id])
-    bars = sorted(
-        (m.geom(i) for i in range(m.ngeom) if m.geom(i).name.startswith("bar")),
-        key=lambda g: int(g.name[3:]),
-    )
-    return sites, jnp.asarray(np.array([[b.pos[0], b.pos[2]] for b in bars]), jnp.float32)
+    xz = m.geom_pos[bar_geoms(m)][:, [0, 2]]
+    return sites, jnp.asarray(xz, jnp.float32)
 
 
 def c_episode(
@@ -264,7 +267,7 @@ def c_episode(
 ):
     """An episode in MuJoCo C (the controller jitted once); returns (qpos (T, nq), phases).
 
-    ``swing_fn(obs (5,), holding ()) -> elbow torque`` is the swing policy
+    ``swing_fn(obs (5,), ctrl: CtrlState) -> elbow torque`` is the swing policy
     (:func:`pd_swing` or a learned one), see :func:`observe`.
     """
     lay = layout(m)
@@ -272,7 +275,7 @@ def c_episode(
     dt = float(m.opt.timestep)
 
     def ctrl_step(cs, qpos, qvel, gp):
-        tau = swing_fn(observe(lay, cs, qpos, qvel), cs.holding)
+        tau = swing_fn(observe(lay, cs, qpos, qvel), cs)
         return control(lay, gains, grasp_fn, cs, qpos, qvel, gp, bar_xz, dt, tau)
 
     step_ctrl = jax.jit(ctrl_step)

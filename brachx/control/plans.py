@@ -1,4 +1,5 @@
-"""Per-episode swing plans for PD: one collocation solve per robot, start and hand parity.
+"""Per-episode swing plans for PD: one collocation solve per robot, start and hand parity,
+or per swing of a course.
 
 The paper's PD controller tracks a trajectory optimised offline.  Tracking
 one nominal plan on a perturbed robot is what :func:`nominal_references`
@@ -24,7 +25,7 @@ from jax.experimental import enable_x64
 from brachx import trajopt
 from brachx.control import brachiation as br
 from brachx.control import pd
-from brachx.robot import swing_model
+from brachx.robot import course, swing_model
 from brachx.robot.config import RobotConfig, default_robot
 from brachx.robot.perturb import swapped
 
@@ -67,47 +68,65 @@ def plan_references(
                 problems.append(
                     trajopt.swing_problem(rc, start, horizon, u_max or None, hand_b=hand_b)
                 )
-        batch = trajopt.stack_problems(problems)
-        t_build = time.perf_counter() - t0
-        options = trajopt.SolverOptions(num_nodes=num_nodes, max_iterations=max_iterations)
-        # Warm start: the nominal robot's solution (not a perturbed one's: a hard
-        # first robot would hand its unconverged guess to the whole batch).
         base = nominal_cfg or default_robot()
         nominal = trajopt.swing_problem(base, None, horizon, u_max or None, hand_b=hand_b)
-        guess = trajopt.single_solver(options)(nominal)
-        if not bool(guess.converged):
-            raise trajopt.TrajoptInputError(
-                f"the nominal plan did not converge: {trajopt.report(guess)}"
-            )
-        # Fixed-size chunks: one compile serves any number of episodes, and the
-        # time per trajectory is measured on the chunks after the first.
-        solver = trajopt.batch_solver_warm(options)
-        m = 2 * n
-        size = min(chunk, m)
-        parts, t_first, t_rest = [], 0.0, 0.0
-        for start in range(0, m, size):
-            idx = np.arange(start, start + size) % m
-            t1 = time.perf_counter()
-            part = jax.block_until_ready(
-                solver(jax.tree.map(lambda a, i=idx: a[i], batch), guess.x, guess.u)
-            )
-            dt = time.perf_counter() - t1
-            t_first, t_rest = (dt, t_rest) if start == 0 else (t_first, t_rest + dt)
-            keep = min(size, m - start)
-            parts.append(jax.tree.map(lambda a, k=keep: np.asarray(a)[:k], part))
-        sol = jax.tree.map(lambda *a: jnp.asarray(np.concatenate(a)), *parts)
-        n_chunks = -(-m // size)
-        timed = (n_chunks - 1) * size if n_chunks > 1 else size
-        t_solve = (t_rest if m > size else t_first) / timed
-        # Plans that did not converge: again from the straight line, then from the nearest
-        # converged plan (trajopt.retry_failures); their time is spread over all plans.
-        t1 = time.perf_counter()
-        sol, stage = trajopt.retry_failures(batch, sol, options) if retry else (sol, None)
-        t_retry = time.perf_counter() - t1
-        t_solve += t_retry / m
-        conv = np.asarray(sol.converged).reshape(n, 2)
-        flat = pd.from_solution(batch, sol)
+        flat, conv, timings = solve_plans(
+            problems, nominal, num_nodes, max_iterations, chunk, retry, time.perf_counter() - t0
+        )
     ref = jax.tree.map(lambda a: a.reshape((n, 2) + a.shape[1:]), flat)
+    return ref, conv.reshape(n, 2), timings
+
+
+def solve_plans(
+    problems: list[trajopt.Problem],
+    nominal: trajopt.Problem,
+    num_nodes: int,
+    max_iterations: int,
+    chunk: int,
+    retry: bool,
+    t_build: float = 0.0,
+    pad: bool = False,
+) -> tuple[pd.Reference, np.ndarray, dict[str, float]]:
+    """Solve ``problems`` (float64, inside ``enable_x64``) in fixed-size chunks from the
+    ``nominal`` problem's solution; (references (m, ...), converged (m,), timings [s]).
+
+    Plans that did not converge are solved again from the straight line, then from the
+    nearest converged plan (:func:`brachx.trajopt.retry_failures`).  With ``pad`` fewer
+    problems than ``chunk`` are padded to a whole chunk (one compiled solver serves every
+    call with the same chunk)."""
+    batch = trajopt.stack_problems(problems)
+    options = trajopt.SolverOptions(num_nodes=num_nodes, max_iterations=max_iterations)
+    # Warm start: the nominal robot's solution (not a perturbed one's: a hard
+    # first robot would hand its unconverged guess to the whole batch).
+    guess = trajopt.single_solver(options)(nominal)
+    if not bool(guess.converged):
+        raise trajopt.TrajoptInputError(
+            f"the nominal plan did not converge: {trajopt.report(guess)}"
+        )
+    # Fixed-size chunks: one compile serves any number of episodes, and the
+    # time per trajectory is measured on the chunks after the first.
+    solver = trajopt.batch_solver_warm(options)
+    m = len(problems)
+    size = chunk if pad else min(chunk, m)
+    parts, t_first, t_rest = [], 0.0, 0.0
+    for start in range(0, m, size):
+        idx = np.arange(start, start + size) % m
+        t1 = time.perf_counter()
+        part = jax.block_until_ready(
+            solver(jax.tree.map(lambda a, i=idx: a[i], batch), guess.x, guess.u)
+        )
+        dt = time.perf_counter() - t1
+        t_first, t_rest = (dt, t_rest) if start == 0 else (t_first, t_rest + dt)
+        keep = min(size, m - start)
+        parts.append(jax.tree.map(lambda a, k=keep: np.asarray(a)[:k], part))
+    sol = jax.tree.map(lambda *a: jnp.asarray(np.concatenate(a)), *parts)
+    n_chunks = -(-m // size)
+    timed = (n_chunks - 1) * size if n_chunks > 1 else size
+    t_solve = (t_rest if m > size else t_first) / timed
+    t1 = time.perf_counter()
+    sol, stage = trajopt.retry_failures(batch, sol, options) if retry else (sol, None)
+    t_retry = time.perf_counter() - t1
+    t_solve += t_retry / m  # the retries' time is spread over all plans
     timings = {
         "build_s": t_build,
         "first_chunk_s": t_first,  # includes the compile
@@ -116,14 +135,126 @@ def plan_references(
         "retry_s": t_retry,  # retries of the plans that did not converge (compiles included)
         "retried_ok": float(np.sum(stage > 0)) if stage is not None else 0.0,
     }
-    return ref, conv, timings
+    return pd.from_solution(batch, sol), np.asarray(sol.converged), timings
+
+
+def course_problems(
+    cfg: RobotConfig,
+    q0: np.ndarray,
+    bars: np.ndarray,
+    n_swings: int,
+    horizon: float = trajopt.DEFAULT_HORIZON,
+    u_max: float | None = None,
+    hand_b: str = swing_model.DEFAULT_HAND_B,
+) -> list[trajopt.Problem]:
+    """The ``n_swings`` swing problems of robot ``cfg`` along the course ``bars`` (B, 2).
+
+    Swing k hangs from bar k + 1 (hand A for even k, hand B for odd k: the robot seen from
+    that hand, :func:`brachx.robot.perturb.swapped`) and ends at rest in the inverse
+    kinematics posture of bar k + 2 (:func:`brachx.robot.course.reach_posture`).  Swing 0
+    starts at rest at ``q0`` (the episode's start); swing k > 0 at rest where swing k - 1's
+    catch left the robot: its end posture seen from the new holding hand
+    (:func:`brachx.robot.course.swapped_frame`; with both hands on their bars the posture
+    is fixed by the two bars).
+    """
+    frames = (cfg, swapped(cfg))
+    params = [swing_model.acrobot_params(swing_model.build_swing_model(c, hand_b)) for c in frames]
+    offsets = course.gaps(bars)
+    out, start = [], tuple(np.asarray(q0, float))
+    for k in range(n_swings):
+        rc = frames[k % 2]
+        dx, dz = offsets[k + 1]
+        target = course.reach_posture(rc.link_length1, rc.link_length2, float(dx), float(dz))
+        out.append(
+            trajopt.swing_problem(
+                rc, start, horizon, u_max or None, hand_b=hand_b, params=params[k % 2], qf=target
+            )
+        )
+        start = course.swapped_frame(target)
+    return out
+
+
+def course_references(
+    cfgs: list[RobotConfig],
+    q0: np.ndarray,
+    courses: np.ndarray,
+    n_swings: int,
+    horizon: float = trajopt.DEFAULT_HORIZON,
+    num_nodes: int = trajopt.DEFAULT_NUM_NODES,
+    u_max: float | None = None,
+    max_iterations: int = 250,
+    chunk: int = 64,
+    hand_b: str = swing_model.DEFAULT_HAND_B,
+    retry: bool = True,
+    relax: bool = True,
+) -> tuple[pd.Reference, np.ndarray, dict[str, float]]:
+    """Plans of every swing of every episode's course in one batched solve: references with
+    leading axes (n, n_swings), converged flags (n, n_swings) and timings [s].
+
+    Episode i is robot ``cfgs[i]`` starting at ``q0[i]`` on ``courses[i]`` (B, 2); see
+    :func:`course_problems`.  Track them with :func:`course_pd_policy`.
+    """
+    n = len(cfgs)
+    t0 = time.perf_counter()
+    with enable_x64():
+        problems = [
+            p
+            for c, q, b in zip(cfgs, q0, courses, strict=True)
+            for p in course_problems(c, q, b, n_swings, horizon, u_max, hand_b)
+        ]
+        nominal = trajopt.swing_problem(
+            default_robot(), None, horizon, u_max or None, hand_b=hand_b
+        )
+        # 1. every plan with the approach wedge, from the nominal plan, no retries.
+        flat, conv, timings = solve_plans(
+            problems, nominal, num_nodes, max_iterations, chunk, False,
+            time.perf_counter() - t0, pad=True,
+        )  # fmt: skip
+        # 2. The wedge's slope is what short gaps (< 0.38 m) cannot meet within the
+        # iteration budget (docs/courses.md): their failures get the wedge without its slope
+        # (the hand still may not pass the bar's vertical line), in the same compiled solver;
+        # 3. what still fails, with the retries of :func:`solve_plans`.
+        timings["relaxed"] = 0.0
+        loose = lambda p: p._replace(approach_slope=p.approach_slope * 0) if relax else p  # noqa: E731
+        for stage_retry in (False, True):
+            failed = np.flatnonzero(~conv)
+            if not failed.size or (stage_retry and not retry) or not (relax or stage_retry):
+                continue
+            sub, sub_conv, sub_t = solve_plans(
+                [loose(problems[i]) for i in failed], loose(nominal), num_nodes,
+                max_iterations, chunk, stage_retry, pad=True,
+            )  # fmt: skip
+            ok = failed[sub_conv]
+            flat = jax.tree.map(
+                lambda a, b, c=sub_conv, k=ok: jnp.asarray(a).at[k].set(jnp.asarray(b)[c]),
+                flat, sub,
+            )  # fmt: skip
+            conv = conv.copy()
+            conv[ok] = True
+            timings["relaxed"] += float(ok.size) if relax else 0.0
+            timings["retry_s"] += sub_t["retry_s"]
+        timings["total_s"] = time.perf_counter() - t0
+    ref = jax.tree.map(lambda a: a.reshape((n, n_swings) + a.shape[1:]), flat)
+    return ref, conv.reshape(n, n_swings), timings
+
+
+def course_pd_policy(gains: br.Gains):
+    """``policy(refs (n_swings, ...), obs (5,), ctrl) -> elbow torque``: PD on the plan of
+    the current swing (the last plan past the last swing)."""
+
+    def policy(refs: pd.Reference, obs: jax.Array, ctrl: br.CtrlState) -> jax.Array:
+        k = jnp.clip(ctrl.swing, 0, refs.t.shape[0] - 1)
+        r = jax.tree.map(lambda a: a[k], refs)
+        return br.pd_swing(r, gains)(obs)
+
+    return policy
 
 
 def pd_policy(gains: br.Gains):
-    """``policy(ref (2, ...), obs (5,), holding) -> elbow torque``: PD on the holder's plan."""
+    """``policy(ref (2, ...), obs (5,), ctrl) -> elbow torque``: PD on the holder's plan."""
 
-    def policy(refs: pd.Reference, obs: jax.Array, holding: jax.Array) -> jax.Array:
-        r = jax.tree.map(lambda a: a[holding], refs)
+    def policy(refs: pd.Reference, obs: jax.Array, ctrl: br.CtrlState) -> jax.Array:
+        r = jax.tree.map(lambda a: a[ctrl.holding], refs)
         return br.pd_swing(r, gains)(obs)
 
     return policy

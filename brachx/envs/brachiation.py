@@ -145,6 +145,7 @@ class State(NamedTuple):
     done: jax.Array  # bool: the episode has ended (failure or fault); metrics frozen
     fault: jax.Array  # bool: a NaN or diverged state occurred
     steps: jax.Array  # int32 physics steps taken
+    bars: jax.Array  # (n_bars, 2) bar axes (x, z) of the episode (its row or course) [m]
 
 
 class Sensed(NamedTuple):
@@ -204,6 +205,7 @@ class BrachiationEnv:
         self.m = m
         self.lay = br.layout(m)
         self.sites, self.bar_xz = br.sites_and_bars(m)
+        self.bar_ids = br.bar_geoms(m)
         lim = self.cfg.finger_torque_limit
         self.grasp_fn = grasp_fn or (lambda q, dq: grasp.close_torques(q, dq, lim))
         self.dt = float(m.opt.timestep)
@@ -218,11 +220,13 @@ class BrachiationEnv:
         """Start of an episode: hand A holds bar ``first_bar`` at arm angles ``params.q0``."""
         del rng  # start states are inputs (params.q0); kept for the usual signature
         qpos = start_qpos(self.lay, self.qpos_template, params.q0)
-        return self.start(mjx.forward(params.mx, mjx.make_data(params.mx).replace(qpos=qpos)))
+        data = mjx.forward(params.mx, mjx.make_data(params.mx).replace(qpos=qpos))
+        return self.start(data, params.mx.geom_pos[self.bar_ids][:, jnp.array([0, 2])])
 
-    def start(self, data) -> State:
+    def start(self, data, bars: jax.Array | None = None) -> State:
         """The state at the start of an episode whose physics is ``data`` (an ``mjx.Data``,
-        or any pytree with ``qpos``, ``qvel`` and ``site_xpos``, e.g. :class:`Sensed`)."""
+        or any pytree with ``qpos``, ``qvel`` and ``site_xpos``, e.g. :class:`Sensed`) on
+        the bars ``bars`` (n_bars, 2) (x, z) [m] (default: those of the env's model)."""
         cs = br.initial_state(self.first_bar + 1)
         n = self.spec.max_swings
         i32 = jnp.int32
@@ -245,6 +249,7 @@ class BrachiationEnv:
             done=jnp.array(False),
             fault=jnp.array(False),
             steps=jnp.array(0, i32),
+            bars=jnp.asarray(self.bar_xz if bars is None else bars, jnp.float32),
         )
 
     def observe(self, state: State) -> jax.Array:
@@ -264,7 +269,7 @@ class BrachiationEnv:
         d = state.data
         gp = d.site_xpos[self.sites]
         return br.control(
-            self.lay, gains, self.grasp_fn, state.ctrl, d.qpos, d.qvel, gp, self.bar_xz,
+            self.lay, gains, self.grasp_fn, state.ctrl, d.qpos, d.qvel, gp, state.bars,
             self.dt, action,
         )  # fmt: skip
 
@@ -300,7 +305,7 @@ class BrachiationEnv:
         # Grasp points and hand tilts after the step.
         gp_new = d_new.site_xpos[self.sites]
         _, _, tilt, _ = br.holding_frame(lay, d_new.qpos, d_new.qvel, cs_next.holding)
-        dist = lambda hand, bar: jnp.linalg.norm(gp_new[hand, jnp.array([0, 2])] - self.bar_xz[bar])  # noqa: E731
+        dist = lambda hand, bar: jnp.linalg.norm(gp_new[hand, jnp.array([0, 2])] - state.bars[bar])  # noqa: E731
 
         # Transitions taken in this step.
         newly_trig = cs_next.triggered & ~cs.triggered
@@ -348,7 +353,7 @@ class BrachiationEnv:
         )
         j = jnp.clip(ch.swing, 0, sp.max_swings - 1)  # (2,)
         chk_live = ch.active & ch.settled & live
-        d_chk = jnp.linalg.norm(xz - self.bar_xz[ch.bar], axis=-1)
+        d_chk = jnp.linalg.norm(xz - state.bars[ch.bar], axis=-1)
         slip = jnp.linalg.norm(xz - ch.xz0, axis=-1)
         roll = jnp.abs(servo.wrap_angle(tilt - ch.roll0))
         z2 = jnp.zeros(2)
@@ -404,6 +409,7 @@ class BrachiationEnv:
             done=done,
             fault=state.fault | new_fault,
             steps=state.steps + 1,
+            bars=state.bars,
         )
 
     def physics(self, mx: mjx.Model, d: mjx.Data) -> mjx.Data:
@@ -422,7 +428,9 @@ class BrachiationEnv:
         n_steps: int,
         record_every: int = 0,
     ) -> tuple[State, Trace | None]:
-        """Run ``policy(obs (5,), holding ()) -> elbow torque`` for ``n_steps`` in a ``lax.scan``.
+        """Run ``policy(obs (5,), ctrl) -> elbow torque`` for ``n_steps`` in a ``lax.scan``
+        (``ctrl`` the :class:`brachx.control.brachiation.CtrlState`: a policy reads the holding
+        hand, or the swing index for per-swing plans, from it).
 
         With ``record_every`` = k > 0 a :class:`Trace` of every k-th step is
         returned (for replay and plots); otherwise ``None``.
@@ -431,7 +439,7 @@ class BrachiationEnv:
 
         def one(s, _):
             obs = self.observe(s)
-            a = policy(obs, s.ctrl.holding)
+            a = policy(obs, s.ctrl)
             s = self.step(params, gains, s, a)
             return s, (s.data.qpos, obs, a, s.ctrl.phase, s.ctrl.swing)
 
@@ -493,15 +501,20 @@ def seat_old_bar(m: mujoco.MjModel, cfg: RobotConfig, q0: np.ndarray) -> np.ndar
 
 
 def robot_batch(
-    cfgs: list[RobotConfig], always: tuple[str, ...] = (), q0: np.ndarray | None = None
+    cfgs: list[RobotConfig],
+    always: tuple[str, ...] = (),
+    q0: np.ndarray | None = None,
+    courses: np.ndarray | None = None,
 ) -> tuple[mjx.Model, mjx.Model, mujoco.MjModel]:
-    """(batched mjx.Model, its vmap in_axes, the first robot's MjModel) of full models.
+    """(batched mjx.Model, its vmap in_axes, the first robot's MjModel) of full models, on
+    their bar rows or, robot i, on the course ``courses[i]`` (n, B, 2).
 
     Pass ``always = brachx.robot.batch.perturbed_fields()`` to give every perturbation size
     the same in_axes, so that one compiled rollout serves them all.  With the start angles
     ``q0`` (n, 2) each robot's old bar is seated in its hand B (:func:`seat_old_bar`).
     """
-    models = [mjcf.build_full_model(c) for c in cfgs]
+    bars = [None] * len(cfgs) if courses is None else list(courses)
+    models = [mjcf.build_full_model(c, b) for c, b in zip(cfgs, bars, strict=True)]
     if q0 is not None:
         for m, c, q in zip(models, cfgs, q0, strict=True):
             seat_old_bar(m, c, q)

@@ -23,7 +23,8 @@ from mujoco import mjx
 
 from brachx.control import brachiation as br
 from brachx.envs.brachiation import BrachiationEnv, EnvSpec, robot_batch
-from brachx.robot.batch import perturbed_fields
+from brachx.robot import mjcf
+from brachx.robot.batch import perturbed_fields, varying_fields
 from brachx.robot.config import RobotConfig, default_robot
 from brachx.robot.perturb import sample_robots
 
@@ -46,6 +47,8 @@ class EpisodeSetup:
         self.base, self.spec, self.gains, self.grasp_fn = base, spec.validate(), gains, grasp_fn
         self.always = perturbed_fields(base)  # one batch layout for every perturbation size
         self._env: BrachiationEnv | None = None
+        self._course_envs: dict[int, BrachiationEnv] = {}
+        self._course_always: dict[int, tuple[str, ...]] = {}
 
     @classmethod
     def from_config(cls, config: Any, grasp_fn: Callable) -> EpisodeSetup:
@@ -82,3 +85,24 @@ class EpisodeSetup:
         cfgs, q0, _ = sample_robots(n, scale, seed, self.base, angles_only=angles_only)
         mx, axes, m0 = robot_batch(cfgs, self.always, q0)
         return Cell(cfgs, q0, mx, axes, self.env(m0))
+
+    def course_cell(
+        self, courses: np.ndarray, scale: float, seed: int, angles_only: bool = False
+    ) -> Cell:
+        """One episode per course of ``courses`` (n, B, 2), robots and starts drawn as in
+        :meth:`cell`; every cell of B bars shares one batch layout (one compiled rollout)."""
+        n, n_bars = int(courses.shape[0]), int(courses.shape[1])
+        cfgs, q0, _ = sample_robots(n, scale, seed, self.base, angles_only=angles_only)
+        if n_bars not in self._course_always:
+            # What the robots perturb plus what differs between courses (bar, floor and
+            # camera places, the model's extent), from a probe batch.
+            probe, _, _ = sample_robots(4, 1.0, 12345, self.base)
+            bars = courses[np.arange(4) % n].copy()
+            bars[:, 2:, 0] += 1e-3 * np.arange(4)[:, None]  # the handholds differ in any batch
+            models = [mjcf.build_full_model(c, b) for c, b in zip(probe, bars, strict=True)]
+            found = set(varying_fields(models)) | set(self.always)
+            self._course_always[n_bars] = tuple(sorted(found))
+        mx, axes, m0 = robot_batch(cfgs, self._course_always[n_bars], q0, courses)
+        if n_bars not in self._course_envs:
+            self._course_envs[n_bars] = BrachiationEnv(m0, self.spec, self.grasp_fn, cfg=self.base)
+        return Cell(cfgs, q0, mx, axes, self._course_envs[n_bars])

@@ -84,7 +84,7 @@ class Episode:
     axes: Any  # its vmap in_axes
     env: E.BrachiationEnv
     gains: br.Gains
-    policy: Callable  # policy(params, obs (5,), holding) -> elbow torque [N m]
+    policy: Callable  # policy(params, obs (5,), ctrl) -> elbow torque [N m]
     params: Any  # the episode's policy parameters, leading axis 1
     plan_converged: bool  # False: the cell counts the episode as "no plan"
     swings: int
@@ -195,7 +195,7 @@ class CellEpisodes:
             env, policy, n_steps = self.env, self.policy, self.n_steps
 
             def episode(m_, q_, pp, g):
-                pol = lambda obs, h: policy(pp, obs, h)  # noqa: E731
+                pol = lambda obs, cs: policy(pp, obs, cs)  # noqa: E731
                 return env.rollout(pol, E.EnvParams(m_, q_), g, n_steps, record_every=1)
 
             self._roll = jax.jit(jax.vmap(episode, in_axes=(axes, 0, 0, None)))
@@ -248,7 +248,7 @@ def run_c(ep: Episode) -> tuple[Outcome, Recording, dict[str, float]]:
 
     @jax.jit
     def command(state, pp, gains):
-        return env.command(gains, state, ep.policy(pp, env.observe(state), state.ctrl.holding))
+        return env.command(gains, state, ep.policy(pp, env.observe(state), state.ctrl))
 
     advance = jax.jit(env.advance)
     state = env.start(_sensed(d))

@@ -44,7 +44,7 @@ def _compiled_rollout(env, policy, policy_axes, axes, n_steps: int) -> Callable:
     if key not in _ROLLOUTS:
 
         def episode(m_, q_, pp, g):
-            pol = lambda obs, h: policy(pp, obs, h)  # noqa: E731
+            pol = lambda obs, cs: policy(pp, obs, cs)  # noqa: E731
             return env.rollout(pol, E.EnvParams(m_, q_), g, n_steps)[0]
 
         _ROLLOUTS[key] = jax.jit(jax.vmap(episode, in_axes=(axes, 0, policy_axes, None)))
@@ -66,7 +66,7 @@ def run(
     chunk: int = 64,
     progress: Callable[[int], None] | None = None,
 ) -> tuple[Result, dict[str, float]]:
-    """Evaluate ``policy(pp, obs, holding)`` on every robot of the batch; (arrays, timings).
+    """Evaluate ``policy(pp, obs, ctrl)`` on every robot of the batch; (arrays, timings).
 
     ``policy_params`` is either shared (``policy_axes = None``) or carries a
     leading episode axis (``policy_axes = 0``), e.g. per-episode PD plans.  ``progress``

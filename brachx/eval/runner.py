@@ -24,6 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from brachx.control import brachiation as br
 from brachx.control import pd, plans
 from brachx.envs.episodes import EpisodeSetup
 from brachx.eval import rollouts
@@ -37,10 +38,11 @@ JOB_FIELDS = ("job", "controllers", "scales", "recovery_scales")
 
 
 def swing_inference_seconds(policy, steps: int, repeats: int = 20) -> float:
-    """Wall time of ``policy(obs (5,), holding)`` alone over one swing of ``steps`` control
+    """Wall time of ``policy(obs (5,), ctrl)`` alone over one swing of ``steps`` control
     steps [s] (after compilation, the mean of ``repeats`` runs)."""
     obs = jnp.zeros((steps, 5), jnp.float32).at[:, 0].set(jnp.arange(steps) * 0.002)
-    f = jax.jit(lambda o: jax.lax.map(lambda x: policy(x, jnp.int32(0)), o))
+    ctrl = br.initial_state(0)
+    f = jax.jit(lambda o: jax.lax.map(lambda x: policy(x, ctrl), o))
     jax.block_until_ready(f(obs))
     t0 = time.perf_counter()
     for _ in range(repeats):

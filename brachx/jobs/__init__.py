@@ -25,9 +25,9 @@ from types import ModuleType
 # job name -> the module that runs it
 JOBS: dict[str, str] = {
     name: f"brachx.jobs.{name}"
-    for name in ("experts", "grasp", "gail", "gail_finetune", "eval", "table1")
+    for name in ("experts", "grasp", "gail", "gail_finetune", "eval", "table1", "course")
 }
-EVALUATION_JOBS = ("eval", "table1")  # the jobs of eval.py; train.py runs any
+EVALUATION_JOBS = ("eval", "table1", "course")  # the jobs of eval.py; train.py runs any
 
 
 def job_module(name: str) -> ModuleType:

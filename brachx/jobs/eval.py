@@ -91,6 +91,13 @@ def validate_with(config, fields: dict[str, Any], free: tuple[str, ...]) -> dict
     nothing compiled).  Returns the controllers and scales."""
     check_fields(config, fields, free)
     ctrls = names(config, "controllers")
+    check_checkpoints(config, ctrls)
+    return {"controllers": ctrls, "scales": fields["scales"].values(config, "scales")}
+
+
+def check_checkpoints(config, ctrls: list[str]) -> None:
+    """The checkpoints the controllers ``ctrls`` and the grasp use: their ``meta.json``
+    headers, read without compiling anything (an InputError naming the field)."""
     for c in ctrls:
         if c.startswith("gail@"):
             _check_policy(config, "controllers", c[5:])
@@ -103,7 +110,6 @@ def validate_with(config, fields: dict[str, Any], free: tuple[str, ...]) -> dict
             raise InputError(
                 f"config.grasp_checkpoint={config.grasp_checkpoint!r}: {err}"
             ) from None
-    return {"controllers": ctrls, "scales": fields["scales"].values(config, "scales")}
 
 
 def _check_policy(config, key: str, path: str) -> None:

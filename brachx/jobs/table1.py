@@ -97,9 +97,9 @@ def compute_seconds(runner: Runner, ctrl: str, cells: dict[str, Any]) -> float:
     if ctrl == "pd_nominal":
         return _nominal_solve_seconds()
     steps = int(round(float(runner.gains.swing_time) / 0.002))
-    pol = runner.gail(ctrl)  # policy(context, obs, holding)
+    pol = runner.gail(ctrl)  # policy(context, obs, ctrl)
     ctx = jnp.asarray(contexts([runner.base])[0])
-    return swing_inference_seconds(lambda obs, h: pol(ctx, obs, h), steps)
+    return swing_inference_seconds(lambda obs, cs: pol(ctx, obs, cs), steps)
 
 
 def _fmt_s(x: float) -> str:

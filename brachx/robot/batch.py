@@ -112,7 +112,13 @@ def perturbed_fields(base: RobotConfig | None = None) -> tuple[str, ...]:
     the same in_axes, so that one compiled rollout serves them all.
     """
     cfgs, _, _ = sample_robots(4, 1.0, 12345, base)
-    mx, axes = batched_mjx_model([mjcf.build_full_model(c) for c in cfgs])
+    return varying_fields([mjcf.build_full_model(c) for c in cfgs])
+
+
+def varying_fields(models: list[mujoco.MjModel]) -> tuple[str, ...]:
+    """Names of the traced mjx.Model fields (``stat.<name>`` for mjStatistic) that differ
+    between ``models`` (a probe batch: :func:`perturbed_fields`, or robots on courses)."""
+    mx, axes = batched_mjx_model(models)
     is0 = lambda v: isinstance(v, int) and v == 0  # noqa: E731
     names = [
         f.name

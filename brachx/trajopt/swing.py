@@ -64,9 +64,11 @@ def swing_problem(
     release: tuple[float, float] | None = None,
     approach: tuple[float, float, float] | None = None,
     params: AcrobotParams | None = None,
+    qf: np.ndarray | None = None,
 ) -> Problem:
-    """The swing of ``cfg``: rest at ``q0`` (default: the start posture) to rest at the
-    target posture (paper Sec. 4.2; (-45, -90) -> (+45, +90) deg for the default robot).
+    """The swing of ``cfg``: rest at ``q0`` (default: the start posture) to rest at ``qf``
+    (default: the target posture; paper Sec. 4.2; (-45, -90) -> (+45, +90) deg for the
+    default robot; a course gives each swing its own, :mod:`brachx.robot.course`).
 
     ``u_max`` defaults to ``cfg.elbow_torque_limit``; the parameters are read from the
     compiled swing model of ``cfg`` (``hand_b``: see
@@ -80,7 +82,7 @@ def swing_problem(
     return make_problem(
         params or swing_model.acrobot_params(swing_model.build_swing_model(cfg, hand_b)),
         rest_state(start),
-        rest_state(mjcf.target_posture(cfg)),
+        rest_state(mjcf.target_posture(cfg) if qf is None else tuple(np.asarray(qf, float))),
         horizon,
         cfg.elbow_torque_limit if u_max is None else u_max,
         dtype=dtype,

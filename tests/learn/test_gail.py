@@ -20,6 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from brachx.control import brachiation as br
 from brachx.datasets import experts
 from brachx.envs import swing as swing_env
 from brachx.jobs import gail as gail_job
@@ -225,12 +226,15 @@ def test_robot_input_policy_round_trip_and_full_model_wrapper(tmp_path):
     pol = gail.gail_policy(str(tmp_path / "pol"))
     obs = jnp.asarray([0.3, -0.5, -1.2, 1.0, 2.0])
     ca, cb = jnp.asarray([0.30, 0.30, 0.45, 0.45]), jnp.asarray([0.33, 0.27, 0.55, 0.36])
-    ta = float(pol(ca, obs, jnp.int32(0)))
-    tb = float(pol(cb, obs, jnp.int32(0)))
+    hand_a = br.initial_state(2)
+    ta = float(pol(ca, obs, hand_a))
+    tb = float(pol(cb, obs, hand_a))
     assert ta != tb  # the robot changes the torque
     assert float(q(jnp.concatenate([obs, cb]))[0]) == pytest.approx(tb, abs=1e-6)
     swapped = jnp.asarray([0.27, 0.33, 0.36, 0.55])
-    assert float(pol(swapped, obs, 1)) == pytest.approx(tb, abs=1e-6)
+    assert float(pol(swapped, obs, hand_a._replace(holding=jnp.int32(1)))) == pytest.approx(
+        tb, abs=1e-6
+    )
     base = default_robot()
     cfgs = [base, base.replace(link_length1=0.32, bar_spacing=base.spacing)]
     np.testing.assert_allclose(gail.contexts(cfgs)[1, 0], 0.32, rtol=1e-6)

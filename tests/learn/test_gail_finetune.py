@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from brachx.app import cli
+from brachx.control import brachiation as br
 from brachx.envs import swing as swing_env
 from brachx.jobs import gail_finetune as finetune_job
 from brachx.learn import gail
@@ -133,7 +134,8 @@ def test_job_rolls_out_on_the_full_model_labels_both_hands_and_exports(finetuned
             robot[hit], holding[hit] = i, h
     assert np.all(robot >= 0) and set(holding) == {0, 1}
     gains = EpisodeSetup.from_config(c, None).gains
-    law = jax.jit(jax.vmap(plans.pd_policy(gains), in_axes=(0, 0, 0)))
+    pd_law = plans.pd_policy(gains)
+    law = jax.jit(jax.vmap(lambda r, o, h: pd_law(r, o, br.initial_state(0)._replace(holding=h))))
     pick = jax.tree.map(lambda a: a[robot], refs)
     y_hat = np.asarray(law(pick, jnp.asarray(x0[:, :5]), jnp.asarray(holding)))
     np.testing.assert_allclose(y0, y_hat, atol=2e-4)

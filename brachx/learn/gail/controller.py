@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from brachx.control.brachiation import PD_KD
+from brachx.control.brachiation import PD_KD, CtrlState
 from brachx.envs.swing import holding_context, robot_context
 from brachx.learn.gail.checkpoint import load_policy
 from brachx.learn.gail.networks import GailPolicy
@@ -62,7 +62,8 @@ def elbow_torque(
 def gail_policy(
     checkpoint: str, kd: float | jax.Array = DEFAULT_KD, handover: float = DEFAULT_HANDOVER
 ) -> Callable[[jax.Array, jax.Array, jax.Array | None], jax.Array]:
-    """The policy of ``checkpoint`` as ``policy(context (4,), obs (5,), holding) -> torque``.
+    """The policy of ``checkpoint`` as ``policy(context (4,), obs (5,), ctrl) -> torque``
+    (``ctrl`` the :class:`brachx.control.brachiation.CtrlState`; ``None`` means hand A holds).
 
     ``context`` is the episode's :func:`brachx.envs.swing.robot_context` (a policy with the
     paper's 5-D input ignores it); see :func:`contexts`.
@@ -70,8 +71,8 @@ def gail_policy(
     check_handover(handover)
     net = load_policy(checkpoint)
 
-    def policy(context: jax.Array, obs: jax.Array, holding: jax.Array | None = None) -> jax.Array:
-        h = jnp.int32(0) if holding is None else holding
+    def policy(context: jax.Array, obs: jax.Array, ctrl: CtrlState | None = None) -> jax.Array:
+        h = jnp.int32(0) if ctrl is None else ctrl.holding
         return elbow_torque(net, context, obs, h, kd, handover)
 
     return policy
@@ -85,7 +86,7 @@ def contexts(cfgs: list[RobotConfig]) -> np.ndarray:
 
 def gail_swing(checkpoint: str, kd: float | jax.Array = DEFAULT_KD, cfg: RobotConfig | None = None):
     """The policy of ``checkpoint`` for one robot ``cfg`` (default: the nominal robot) as
-    ``swing_fn(obs (5,), holding) -> elbow torque`` [N m]."""
+    ``swing_fn(obs (5,), ctrl) -> elbow torque`` [N m]."""
     pol = gail_policy(checkpoint, kd)
     context = jnp.asarray(robot_context(cfg or default_robot()))
-    return lambda obs, holding=None: pol(context, obs, holding)
+    return lambda obs, ctrl=None: pol(context, obs, ctrl)

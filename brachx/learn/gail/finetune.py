@@ -70,7 +70,7 @@ def _recorder(setup: EpisodeSetup, env: E.BrachiationEnv, axes, n_steps: int, ha
             x = policy_input(net, obs, h, context)
             tau = elbow_torque(net, context, obs, h, g.kd, handover)
             live = ~s.done & (obs[0] <= handover) & (s.ctrl.phase != br.RELEASE)
-            return env.step(params, g, s, tau), (x, pd(refs, obs, h), live)
+            return env.step(params, g, s, tau), (x, pd(refs, obs, s.ctrl), live)
 
         s, rec = jax.lax.scan(one, s0, None, length=n_steps)
         return (E.finalize(s).stats, *rec)

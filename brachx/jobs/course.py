@@ -1,0 +1,185 @@
+"""The ``course`` job (``configs/course.py``): controllers x perturbation grid on bar courses.
+
+Every (controller, scale) cell runs ``config.episodes`` episodes, each on its own course of
+``config.handholds`` bars drawn from the config's gap and height-step ranges with
+``course_seed`` (or all on the explicit course of ``config.course``, a JSON file
+``{"bars": [[x, z], ...]}`` [m]), with robots and starts drawn as in the ``eval`` job
+(the same ``seed``: the same robots for every controller).  One jit-compiled, vmapped MJX
+rollout per controller (:class:`brachx.eval.courses.CourseRunner`).
+
+Outputs in the workdir: ``metrics.json`` (per cell: the ``eval`` summary plus
+:func:`brachx.eval.courses.course_summary`), ``table.md``, ``success_by_gap.png`` and
+``success_by_step.png``.  Finished cells are kept in ``<workdir>/cells/`` as the ``eval``
+job keeps them, so a killed run restarted with the same command runs only what it lacks.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from brachx.eval.courses import BINS, CONTROLLERS, CourseRunner, spec_of
+from brachx.jobs import eval as eval_job
+from brachx.jobs.checks import ConflictError, Int, Names, Real, check_fields, check_order, names
+from brachx.robot import course
+from brachx.robot.config import ConfigError
+from brachx.utils.errors import InputError
+from brachx.utils.files import atomic_path, write_text_atomic
+from brachx.utils.progress import Progress
+from brachx.utils.stats import fmt_mean, fmt_rate
+
+# The eval job's domains, with the course's fields in place of swings and bar_count.
+FIELDS: dict[str, Any] = {
+    **{k: v for k, v in eval_job.FIELDS.items() if k not in ("swings", "bar_count")},
+    "controllers": Names(CONTROLLERS, ("gail@",)),
+    "episodes": Int(1, 4096),  # courses per cell; all drawn and checked before anything runs
+    "handholds": Int(1, 50),  # bars to catch per course (one swing each)
+    "course_seed": Int(0, eval_job.MAX_SEED),
+    "gap_min": Real(lo=0, lo_open=True, hi=1),  # [m]
+    "gap_max": Real(lo=0, lo_open=True, hi=1),  # [m]
+    "step_min": Real(lo=-0.5, hi=0.5),  # [m]
+    "step_max": Real(lo=-0.5, hi=0.5),  # [m]
+}
+FREE = (*eval_job.FREE, "course")
+
+
+def read_course(path: str, handholds: int) -> np.ndarray | None:
+    """The explicit course of ``config.course`` (None for ""), checked for the nominal
+    robot; an InputError naming the file, or the bar and its values."""
+    if not path:
+        return None
+    try:
+        doc = json.loads(Path(path).read_text())
+        bars = np.asarray(doc["bars"], dtype=float)
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise InputError(f"config.course={path!r}: not a JSON course {{'bars': [[x, z], ...]}}"
+                         f" ({type(err).__name__}: {err})") from None  # fmt: skip
+    try:
+        bars = course.check_course(bars, name=f"config.course={path!r}")
+    except ConfigError as err:
+        raise InputError(str(err)) from None
+    if len(bars) != handholds + 2:
+        raise InputError(
+            f"config.course={path!r} has {len(bars)} bars; config.handholds={handholds}"
+            f" needs {handholds + 2} (the old bar, the start bar and one per handhold)"
+        )
+    return bars
+
+
+def validate(config) -> dict[str, Any]:
+    """Checked settings (one-line errors naming the field and value): the domains, the
+    course ranges, the explicit course and the checkpoints (nothing compiled)."""
+    check_fields(config, FIELDS, FREE)
+    check_order(config, "gap_min", "gap_max")
+    check_order(config, "step_min", "step_max")
+    problem = course.spec_problem(spec_of(config))
+    if problem:
+        field, why = problem
+        raise ConflictError(f"config.{field}={config[field]!r}: {why}")
+    bars = read_course(str(config.course), int(config.handholds))
+    if bars is None:
+        try:  # the floor: a long run of downward steps
+            course.draw_courses(spec_of(config), int(config.episodes), int(config.course_seed))
+        except ConfigError as err:
+            raise ConflictError(f"config.step_min={config.step_min!r}: {err}") from None
+    ctrls = names(config, "controllers")
+    eval_job.check_checkpoints(config, ctrls)
+    return {
+        "controllers": ctrls,
+        "scales": FIELDS["scales"].values(config, "scales"),
+        "bars": bars,
+    }
+
+
+def _row(ctrl: str, scale: float, s: dict[str, Any]) -> str:
+    return (
+        f"| {ctrl} | {scale:g} | {fmt_rate(s['course_completion'])} | "
+        f"{fmt_mean(s['handholds_before_failure'], 1)} | {fmt_rate(s['swing_success'])} | "
+        f"{fmt_mean(s['bars_per_s'], 3)} | {fmt_mean(s['speed_m_per_s'], 3)} | "
+        f"{fmt_mean(s['energy_per_swing_J'], 1)} | {fmt_mean(s['cost_of_transport'], 2)} | "
+        + ", ".join(f"{k} {v}" for k, v in s["first_failure_causes"].items() if v)
+        + " |"
+    )
+
+
+TABLE_HEAD = (
+    "| controller | scale | courses completed [95% CI] | handholds before failure | "
+    "swing success | bars/s | m/s | energy/swing [J] | cost of transport | "
+    "first failures |\n|---|---|---|---|---|---|---|---|---|---|"
+)
+
+
+def _plot_bins(results: dict, key: str, path: Path, xlabel: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5.5, 3.6))
+    for ctrl, cells in results.items():
+        for scale, s in cells.items():
+            bins = s[key]
+            x = [100 * (b["lo"] + b["hi"]) / 2 for b in bins]
+            r = np.array([b["rate"] for b in bins], float)
+            ax.errorbar(
+                x, 100 * r[:, 0], yerr=[100 * (r[:, 0] - r[:, 1]), 100 * (r[:, 2] - r[:, 0])],
+                marker="o", capsize=3, label=f"{ctrl} {scale}x",
+            )  # fmt: skip
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel("swing success [%]")
+    ax.set_ylim(-2, 102)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=120)
+    plt.close(fig)
+
+
+def run(config, workdir: str | Path) -> dict[str, Any]:
+    """The job; prints one table row per cell as it finishes."""
+    settings = validate(config)
+    workdir = Path(workdir)
+    runner = CourseRunner(config, settings["bars"])
+    angles = bool(config.angles_only)
+    store = eval_job.cell_store(config, workdir)
+    cells = [(c, x) for c in settings["controllers"] for x in settings["scales"]]
+    have = [eval_job.stored_cell(store, c, x, angles) is not None for c, x in cells]
+    n = int(config.episodes)
+    what = "one explicit course" if settings["bars"] is not None else (
+        f"courses drawn with gaps [{config.gap_min}, {config.gap_max}] m and steps"
+        f" [{config.step_min}, {config.step_max}] m"
+    )  # fmt: skip
+    print(
+        f"course: {n} episodes x {config.handholds} handholds per cell on {what}"
+        + (f"; {sum(have)} of {len(cells)} cells done before, in {store.folder}" * any(have))
+    )
+    print(TABLE_HEAD)
+    results: dict[str, dict[str, Any]] = {}
+    with Progress(len(cells) * n, "episode", "course", initial=sum(have) * n) as bar:
+        for ctrl, scale in cells:
+            s = eval_job.run_cell(runner, store, ctrl, scale, angles, bar)
+            results.setdefault(ctrl, {})[f"{scale:g}"] = s
+            bar.write(_row(ctrl, scale, s))
+            t = s["timings"]
+            bar.write(
+                f"  ({t['episodes_per_s']:.3f} episodes/s, {t['steps_per_s']:.0f} env-steps/s,"
+                f" first chunk incl. compile {t['first_chunk_s']:.0f} s"
+                + (f", plans {s['plan_total_s']:.0f} s" if "plan_total_s" in s else "")
+                + ")"
+            )
+    meta = {"config": config.to_dict(), "bins": BINS}
+    doc = {"meta": meta, "results": results}
+    workdir.mkdir(parents=True, exist_ok=True)
+    write_text_atomic(workdir / "metrics.json", json.dumps(doc, indent=2, default=float))
+    rows = [TABLE_HEAD] + [
+        _row(ctrl, float(sc), s) for ctrl, cells in results.items() for sc, s in cells.items()
+    ]
+    write_text_atomic(workdir / "table.md", "\n".join(rows) + "\n")
+    _plot_bins(results, "success_by_gap", workdir / "success_by_gap.png", "gap [cm]")
+    _plot_bins(results, "success_by_step", workdir / "success_by_step.png", "height step [cm]")
+    print(f"course: wrote {workdir / 'metrics.json'}, table.md and the success_by_*.png plots")
+    return doc

@@ -1,0 +1,32 @@
+"""Bar courses on the full model: ``python eval.py --config=configs/course.py --workdir=DIR``.
+
+Every episode brachiates along its own course of ``handholds`` bars, gaps and height steps
+drawn uniformly from the ranges below (brachx/jobs/course.py, docs/courses.md).  The
+controller, success-test and checkpoint fields are the eval job's (configs/eval.py), so
+their defaults are written once.
+"""
+
+from pathlib import Path
+
+import ml_collections
+
+from brachx.robot.course import CourseSpec
+from brachx.utils.configs import load_config
+
+
+def get_config() -> ml_collections.ConfigDict:
+    """Default settings of the ``course`` job; override with ``--config.<field>=value``."""
+    c = load_config(Path(__file__).with_name("eval.py"))
+    del c.swings, c.bar_count  # a course has its handholds and its own bars
+    c.job = "course"
+    c.controllers = "pd"  # comma-separated: pd (planned per swing), gail, gail@DIR
+    c.scales = "0,1"  # robot perturbation sizes, x the paper's ranges [-]
+    c.episodes = 128  # courses per cell (one episode each) [-]
+    c.handholds = CourseSpec.handholds  # bars to catch per course [-]
+    c.course_seed = 0  # PRNG seed of the courses (the same courses for every controller)
+    c.gap_min = CourseSpec.gap_min  # horizontal distance to the next bar [m]
+    c.gap_max = CourseSpec.gap_max  # [m]
+    c.step_min = CourseSpec.step_min  # height of the next bar above the current one [m]
+    c.step_max = CourseSpec.step_max  # [m]
+    c.course = ""  # a JSON file {"bars": [[x, z], ...]} [m]: every episode on that course
+    return c
