@@ -38,6 +38,11 @@ def get_config() -> ml_collections.ConfigDict:
     c.kp = br.PD_KP  # PD stiffness of Eq. (7) on the elbow [N m / rad]
     c.kd = br.PD_KD  # PD damping of Eq. (7) [N m s / rad]
     c.hold_time = br.HOLD_TIME  # both hands hold this long before the old hand lets go [s]
+    # secure handover: past hold_time the old hand waits until the new grasp point has been
+    # within secure_offset of its bar for secure_time, or secure_wait more (0 m: off) [m, s, s]
+    c.secure_offset = br.SECURE_OFFSET
+    c.secure_time = br.SECURE_TIME
+    c.secure_wait = br.SECURE_WAIT
     c.plan_model = DEFAULT_HAND_B  # swing model of the PD plans: servo, upright or rigid
     c.release_tilt_deg = servo.RELEASE_TILT_DEG  # forward tilt of the released hand [deg]
     c.trigger_radius = br.TRIGGER_RADIUS  # grasp trigger distance of the hand to its bar [m]

@@ -58,12 +58,18 @@ def test_grasp_config_is_the_settings_defaults():
     assert ranges.arm_q_noise_deg == PAPER_RANGES.angle_deg
 
 
-@pytest.mark.parametrize("name", ["eval", "table1", "gail_finetune"])
+@pytest.mark.parametrize("name", ["eval", "table1", "gail_finetune", "course"])
 def test_full_model_configs_take_the_controller_and_success_test_defaults(name):
     c = _config(name)
     g = br.default_gains()
     assert (c.kp, c.kd) == (float(g.kp), float(g.kd)) == (br.PD_KP, br.PD_KD)
     assert c.hold_time == br.HOLD_TIME and c.trigger_radius == br.TRIGGER_RADIUS
+    assert (c.secure_offset, c.secure_time, c.secure_wait) == (
+        br.SECURE_OFFSET,
+        br.SECURE_TIME,
+        br.SECURE_WAIT,
+    )
+    assert (float(g.secure_offset), float(g.secure_wait)) == (br.SECURE_OFFSET, br.SECURE_WAIT)
     assert c.release_tilt_deg == servo.RELEASE_TILT_DEG
     for field in ("check_time", "fall_distance", "max_slip", "max_slip_roll"):
         assert c[field] == getattr(EnvSpec(), field), field

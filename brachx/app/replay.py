@@ -92,7 +92,8 @@ def run_episode(
 def joint_series(m: Any, traj: Trajectory, ref: Any, ref_b: Any = None) -> dict[str, np.ndarray]:
     """Holding-frame q (T, 2) of the trajectory, the reference at each row's swing time, events.
 
-    ``ref_b``: the reference of the swings in which hand B holds (default: ``ref``).
+    ``ref_b``: the reference of the swings in which hand B holds (default: ``ref``); a
+    ``ref`` with a leading swing axis (a course's plans) gives every swing its own.
     Returns t (T,), q (T, 2), ref_q (T, 2) [rad] and swap_t (k,) [s], the times
     at which the holding hand changed.
     """
@@ -114,7 +115,12 @@ def joint_series(m: Any, traj: Trajectory, ref: Any, ref_b: Any = None) -> dict[
     t_swing = t - start_t[traj.swing]
     ts = jnp.asarray(t_swing, jnp.float32)
     at = jax.jit(jax.vmap(lambda r, tk: pd.reference_at(r, tk)[0][:2], in_axes=(None, 0)))
-    ref_q = np.asarray(at(ref, ts), np.float64)
+    if np.ndim(ref.t) == 2:  # one plan per swing (a course): each row reads its swing's
+        k = jnp.asarray(np.clip(traj.swing, 0, np.shape(ref.t)[0] - 1))
+        pick = lambda kk, tk: pd.reference_at(jax.tree.map(lambda a: a[kk], ref), tk)[0][:2]  # noqa: E731
+        ref_q = np.asarray(jax.jit(jax.vmap(pick))(k, ts), np.float64)
+    else:
+        ref_q = np.asarray(at(ref, ts), np.float64)
     if ref_b is not None:
         ref_q = np.where(traj.holding[:, None] == 1, np.asarray(at(ref_b, ts), np.float64), ref_q)
     swap = np.flatnonzero(np.diff(traj.holding) != 0) + 1

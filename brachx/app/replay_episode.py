@@ -1,4 +1,4 @@
-"""Replay one episode of an eval or Table 1 run in MJX and in MuJoCo C, and say whether the
+"""Replay one episode of an eval, Table 1 or course run in MJX and in MuJoCo C, and say whether the
 two simulators agree on its outcome and with what the evaluation recorded.
 
 ``python -m brachx.replay --run WORKDIR --cell NAME --episode I --out DIR [--no-video]
@@ -32,6 +32,7 @@ from brachx.app import cli, replay
 from brachx.utils.errors import CheckpointError, InputError
 from brachx.utils.files import write_json_atomic
 from brachx.utils.paths import REPO_ROOT
+from brachx.utils.stats import fmt_rate
 
 
 @dataclasses.dataclass
@@ -68,8 +69,10 @@ def load_run_config(workdir: Path):
         raise InputError(f"no evaluation run at {workdir}: {cli.CONFIG_JSON} is missing") from None
     except (OSError, ValueError) as err:
         raise InputError(f"{path}: unreadable ({err})") from None
-    if doc.get("job") not in ("eval", "table1"):
-        raise InputError(f"{workdir} is a {doc.get('job')!r} run, not an eval or table1 run")
+    if doc.get("job") not in ("eval", "table1", "course"):
+        raise InputError(
+            f"{workdir} is a {doc.get('job')!r} run, not an eval, table1 or course run"
+        )
     config = ml_collections.ConfigDict(doc)
     for name in ("grasp_checkpoint", "gail_checkpoint"):
         if config.get(name):
@@ -206,6 +209,41 @@ def run(
     return doc
 
 
+def compare_c(t: Target, count: int, out: Path) -> dict[str, Any]:
+    """Episodes 0 .. count-1 of ``t``'s cell in MuJoCo C under the evaluation's success test,
+    beside what the MJX evaluation recorded: per-episode outcomes and the completion rates
+    (all swings ok) of both, with 95 % intervals; written to ``out/compare_c.json``."""
+    from brachx.eval import episode as E
+    from brachx.jobs import eval as eval_job
+    from brachx.utils.stats import wilson
+
+    per = eval_job.cell_store(t.config, t.workdir).get(t.cell)["per_episode"]
+    cell = E.CellEpisodes(t.config, t.controller, t.scale, t.angles_only)
+    rows, t0 = [], time.perf_counter()
+    for i in range(count):
+        o, _, tc = E.run_c(cell.episode(i))
+        rec = {k: per[k][i] for k in ("success", "cause", "fault")}
+        rows.append({"episode": i, "recorded": rec, "c": o.as_dict(), "c_s": tc["c_s"]})
+        print(f"  episode {i}: MJX {describe(rec)}; C {describe(o.as_dict())}", flush=True)
+    done = lambda o: all(o["success"])  # noqa: E731
+    doc = {
+        "run": str(t.workdir),
+        "cell": t.cell,
+        "episodes": count,
+        "completion_mjx": wilson(sum(done(r["recorded"]) for r in rows), count),
+        "completion_c": wilson(sum(done(r["c"]) for r in rows), count),
+        "swing_success_mjx": wilson(sum(sum(r["recorded"]["success"]) for r in rows),
+                                    sum(len(r["recorded"]["success"]) for r in rows)),
+        "swing_success_c": wilson(sum(sum(r["c"]["success"]) for r in rows),
+                                  sum(len(r["c"]["success"]) for r in rows)),
+        "same_outcome": sum(r["c"]["success"] == r["recorded"]["success"] for r in rows),
+        "wall_s": time.perf_counter() - t0,
+        "rows": rows,
+    }  # fmt: skip
+    write_json_atomic(out / "compare_c.json", doc)
+    return doc
+
+
 def report(prog: str, doc: dict[str, Any], out: Path) -> None:
     """The lines the command prints: the episode, one per simulator, the verdict."""
     kind = "start angles" if doc["angles_only"] else "robot and start angles"
@@ -241,7 +279,9 @@ def report(prog: str, doc: dict[str, Any], out: Path) -> None:
 def main(argv: Sequence[str] | None = None) -> int:
     prog = "brachx.replay"
     ap = argparse.ArgumentParser(prog=prog, description=__doc__.splitlines()[0], allow_abbrev=False)
-    ap.add_argument("--run", type=Path, required=True, help="workdir of an eval or table1 run")
+    ap.add_argument(
+        "--run", type=Path, required=True, help="workdir of an eval, table1 or course run"
+    )
     ap.add_argument("--cell", default=None, help="cell file name in RUN/cells, e.g. pd_robots_1x")
     ap.add_argument("--controller", default=None, help="instead of --cell: the cell's controller")
     ap.add_argument("--scale", type=float, default=None, help="... and perturbation scale")
@@ -249,11 +289,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--episode", type=int, default=None, help="episode index in the cell (0..)")
     ap.add_argument("--out", type=Path, required=True, help="output folder")
     ap.add_argument("--seconds", type=float, default=None, help="show only the first S [s]")
+    ap.add_argument(
+        "--compare-c", type=int, default=None, metavar="N",
+        help="instead of one replay: episodes 0..N-1 in MuJoCo C against the recorded outcomes",
+    )  # fmt: skip
     replay.add_video_args(ap)
     try:
         args = ap.parse_args(argv)
     except SystemExit as exc:  # argparse printed its usage and message
         return int(exc.code or 0)
+    if args.compare_c is not None:
+        if args.episode is not None:
+            return cli.fail(prog, "--compare-c N replaces --episode I; give one of them")
+        if args.compare_c < 1:
+            return cli.fail(prog, f"--compare-c must be >= 1, got {args.compare_c}")
+        args.episode = args.compare_c - 1  # find() checks that the cell has that many
     if args.episode is None:
         return cli.fail(prog, "--run needs --episode I (an index into the cell's episodes)")
     if (args.cell is None) == (args.controller is None):
@@ -273,6 +323,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
     except InputError as err:
         return cli.fail(prog, err)
+    if args.compare_c is not None:
+        try:
+            doc = compare_c(target, args.compare_c, args.out)
+        except (CheckpointError, InputError, FileNotFoundError, ValueError) as err:
+            return cli.fail(prog, err)
+        print(
+            f"{prog}: {doc['cell']}, {doc['episodes']} episodes: completed in MJX"
+            f" {fmt_rate(doc['completion_mjx'])}, in MuJoCo C {fmt_rate(doc['completion_c'])};"
+            f" swings MJX {fmt_rate(doc['swing_success_mjx'])}, C"
+            f" {fmt_rate(doc['swing_success_c'])}; same outcome in {doc['same_outcome']}"
+            f" of {doc['episodes']} ({doc['wall_s']:.0f} s); wrote {args.out / 'compare_c.json'}"
+        )
+        return 0
     from brachx.app import render
 
     video_error = replay.probe_video(args.no_video)

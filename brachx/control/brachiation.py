@@ -13,7 +13,11 @@ Phases of one swing (``phase``):
            within ``trigger_radius`` of the target bar, its fingers switch
            from opening to the grasp controller.
 1. HOLD    entered when the reference has ended and the grasp is triggered:
-           both hands grip for ``hold_time``; the elbow holds the final pose.
+           both hands grip for ``hold_time``; the elbow holds the final pose.  With a
+           secure handover (``secure_offset`` > 0) the old hand waits, past
+           ``hold_time``, until the new hand's grasp point has stayed within
+           ``secure_offset`` of its bar's axis for ``secure_time`` (the grip is seated),
+           or until ``secure_wait`` more has passed.
 2. RELEASE the old hand opens for ``release_time``; then the roles swap and
            the next SWING starts from the resulting state.
 
@@ -42,6 +46,10 @@ SWING, HOLD, RELEASE = 0, 1, 2
 PD_KP, PD_KD = 40.0, 2.0  # Eq. (7) gains of the full model's elbow [N m/rad, N m s/rad]
 TRIGGER_RADIUS = 0.10  # grasp trigger distance of the swinging hand to its bar (paper) [m]
 HOLD_TIME = 1.0  # both hands hold this long before the old hand lets go [s]
+# Secure handover (HOLD above); offset 0 turns it off: the paper's timed release, the default.
+SECURE_OFFSET = 0.0  # [m]
+SECURE_TIME = 0.1  # [s]
+SECURE_WAIT = 0.5  # [s]
 
 
 class Gains(NamedTuple):
@@ -58,6 +66,9 @@ class Gains(NamedTuple):
     release_time: jax.Array  # () [s]
     swing_time: jax.Array  # () earliest end of a swing (the reference's T) [s]
     release_tilt: jax.Array  # () forward tilt of the released hand early in a swing [rad]
+    secure_offset: jax.Array  # () new grip secure: grasp point this close to its bar; 0 off [m]
+    secure_time: jax.Array  # () ... for this long before the old hand lets go [s]
+    secure_wait: jax.Array  # () longest wait past hold_time for a secure grip [s]
 
 
 class CtrlState(NamedTuple):
@@ -71,6 +82,7 @@ class CtrlState(NamedTuple):
     t_trigger: jax.Array  # () time of the trigger within the swing [s]
     swing: jax.Array  # () int32: index of the current swing
     target_bar: jax.Array  # () int32: bar the swinging hand must catch
+    t_secure: jax.Array  # () time the new grip has been secure without a break [s]
 
 
 class Layout(NamedTuple):
@@ -143,6 +155,7 @@ def initial_state(first_target_bar: int) -> CtrlState:
         t_trigger=jnp.array(-1.0, f),
         swing=jnp.array(0, i32),
         target_bar=jnp.array(first_target_bar, i32),
+        t_secure=jnp.array(0.0, f),
     )
 
 
@@ -225,7 +238,10 @@ def control(
     triggered = cs.triggered | newly
     t_trigger = jnp.where(newly, cs.t_swing, cs.t_trigger)
     to_hold = (cs.phase == SWING) & triggered & (cs.t_swing >= g.swing_time)
-    to_release = (cs.phase == HOLD) & (cs.t_phase >= g.hold_time)
+    off = g.secure_offset <= 0
+    t_secure = jnp.where((cs.phase == HOLD) & (dist < g.secure_offset), cs.t_secure + dt, 0.0)
+    seated = off | (t_secure >= g.secure_time) | (cs.t_phase >= g.hold_time + g.secure_wait)
+    to_release = (cs.phase == HOLD) & (cs.t_phase >= g.hold_time) & seated
     to_swing = (cs.phase == RELEASE) & (cs.t_phase >= g.release_time)
     phase = jnp.where(to_hold, HOLD, jnp.where(to_release, RELEASE, cs.phase))
     phase = jnp.where(to_swing, SWING, phase)
@@ -239,6 +255,7 @@ def control(
         t_trigger=jnp.where(to_swing, -1.0, t_trigger),
         swing=jnp.where(to_swing, cs.swing + 1, cs.swing).astype(jnp.int32),
         target_bar=jnp.where(to_swing, cs.target_bar + 1, cs.target_bar).astype(jnp.int32),
+        t_secure=jnp.where(to_release, 0.0, t_secure),
     )
     return ctrl, nxt
 
@@ -318,4 +335,7 @@ def default_gains(
         release_time=f(0.0),
         swing_time=f(swing_time),
         release_tilt=f(servo.RELEASE_TILT),
+        secure_offset=f(SECURE_OFFSET),
+        secure_time=f(SECURE_TIME),
+        secure_wait=f(SECURE_WAIT),
     )

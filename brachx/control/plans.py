@@ -16,6 +16,7 @@ pytrees with a leading (n, 2) axis, indexed by the holding hand.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
@@ -86,6 +87,7 @@ def solve_plans(
     retry: bool,
     t_build: float = 0.0,
     pad: bool = False,
+    progress: Callable[[int], None] | None = None,
 ) -> tuple[pd.Reference, np.ndarray, dict[str, float]]:
     """Solve ``problems`` (float64, inside ``enable_x64``) in fixed-size chunks from the
     ``nominal`` problem's solution; (references (m, ...), converged (m,), timings [s]).
@@ -93,7 +95,8 @@ def solve_plans(
     Plans that did not converge are solved again from the straight line, then from the
     nearest converged plan (:func:`brachx.trajopt.retry_failures`).  With ``pad`` fewer
     problems than ``chunk`` are padded to a whole chunk (one compiled solver serves every
-    call with the same chunk)."""
+    call with the same chunk).  ``progress`` is called with the problems of each chunk as
+    it finishes."""
     batch = trajopt.stack_problems(problems)
     options = trajopt.SolverOptions(num_nodes=num_nodes, max_iterations=max_iterations)
     # Warm start: the nominal robot's solution (not a perturbed one's: a hard
@@ -119,6 +122,8 @@ def solve_plans(
         t_first, t_rest = (dt, t_rest) if start == 0 else (t_first, t_rest + dt)
         keep = min(size, m - start)
         parts.append(jax.tree.map(lambda a, k=keep: np.asarray(a)[:k], part))
+        if progress:
+            progress(keep)
     sol = jax.tree.map(lambda *a: jnp.asarray(np.concatenate(a)), *parts)
     n_chunks = -(-m // size)
     timed = (n_chunks - 1) * size if n_chunks > 1 else size
@@ -187,12 +192,14 @@ def course_references(
     hand_b: str = swing_model.DEFAULT_HAND_B,
     retry: bool = True,
     relax: bool = True,
+    progress: Callable[[int], None] | None = None,
 ) -> tuple[pd.Reference, np.ndarray, dict[str, float]]:
     """Plans of every swing of every episode's course in one batched solve: references with
     leading axes (n, n_swings), converged flags (n, n_swings) and timings [s].
 
     Episode i is robot ``cfgs[i]`` starting at ``q0[i]`` on ``courses[i]`` (B, 2); see
-    :func:`course_problems`.  Track them with :func:`course_pd_policy`.
+    :func:`course_problems`.  Track them with :func:`course_pd_policy`.  ``progress`` is
+    called with the plans of each chunk of the first stage as it finishes.
     """
     n = len(cfgs)
     t0 = time.perf_counter()
@@ -208,7 +215,7 @@ def course_references(
         # 1. every plan with the approach wedge, from the nominal plan, no retries.
         flat, conv, timings = solve_plans(
             problems, nominal, num_nodes, max_iterations, chunk, False,
-            time.perf_counter() - t0, pad=True,
+            time.perf_counter() - t0, pad=True, progress=progress,
         )  # fmt: skip
         # 2. The wedge's slope is what short gaps (< 0.38 m) cannot meet within the
         # iteration budget (docs/courses.md): their failures get the wedge without its slope

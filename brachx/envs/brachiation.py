@@ -463,8 +463,11 @@ def finalize(state: State) -> State:
 
 
 def steps_for(n_swings: int, gains: br.Gains, spec: EnvSpec, dt: float, margin: float = 0.2) -> int:
-    """Physics steps for ``n_swings`` nominal cycles plus the last hold check [-]."""
+    """Physics steps for ``n_swings`` nominal cycles plus the last hold check [-] (a cycle
+    with a secure handover may wait up to ``secure_wait`` longer)."""
     cycle = float(gains.swing_time) + float(gains.hold_time) + float(gains.release_time)
+    if float(gains.secure_offset) > 0:
+        cycle += float(gains.secure_wait)
     seconds = n_swings * (cycle + margin) + spec.check_time + 0.05
     return int(np.ceil(seconds / dt))
 

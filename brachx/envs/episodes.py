@@ -4,6 +4,7 @@ of one evaluation cell.
 
 The eval, Table 1 and fine-tune jobs (``configs/eval.py`` and the configs derived from it)
 read these fields: ``swings``, ``bar_count``, ``kp``, ``kd``, ``hold_time``,
+``secure_offset``, ``secure_time``, ``secure_wait``,
 ``trigger_radius``, ``release_tilt_deg``, ``check_time``, ``fall_distance``, ``max_slip``
 and ``max_slip_roll``.  Their defaults are :class:`~brachx.envs.brachiation.EnvSpec`'s and
 :func:`~brachx.control.brachiation.default_gains`'s.
@@ -68,6 +69,9 @@ class EpisodeSetup:
             kp=jnp.float32(config.kp),
             kd=jnp.float32(config.kd),
             hold_time=jnp.float32(config.hold_time),
+            secure_offset=jnp.float32(config.secure_offset),
+            secure_time=jnp.float32(config.secure_time),
+            secure_wait=jnp.float32(config.secure_wait),
             trigger_radius=jnp.float32(config.trigger_radius),
             release_tilt=jnp.float32(math.radians(float(config.release_tilt_deg))),
         )
@@ -86,23 +90,34 @@ class EpisodeSetup:
         mx, axes, m0 = robot_batch(cfgs, self.always, q0)
         return Cell(cfgs, q0, mx, axes, self.env(m0))
 
+    def course_fields(self, courses: np.ndarray) -> tuple[str, ...]:
+        """The batch layout of robots on courses of ``courses.shape[1]`` bars: what the robots
+        perturb plus what differs between courses (bar, floor and camera places, the model's
+        extent), from a probe batch; one per bar count, so every such cell shares a layout."""
+        n_bars = int(courses.shape[1])
+        if n_bars not in self._course_always:
+            probe, _, _ = sample_robots(4, 1.0, 12345, self.base)
+            bars = courses[np.arange(4) % len(courses)].copy()
+            bars[:, 2:, 0] += 1e-3 * np.arange(4)[:, None]  # the handholds differ in any batch
+            models = [mjcf.build_full_model(c, b) for c, b in zip(probe, bars, strict=True)]
+            found = set(varying_fields(models)) | set(self.always)
+            self._course_always[n_bars] = tuple(sorted(found))
+        return self._course_always[n_bars]
+
+    def course_env(self, m0: mujoco.MjModel) -> BrachiationEnv:
+        """The environment of courses with ``m0``'s number of bars (built once per count; it
+        reads each episode's bars from the episode's model)."""
+        n_bars = len(br.bar_geoms(m0))
+        if n_bars not in self._course_envs:
+            self._course_envs[n_bars] = BrachiationEnv(m0, self.spec, self.grasp_fn, cfg=self.base)
+        return self._course_envs[n_bars]
+
     def course_cell(
         self, courses: np.ndarray, scale: float, seed: int, angles_only: bool = False
     ) -> Cell:
         """One episode per course of ``courses`` (n, B, 2), robots and starts drawn as in
         :meth:`cell`; every cell of B bars shares one batch layout (one compiled rollout)."""
-        n, n_bars = int(courses.shape[0]), int(courses.shape[1])
+        n = int(courses.shape[0])
         cfgs, q0, _ = sample_robots(n, scale, seed, self.base, angles_only=angles_only)
-        if n_bars not in self._course_always:
-            # What the robots perturb plus what differs between courses (bar, floor and
-            # camera places, the model's extent), from a probe batch.
-            probe, _, _ = sample_robots(4, 1.0, 12345, self.base)
-            bars = courses[np.arange(4) % n].copy()
-            bars[:, 2:, 0] += 1e-3 * np.arange(4)[:, None]  # the handholds differ in any batch
-            models = [mjcf.build_full_model(c, b) for c, b in zip(probe, bars, strict=True)]
-            found = set(varying_fields(models)) | set(self.always)
-            self._course_always[n_bars] = tuple(sorted(found))
-        mx, axes, m0 = robot_batch(cfgs, self._course_always[n_bars], q0, courses)
-        if n_bars not in self._course_envs:
-            self._course_envs[n_bars] = BrachiationEnv(m0, self.spec, self.grasp_fn, cfg=self.base)
-        return Cell(cfgs, q0, mx, axes, self._course_envs[n_bars])
+        mx, axes, m0 = robot_batch(cfgs, self.course_fields(courses), q0, courses)
+        return Cell(cfgs, q0, mx, axes, self.course_env(m0))

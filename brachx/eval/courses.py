@@ -19,6 +19,8 @@ and height-step bins, speed and cost of transport.
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -28,6 +30,9 @@ from brachx.eval import rollouts
 from brachx.eval.runner import Runner
 from brachx.learn import gail
 from brachx.robot import course, mjcf
+from brachx.robot.config import ConfigError
+from brachx.utils.errors import InputError
+from brachx.utils.progress import Progress
 from brachx.utils.stats import mean_ci, wilson
 
 CONTROLLERS = ("pd", "gail")
@@ -62,6 +67,29 @@ def courses_of(config, bars: np.ndarray | None = None) -> np.ndarray:
     if bars is not None:
         return np.broadcast_to(bars, (n,) + bars.shape).copy()
     return course.draw_courses(spec_of(config), n, int(config.course_seed))
+
+
+def read_course(path: str, handholds: int) -> np.ndarray | None:
+    """The explicit course of ``config.course`` (None for ""), checked for the nominal
+    robot; an InputError naming the file, or the bar and its values."""
+    if not path:
+        return None
+    try:
+        doc = json.loads(Path(path).read_text())
+        bars = np.asarray(doc["bars"], dtype=float)
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise InputError(f"config.course={path!r}: not a JSON course {{'bars': [[x, z], ...]}}"
+                         f" ({type(err).__name__}: {err})") from None  # fmt: skip
+    try:
+        bars = course.check_course(bars, name=f"config.course={path!r}")
+    except ConfigError as err:
+        raise InputError(str(err)) from None
+    if len(bars) != handholds + 2:
+        raise InputError(
+            f"config.course={path!r} has {len(bars)} bars; config.handholds={handholds}"
+            f" needs {handholds + 2} (the old bar, the start bar and one per handhold)"
+        )
+    return bars
 
 
 def _bins(values: np.ndarray, lo: float, hi: float, ok: np.ndarray, reached: np.ndarray):
@@ -150,9 +178,11 @@ class CourseRunner(Runner):
         h = int(c.handholds)
         info: dict[str, Any] = {}
         if controller == "pd":
-            refs, conv, tim = plans.course_references(
-                cell.cfgs, cell.q0, courses, h, hand_b=c.plan_model
-            )
+            with Progress(len(courses) * h, "plan", f"{controller} {scale:g}x plans") as bar:
+                refs, conv, tim = plans.course_references(
+                    cell.cfgs, cell.q0, courses, h, hand_b=c.plan_model,
+                    progress=lambda k: bar.update("", k),
+                )  # fmt: skip
             info["plans_converged"] = int(conv.sum())
             info["plans"] = int(conv.size)
             info["plans_relaxed"] = int(tim["relaxed"])

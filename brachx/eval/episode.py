@@ -38,7 +38,7 @@ from brachx.control import brachiation as br
 from brachx.control import pd, plans
 from brachx.envs import brachiation as E
 from brachx.envs.episodes import EpisodeSetup
-from brachx.eval import rollouts
+from brachx.eval import courses, rollouts
 from brachx.eval.runner import CONTROLLERS
 from brachx.learn import gail, grasp_net
 from brachx.robot import mjcf
@@ -86,15 +86,20 @@ class Episode:
     gains: br.Gains
     policy: Callable  # policy(params, obs (5,), ctrl) -> elbow torque [N m]
     params: Any  # the episode's policy parameters, leading axis 1
-    plan_converged: bool  # False: the cell counts the episode as "no plan"
+    plan_swings: int  # leading swings with a converged plan; the cell fails those after
     swings: int
     n_steps: int
-    ref: pd.Reference  # what the joint plot shows while hand A holds
-    ref_b: pd.Reference  # ... and while hand B holds
+    ref: pd.Reference  # what the joint plot shows while hand A holds (a course: every swing's)
+    ref_b: pd.Reference | None  # ... and while hand B holds (a course: None)
 
     @property
     def seconds(self) -> float:
         return self.n_steps * self.env.dt
+
+    @property
+    def plan_converged(self) -> bool:
+        """Whether every swing had a converged plan."""
+        return self.plan_swings >= self.swings
 
 
 def gail_checkpoint(config: Any, controller: str) -> str:
@@ -115,6 +120,11 @@ class CellEpisodes:
     later process replaying this run's cells of the same controller)."""
 
     def __init__(self, config: Any, controller: str, scale: float, angles_only: bool) -> None:
+        self.courses = None
+        if config.get("job") == "course":  # one course per episode, as the course job runs
+            bars = courses.read_course(str(config.course), int(config.handholds))
+            self.courses = courses.courses_of(config, bars)
+            config = courses.eval_view(config)
         self.config, self.controller = config, check_controller(controller)
         self.scale, self.angles_only = float(scale), bool(angles_only)
         self.n = int(config.episodes)
@@ -125,18 +135,30 @@ class CellEpisodes:
         self.cfgs, self.q0, _ = sample_robots(
             self.n, self.scale, int(config.seed), setup.base, angles_only=self.angles_only
         )
-        # The environment reads only the bars from its model, which are the same for every
-        # robot of the row (but the old one, which it never reads): built from the nominal
-        # robot, its program does not depend on the episode.
-        self.env = setup.env(mjcf.build_full_model(setup.base))
+        # The environment reads the bars of each episode from its model: built from the
+        # nominal robot (on the first course), its program does not depend on the episode.
+        self.env = (
+            setup.env(mjcf.build_full_model(setup.base))
+            if self.courses is None
+            else setup.course_env(mjcf.build_full_model(setup.base, self.courses[0]))
+        )
         self.gains = setup.gains
         self.swings = int(config.swings)
         self.n_steps = E.steps_for(self.swings, self.gains, self.env.spec, self.env.dt)
         nominal = pd.load_reference()
-        self.converged = np.ones(self.n, bool)
-        if controller == "pd":
+        self.plan_swings = np.full(self.n, self.swings)
+        if self.courses is not None and controller == "pd":
+            refs, conv, _ = plans.course_references(
+                self.cfgs, self.q0, self.courses, self.swings, hand_b=config.plan_model
+            )
+            self.params = refs
+            self.plan_swings = np.where(conv.all(axis=1), self.swings, np.argmin(conv, axis=1))
+            self.policy = plans.course_pd_policy(self.gains)
+            self.plot_refs = lambda i: (jax.tree.map(lambda a: a[i], refs), None)
+        elif controller == "pd":
             refs, conv, _ = plans.plan_references(self.cfgs, self.q0, hand_b=config.plan_model)
-            self.params, self.converged = refs, conv.all(axis=1)
+            self.params = refs
+            self.plan_swings = np.where(conv.all(axis=1), self.swings, 0)
             self.policy = plans.pd_policy(self.gains)
             self.plot_refs = lambda i: tuple(
                 jax.tree.map(lambda a, h=h: a[i, h], refs) for h in (0, 1)
@@ -162,10 +184,14 @@ class CellEpisodes:
         # Robot i beside robot 0, as in the cell's batch: the static fields of a batch (bounding
         # boxes, keyframes; unused by the physics) are its first robot's, so every episode of
         # the cell has the same batch layout and runs the same compiled replay.
-        models = [mjcf.build_full_model(self.cfgs[k]) for k in (0, i)]
+        bars = (lambda k: None) if self.courses is None else (lambda k: self.courses[k])
+        models = [mjcf.build_full_model(self.cfgs[k], bars(k)) for k in (0, i)]
         for mk, k in zip(models, (0, i), strict=True):
             E.seat_old_bar(mk, self.cfgs[k], self.q0[k])
-        mx, axes = batched_mjx_model(models, self.setup.always)
+        always = (
+            self.setup.always if self.courses is None else self.setup.course_fields(self.courses)
+        )
+        mx, axes = batched_mjx_model(models, always)
         mx, m = take(mx, axes, np.array([1])), models[1]
         ref, ref_b = self.plot_refs(i)
         return Episode(
@@ -182,7 +208,7 @@ class CellEpisodes:
             gains=self.gains,
             policy=self.policy,
             params=jax.tree.map(lambda a: jnp.asarray(a)[i : i + 1], self.params),
-            plan_converged=bool(self.converged[i]),
+            plan_swings=int(self.plan_swings[i]),
             swings=self.swings,
             n_steps=self.n_steps,
             ref=ref,
@@ -205,10 +231,9 @@ class CellEpisodes:
 def outcome(ep: Episode, stats: E.SwingStats, fault: Any) -> Outcome:
     """The episode's outcome from its final statistics, with the cell's rule that an
     episode whose plan did not converge fails ("no plan")."""
-    res = rollouts.Result({f: np.asarray(getattr(stats, f))[None] for f in E.SwingStats._fields})
+    res = rollouts.Result({f: np.array(getattr(stats, f))[None] for f in E.SwingStats._fields})
     res["fault"] = np.asarray(fault)[None]
-    if not ep.plan_converged:
-        res["success"][:] = False
+    res["success"][:, ep.plan_swings :] = False
     per = rollouts.per_episode(res, ep.swings)
     return Outcome(per["success"][0], per["cause"][0], per["fault"][0])
 
@@ -251,7 +276,7 @@ def run_c(ep: Episode) -> tuple[Outcome, Recording, dict[str, float]]:
         return env.command(gains, state, ep.policy(pp, env.observe(state), state.ctrl))
 
     advance = jax.jit(env.advance)
-    state = env.start(_sensed(d))
+    state = env.start(_sensed(d), br.sites_and_bars(m)[1])  # the episode's own bars
     qs, marks = [], []
     t0 = time.perf_counter()
     for _ in range(ep.n_steps):

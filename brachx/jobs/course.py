@@ -21,12 +21,11 @@ from typing import Any
 
 import numpy as np
 
-from brachx.eval.courses import BINS, CONTROLLERS, CourseRunner, spec_of
+from brachx.eval.courses import BINS, CONTROLLERS, CourseRunner, read_course, spec_of
 from brachx.jobs import eval as eval_job
 from brachx.jobs.checks import ConflictError, Int, Names, Real, check_fields, check_order, names
 from brachx.robot import course
 from brachx.robot.config import ConfigError
-from brachx.utils.errors import InputError
 from brachx.utils.files import atomic_path, write_text_atomic
 from brachx.utils.progress import Progress
 from brachx.utils.stats import fmt_mean, fmt_rate
@@ -44,29 +43,6 @@ FIELDS: dict[str, Any] = {
     "step_max": Real(lo=-0.5, hi=0.5),  # [m]
 }
 FREE = (*eval_job.FREE, "course")
-
-
-def read_course(path: str, handholds: int) -> np.ndarray | None:
-    """The explicit course of ``config.course`` (None for ""), checked for the nominal
-    robot; an InputError naming the file, or the bar and its values."""
-    if not path:
-        return None
-    try:
-        doc = json.loads(Path(path).read_text())
-        bars = np.asarray(doc["bars"], dtype=float)
-    except (OSError, ValueError, KeyError, TypeError) as err:
-        raise InputError(f"config.course={path!r}: not a JSON course {{'bars': [[x, z], ...]}}"
-                         f" ({type(err).__name__}: {err})") from None  # fmt: skip
-    try:
-        bars = course.check_course(bars, name=f"config.course={path!r}")
-    except ConfigError as err:
-        raise InputError(str(err)) from None
-    if len(bars) != handholds + 2:
-        raise InputError(
-            f"config.course={path!r} has {len(bars)} bars; config.handholds={handholds}"
-            f" needs {handholds + 2} (the old bar, the start bar and one per handhold)"
-        )
-    return bars
 
 
 def validate(config) -> dict[str, Any]:

@@ -67,6 +67,9 @@ FIELDS: dict[str, Any] = {
     "gail_handover": Real(lo=0, lo_open=True, hi=10),  # [s]
     **PD_FIELDS,
     "hold_time": Real(lo=0, lo_open=True, hi=10),  # [s]
+    "secure_offset": Real(lo=0, hi=0.08),  # [m]; 0 off; at most the drop distance
+    "secure_time": Real(lo=0, hi=2),  # [s]
+    "secure_wait": Real(lo=0, hi=5),  # [s]
     "plan_model": Choice(HAND_B_MODES),
     "release_tilt_deg": Real(lo=-90.0, hi=90.0),
     "trigger_radius": Real(lo=0, lo_open=True, hi=1),  # [m]

@@ -1,0 +1,52 @@
+"""Course plans: each swing starts where the last catch left the robot and ends on its own
+bar, and on the equal row they are the row's two plans."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from jax.experimental import enable_x64
+
+from brachx import trajopt
+from brachx.control import plans
+from brachx.robot import course
+from brachx.robot.perturb import sample_robots, swapped
+
+
+def test_on_its_row_a_perturbed_robot_gets_the_rows_two_problems_in_turn():
+    cfgs, q0, _ = sample_robots(3, 1.0, 5)
+    with enable_x64():
+        for cfg, q in zip(cfgs, q0, strict=True):
+            got = plans.course_problems(cfg, q, course.row_course(cfg, 4), 4)
+            for k, p in enumerate(got):
+                # even swings hang from hand A (the episode's start first, then the robot's
+                # own start posture), odd ones from hand B (the swapped robot's)
+                w = (
+                    trajopt.swing_problem(cfg, q if k == 0 else None)
+                    if k % 2 == 0
+                    else trajopt.swing_problem(swapped(cfg), None)
+                )
+                np.testing.assert_allclose(np.asarray(p.x0), np.asarray(w.x0), atol=1e-9)
+                np.testing.assert_allclose(np.asarray(p.xf), np.asarray(w.xf), atol=1e-9)
+
+
+def test_every_swing_ends_on_its_bar_and_the_next_starts_there():
+    bars = course.draw_courses(course.CourseSpec(handholds=5), 1, 3)[0]
+    cfg = sample_robots(1, 1.0, 8)[0][0]
+    q0 = sample_robots(1, 1.0, 8)[1][0]
+    with enable_x64():
+        probs = plans.course_problems(cfg, q0, bars, 5)
+    np.testing.assert_allclose(np.asarray(probs[0].x0[:2]), q0)
+    frames = (cfg, swapped(cfg))
+    for k, p in enumerate(probs):
+        rc = frames[k % 2]
+        q = np.asarray(p.xf[:2])
+        hand = (
+            rc.link_length1 * np.sin(q[0]) + rc.link_length2 * np.sin(q.sum()),
+            -rc.link_length1 * np.cos(q[0]) - rc.link_length2 * np.cos(q.sum()),
+        )
+        assert hand == pytest.approx(tuple(bars[k + 2] - bars[k + 1]), abs=1e-9)
+        if k:
+            want = course.swapped_frame(tuple(np.asarray(probs[k - 1].xf[:2])))
+            np.testing.assert_allclose(np.asarray(p.x0[:2]), want, atol=1e-12)
+        assert np.all(np.asarray(p.x0[2:]) == 0) and np.all(np.asarray(p.xf[2:]) == 0)

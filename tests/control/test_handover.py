@@ -1,0 +1,67 @@
+"""The handover of the brachiation controller: timed (the paper's, the default) or secure
+(the old hand waits for the new grip to be seated), on the state machine alone."""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import pytest
+
+from brachx.control import brachiation as br
+from brachx.control import grasp
+from brachx.robot import mjcf
+
+DT = 0.002
+
+
+@pytest.fixture(scope="module")
+def machine():
+    m = mjcf.build_full_model()
+    lay = br.layout(m)
+    qpos = jnp.asarray(m.key_qpos[0], jnp.float32)
+    qvel = jnp.zeros(m.nv)
+    bars = jnp.asarray([[0.0, 1.6], [0.4, 1.6], [0.8, 1.6]])
+    close = lambda q, dq: grasp.close_torques(q, dq, 1.2)  # noqa: E731
+
+    @functools.partial(jax.jit, static_argnums=1)
+    def release_time(g, offset_of_t):
+        """Seconds into the hold at which the old hand starts to let go, with the new hand's
+        grasp point ``offset_of_t(t)`` [m] from its bar (hand B catching bar 2)."""
+        cs0 = br.initial_state(2)._replace(phase=jnp.int32(br.HOLD), triggered=jnp.array(True))
+
+        def step(cs, k):
+            t = k * DT
+            gp = jnp.stack([jnp.array([0.4, 0.0, 1.6]), jnp.array([0.8 + offset_of_t(t), 0, 1.6])])
+            _, nxt = br.control(lay, g, close, cs, qpos, qvel, gp, bars, DT, jnp.float32(0.0))
+            return nxt, (nxt.phase == br.RELEASE) & (cs.phase == br.HOLD)
+
+        _, rel = jax.lax.scan(step, cs0, jnp.arange(1500))
+        return jnp.argmax(rel) * DT
+
+    return release_time
+
+
+def test_the_timed_handover_lets_go_after_hold_time_whatever_the_grip(machine):
+    g = br.default_gains()._replace(hold_time=jnp.float32(0.5))
+    assert float(machine(g, lambda t: 0.05)) == pytest.approx(0.5, abs=2 * DT)
+
+
+def test_a_secure_handover_waits_for_a_seated_grip_and_gives_up_after_its_wait(machine):
+    g = br.default_gains()._replace(
+        hold_time=jnp.float32(0.5),
+        secure_offset=jnp.float32(0.02),
+        secure_time=jnp.float32(0.1),
+        secure_wait=jnp.float32(0.8),
+    )
+    # seated all along: released at hold_time
+    assert float(machine(g, lambda t: 0.0)) == pytest.approx(0.5, abs=2 * DT)
+    # seated from 0.9 s on: released 0.1 s later
+    late = lambda t: jnp.where(t < 0.9, 0.05, 0.0)  # noqa: E731
+    assert float(machine(g, late)) == pytest.approx(1.0, abs=2 * DT)
+    # never seated: released after hold_time + secure_wait
+    assert float(machine(g, lambda t: 0.05)) == pytest.approx(1.3, abs=2 * DT)
+    # a grip that comes loose restarts the count
+    flicker = lambda t: jnp.where((t > 0.45) & (t < 0.48), 0.05, 0.0)  # noqa: E731
+    assert float(machine(g, flicker)) == pytest.approx(0.58, abs=2 * DT)
