@@ -53,14 +53,18 @@ def validate(config) -> dict[str, Any]:
     check_order(config, "step_min", "step_max")
     problem = course.spec_problem(spec_of(config))
     if problem:
-        field, why = problem
-        raise ConflictError(f"config.{field}={config[field]!r}: {why}")
+        fields, why = problem
+        named = ", ".join(f"config.{f}={config[f]!r}" for f in fields)
+        raise ConflictError(f"{named}: {why}")
     bars = read_course(str(config.course), int(config.handholds))
     if bars is None:
         try:  # the floor: a long run of downward steps
             course.draw_courses(spec_of(config), int(config.episodes), int(config.course_seed))
         except ConfigError as err:
-            raise ConflictError(f"config.step_min={config.step_min!r}: {err}") from None
+            raise ConflictError(
+                f"config.handholds={config.handholds!r}, config.step_min={config.step_min!r},"
+                f" config.step_max={config.step_max!r}: {err}"
+            ) from None
     ctrls = names(config, "controllers")
     eval_job.check_checkpoints(config, ctrls)
     return {

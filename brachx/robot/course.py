@@ -94,7 +94,7 @@ def draw_courses(spec: CourseSpec, n: int, seed: int, cfg: RobotConfig | None = 
     cfg = cfg or default_robot()
     problem = spec_problem(spec, cfg)
     if problem:
-        raise ConfigError(f"CourseSpec.{problem[0]}: {problem[1]}")
+        raise ConfigError(f"CourseSpec.{'/'.join(problem[0])}: {problem[1]}")
     h = spec.handholds
     k_gap, k_step = jax.random.split(jax.random.key(seed))
     u = lambda key, shape, lo, hi: np.asarray(  # noqa: E731
@@ -133,16 +133,19 @@ def _limits(cfg: RobotConfig) -> tuple[float, float, float]:
     return 2 * cfg.bar_radius + 0.01, closest, REACH_FRACTION * (l1 + l2)
 
 
-def spec_problem(spec: CourseSpec, cfg: RobotConfig | None = None) -> tuple[str, str] | None:
-    """(field, why) for the first range of ``spec`` that can draw a bar ``cfg`` cannot take
-    (out of reach at the widest gap and steepest step, too close at the narrowest), or None."""
+def spec_problem(
+    spec: CourseSpec, cfg: RobotConfig | None = None
+) -> tuple[tuple[str, ...], str] | None:
+    """(fields, why) for the first combination of ``spec``'s ranges that can draw a bar
+    ``cfg`` cannot take (out of reach at the widest gap and steepest step, too close at the
+    narrowest), or None."""
     cfg = cfg or default_robot()
     overlap, closest, reach = _limits(cfg)
     steep = max(abs(spec.step_min), abs(spec.step_max))
     far = math.hypot(spec.gap_max, steep)
     if far > reach:
         return (
-            "gap_max",
+            ("gap_max", "step_min", "step_max"),
             f"{spec.gap_max} m gaps with {steep} m steps put bars {far:.4f} m apart, beyond"
             f" {REACH_FRACTION} x (l1 + l2) = {reach:.4f} m",
         )
@@ -152,7 +155,7 @@ def spec_problem(spec: CourseSpec, cfg: RobotConfig | None = None) -> tuple[str,
     near = math.hypot(spec.gap_min, flat)
     if near < max(overlap, closest):
         return (
-            "gap_min",
+            ("gap_min", "step_min", "step_max"),
             f"{spec.gap_min} m gaps put bars {near:.4f} m apart; the elbow folds to"
             f" {closest:.4f} m at most",
         )

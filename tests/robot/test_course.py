@@ -54,7 +54,7 @@ def test_inverted_or_empty_ranges_are_refused():
         course.CourseSpec(step_min=0.1, step_max=-0.1).validate()
     with pytest.raises(ConfigError, match="handholds"):
         course.CourseSpec(handholds=0).validate()
-    with pytest.raises(ConfigError, match="CourseSpec.gap_max: .* beyond"):  # beyond reach
+    with pytest.raises(ConfigError, match="CourseSpec.gap_max/step_min/step_max: .* beyond"):
         course.draw_courses(course.CourseSpec(gap_min=0.55, gap_max=0.7), 4, 0)
 
 
