@@ -221,7 +221,7 @@ def compare_c(t: Target, count: int, out: Path) -> dict[str, Any]:
     cell = E.CellEpisodes(t.config, t.controller, t.scale, t.angles_only)
     rows, t0 = [], time.perf_counter()
     for i in range(count):
-        o, _, tc = E.run_c(cell.episode(i))
+        o, _, tc = E.run_c(cell.episode(i), until_done=True)
         rec = {k: per[k][i] for k in ("success", "cause", "fault")}
         rows.append({"episode": i, "recorded": rec, "c": o.as_dict(), "c_s": tc["c_s"]})
         print(f"  episode {i}: MJX {describe(rec)}; C {describe(o.as_dict())}", flush=True)

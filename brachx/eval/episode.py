@@ -259,10 +259,11 @@ def _sensed(d: mujoco.MjData) -> E.Sensed:
     return E.Sensed(jnp.asarray(d.qpos, f), jnp.asarray(d.qvel, f), jnp.asarray(d.site_xpos, f))
 
 
-def run_c(ep: Episode) -> tuple[Outcome, Recording, dict[str, float]]:
+def run_c(ep: Episode, until_done: bool = False) -> tuple[Outcome, Recording, dict[str, float]]:
     """The episode in MuJoCo C: the same controller and success test, every step of it
     jitted around ``mujoco.mj_step`` (float64 physics, float32 control as in
-    :func:`brachx.control.brachiation.c_episode`); stops early at a fault."""
+    :func:`brachx.control.brachiation.c_episode`); stops early at a fault, and with
+    ``until_done`` once the episode has ended (its metrics are frozen from then on)."""
     env, m = ep.env, ep.m
     d = mujoco.MjData(m)
     d.qpos[:] = np.asarray(
@@ -286,7 +287,7 @@ def run_c(ep: Episode) -> tuple[Outcome, Recording, dict[str, float]]:
         state = advance(state, ctrl, cs, _sensed(d))
         qs.append(d.qpos.copy())
         marks.append((cs.phase, cs.swing, cs.holding))
-        if bool(state.fault):
+        if bool(state.fault) or (until_done and bool(state.done)):
             break
     wall = time.perf_counter() - t0
     state = E.finalize(state)

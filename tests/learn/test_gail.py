@@ -362,5 +362,7 @@ def test_after_the_handover_the_elbow_is_damped(tmp_path):
     ctx = jnp.asarray(gail.contexts([default_robot()])[0])
     obs = jnp.asarray([0.9, -0.5, -1.2, 1.0, 2.0])
     damp = gail.gail_policy(str(tmp_path / "pol"), kd=2.0, handover=0.8)
-    assert float(damp(ctx, obs, 0)) == pytest.approx(-2.0 * 2.0)
-    assert float(damp(ctx, obs.at[0].set(0.5), 0)) != pytest.approx(-2.0 * 2.0, abs=1e-6)
+    assert float(damp(ctx, obs, br.initial_state(2))) == pytest.approx(-2.0 * 2.0)
+    assert float(damp(ctx, obs.at[0].set(0.5), br.initial_state(2))) != pytest.approx(
+        -2.0 * 2.0, abs=1e-6
+    )
