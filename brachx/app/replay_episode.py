@@ -133,8 +133,15 @@ def find(
 
 
 def describe(outcome: dict[str, Any]) -> str:
-    """``"swing 1 ok, swing 2 missed"`` (plus ``", fault"``)."""
-    parts = [f"swing {k + 1} {c}" for k, c in enumerate(outcome["cause"])]
+    """``"swing 1 ok, swing 2 missed, swings 3-20 not reached"`` (plus ``", fault"``)."""
+    causes = list(outcome["cause"])
+    n = len(causes)
+    first = next((k for k in range(n) if all(c == "not reached" for c in causes[k:])), n)
+    parts = [f"swing {k + 1} {c}" for k, c in enumerate(causes[:first])]
+    if first < n:
+        parts.append(
+            f"swing {n} not reached" if first == n - 1 else f"swings {first + 1}-{n} not reached"
+        )
     return ", ".join(parts) + (", fault" if outcome["fault"] else "")
 
 
