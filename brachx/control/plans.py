@@ -223,10 +223,10 @@ def course_references(
         # 3. what still fails, with the retries of :func:`solve_plans`.
         timings["relaxed"] = 0.0
         loose = lambda p: p._replace(approach_slope=p.approach_slope * 0) if relax else p  # noqa: E731
-        for stage_retry in (False, True):
+        for stage_retry in [False] * relax + [True] * retry:
             failed = np.flatnonzero(~conv)
-            if not failed.size or (stage_retry and not retry) or not (relax or stage_retry):
-                continue
+            if not failed.size:
+                break
             sub, sub_conv, sub_t = solve_plans(
                 [loose(problems[i]) for i in failed], loose(nominal), num_nodes,
                 max_iterations, chunk, stage_retry, pad=True,

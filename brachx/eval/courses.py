@@ -29,7 +29,7 @@ from brachx.control import plans
 from brachx.eval import rollouts
 from brachx.eval.runner import Runner
 from brachx.learn import gail
-from brachx.robot import course, mjcf
+from brachx.robot import course
 from brachx.robot.config import ConfigError
 from brachx.utils.errors import InputError
 from brachx.utils.progress import Progress
@@ -153,6 +153,12 @@ def course_summary(
     }
 
 
+def planned_swings(conv: np.ndarray) -> np.ndarray:
+    """(n,) the leading swings of each episode with a converged plan, from the plans'
+    converged flags (n, swings): a course fails at its first swing without a plan."""
+    return np.where(conv.all(axis=1), conv.shape[1], np.argmin(conv, axis=1))
+
+
 class CourseRunner(Runner):
     """The environment of a course config and one compiled rollout per controller."""
 
@@ -199,12 +205,12 @@ class CourseRunner(Runner):
         # A swing without a converged plan is a failure of that swing ("no plan"); the
         # episode counts as failed there even if the robot got further.
         no_plan = ~conv
-        first_gap = np.where(no_plan.any(axis=1), np.argmax(no_plan, axis=1), h)
-        cut = np.arange(res["success"].shape[1])[None, :] >= first_gap[:, None]
+        cut = np.arange(res["success"].shape[1])[None, :] >= planned_swings(conv)[:, None]
         res["success"][cut] = False
         summary = rollouts.summarize(res, h)
         summary["no_plan"] = int(no_plan.any(axis=1).sum())
-        mass = np.array([np.sum(mjcf.build_full_model(cfg).body_mass) for cfg in cell.cfgs])
+        body_mass = np.asarray(cell.mx.body_mass)  # (n, nbody) where the robots differ
+        mass = body_mass.sum(axis=-1) * np.ones(len(cell.cfgs))
         summary.update(course_summary(res, courses, h, mass, spec_of(c)))
         summary["per_episode"] = rollouts.per_episode(res, h)
         summary.update(info)

@@ -152,7 +152,7 @@ class CellEpisodes:
                 self.cfgs, self.q0, self.courses, self.swings, hand_b=config.plan_model
             )
             self.params = refs
-            self.plan_swings = np.where(conv.all(axis=1), self.swings, np.argmin(conv, axis=1))
+            self.plan_swings = courses.planned_swings(conv)
             self.policy = plans.course_pd_policy(self.gains)
             self.plot_refs = lambda i: (jax.tree.map(lambda a: a[i], refs), None)
         elif controller == "pd":

@@ -15,19 +15,14 @@ job keeps them, so a killed run restarted with the same command runs only what i
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
-
-import numpy as np
 
 from brachx.eval.courses import BINS, CONTROLLERS, CourseRunner, read_course, spec_of
 from brachx.jobs import eval as eval_job
 from brachx.jobs.checks import ConflictError, Int, Names, Real, check_fields, check_order, names
 from brachx.robot import course
 from brachx.robot.config import ConfigError
-from brachx.utils.files import atomic_path, write_text_atomic
-from brachx.utils.progress import Progress
 from brachx.utils.stats import fmt_mean, fmt_rate
 
 # The eval job's domains, with the course's fields in place of swings and bar_count.
@@ -93,30 +88,17 @@ TABLE_HEAD = (
 
 
 def _plot_bins(results: dict, key: str, path: Path, xlabel: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(5.5, 3.6))
-    for ctrl, cells in results.items():
-        for scale, s in cells.items():
-            bins = s[key]
-            x = [100 * (b["lo"] + b["hi"]) / 2 for b in bins]
-            r = np.array([b["rate"] for b in bins], float)
-            ax.errorbar(
-                x, 100 * r[:, 0], yerr=[100 * (r[:, 0] - r[:, 1]), 100 * (r[:, 2] - r[:, 0])],
-                marker="o", capsize=3, label=f"{ctrl} {scale}x",
-            )  # fmt: skip
-    ax.set_xlabel(xlabel)
-    ax.set_ylabel("swing success [%]")
-    ax.set_ylim(-2, 102)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=120)
-    plt.close(fig)
+    """Success per bin of ``key`` (``success_by_gap`` or ``success_by_step``), a line per cell."""
+    lines = [
+        (
+            f"{ctrl} {scale}x",
+            [100 * (b["lo"] + b["hi"]) / 2 for b in s[key]],
+            [b["rate"] for b in s[key]],
+        )
+        for ctrl, cells in results.items()
+        for scale, s in cells.items()
+    ]
+    eval_job.plot_rates(lines, path, xlabel)
 
 
 def run(config, workdir: str | Path) -> dict[str, Any]:
@@ -124,41 +106,19 @@ def run(config, workdir: str | Path) -> dict[str, Any]:
     settings = validate(config)
     workdir = Path(workdir)
     runner = CourseRunner(config, settings["bars"])
-    angles = bool(config.angles_only)
     store = eval_job.cell_store(config, workdir)
     cells = [(c, x) for c in settings["controllers"] for x in settings["scales"]]
-    have = [eval_job.stored_cell(store, c, x, angles) is not None for c, x in cells]
-    n = int(config.episodes)
     what = "one explicit course" if settings["bars"] is not None else (
         f"courses drawn with gaps [{config.gap_min}, {config.gap_max}] m and steps"
         f" [{config.step_min}, {config.step_max}] m"
     )  # fmt: skip
-    print(
-        f"course: {n} episodes x {config.handholds} handholds per cell on {what}"
-        + (f"; {sum(have)} of {len(cells)} cells done before, in {store.folder}" * any(have))
-    )
-    print(TABLE_HEAD)
-    results: dict[str, dict[str, Any]] = {}
-    with Progress(len(cells) * n, "episode", "course", initial=sum(have) * n) as bar:
-        for ctrl, scale in cells:
-            s = eval_job.run_cell(runner, store, ctrl, scale, angles, bar)
-            results.setdefault(ctrl, {})[f"{scale:g}"] = s
-            bar.write(_row(ctrl, scale, s))
-            t = s["timings"]
-            bar.write(
-                f"  ({t['episodes_per_s']:.3f} episodes/s, {t['steps_per_s']:.0f} env-steps/s,"
-                f" first chunk incl. compile {t['first_chunk_s']:.0f} s"
-                + (f", plans {s['plan_total_s']:.0f} s" if "plan_total_s" in s else "")
-                + ")"
-            )
-    meta = {"config": config.to_dict(), "bins": BINS}
-    doc = {"meta": meta, "results": results}
-    workdir.mkdir(parents=True, exist_ok=True)
-    write_text_atomic(workdir / "metrics.json", json.dumps(doc, indent=2, default=float))
-    rows = [TABLE_HEAD] + [
-        _row(ctrl, float(sc), s) for ctrl, cells in results.items() for sc, s in cells.items()
-    ]
-    write_text_atomic(workdir / "table.md", "\n".join(rows) + "\n")
+    header = f"course: {config.episodes} episodes x {config.handholds} handholds per cell on {what}"
+    results = eval_job.run_grid(
+        runner, store, cells, bool(config.angles_only), int(config.episodes), "course", header,
+        _row, TABLE_HEAD,
+    )  # fmt: skip
+    doc = {"meta": {"config": config.to_dict(), "bins": BINS}, "results": results}
+    eval_job.write_results(workdir, doc, _row, TABLE_HEAD)
     _plot_bins(results, "success_by_gap", workdir / "success_by_gap.png", "gap [cm]")
     _plot_bins(results, "success_by_step", workdir / "success_by_step.png", "height step [cm]")
     print(f"course: wrote {workdir / 'metrics.json'}, table.md and the success_by_*.png plots")

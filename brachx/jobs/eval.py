@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -186,35 +187,93 @@ TABLE_HEAD = (
 )
 
 
-def _plot(results: dict, path: Path, title: str) -> None:
+def plot_rates(
+    lines: list[tuple[str, list[float], np.ndarray]], path: Path, xlabel: str, title: str = ""
+) -> None:
+    """A plot of rates with their 95 % intervals: one line per (label, x, Wilson triples
+    (k, 3)), in per cent, written atomically to ``path``."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(5.5, 3.6))
-    for ctrl, cells in results.items():
-        xs = sorted(cells, key=float)
-        p = np.array([cells[x]["swing_success"] for x in xs], float)
-        xv = [float(x) for x in xs]
+    for name, x, p in lines:
+        p = np.asarray(p, float)
         ax.errorbar(
-            xv,
+            x,
             100 * p[:, 0],
             yerr=[100 * (p[:, 0] - p[:, 1]), 100 * (p[:, 2] - p[:, 0])],
             marker="o",
             capsize=3,
-            label=ctrl,
+            label=name,
         )
-    ax.set_xlabel("perturbation size (x expert ranges)")
+    ax.set_xlabel(xlabel)
     ax.set_ylabel("swing success [%]")
     ax.set_ylim(-2, 102)
-    ax.set_title(title, fontsize=9)
+    if title:
+        ax.set_title(title, fontsize=9)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=120)
     plt.close(fig)
+
+
+def _plot(results: dict, path: Path, title: str) -> None:
+    lines = []
+    for ctrl, cells in results.items():
+        xs = sorted(cells, key=float)
+        lines.append((ctrl, [float(x) for x in xs], [cells[x]["swing_success"] for x in xs]))
+    plot_rates(lines, path, "perturbation size (x expert ranges)", title)
+
+
+def run_grid(
+    runner: Runner,
+    store: UnitStore,
+    cells: list[tuple[str, float]],
+    angles_only: bool,
+    episodes: int,
+    desc: str,
+    header: str,
+    row: Callable[[str, float, dict[str, Any]], str],
+    head: str,
+) -> dict[str, dict[str, Any]]:
+    """Every (controller, scale) cell of ``cells`` (:func:`run_cell`), with progress in
+    episodes: prints ``header`` (and how many cells were done before), the table's ``head``,
+    then each cell's ``row`` and its timings as it finishes.  Returns
+    ``results[controller][f"{scale:g}"]``."""
+    have = sum(stored_cell(store, c, x, angles_only) is not None for c, x in cells)
+    print(header + (f"; {have} of {len(cells)} cells done before, in {store.folder}" * bool(have)))
+    print(head)
+    results: dict[str, dict[str, Any]] = {}
+    with Progress(len(cells) * episodes, "episode", desc, initial=have * episodes) as bar:
+        for ctrl, scale in cells:
+            s = run_cell(runner, store, ctrl, scale, angles_only, bar)
+            results.setdefault(ctrl, {})[f"{scale:g}"] = s
+            bar.write(row(ctrl, scale, s))
+            t = s["timings"]
+            bar.write(
+                f"  ({t['episodes_per_s']:.2f} episodes/s, {t['steps_per_s']:.0f} env-steps/s, "
+                f"first chunk incl. compile {t['first_chunk_s']:.0f} s"
+                + (f", plans {s['plan_total_s']:.0f} s" if "plan_total_s" in s else "")
+                + ")"
+            )
+    return results
+
+
+def write_results(
+    workdir: Path, doc: dict[str, Any], row: Callable[[str, float, dict[str, Any]], str], head: str
+) -> None:
+    """``metrics.json`` (``doc``) and ``table.md`` (``head`` and a ``row`` per cell of
+    ``doc["results"]``) in ``workdir``, atomically."""
+    workdir.mkdir(parents=True, exist_ok=True)
+    write_text_atomic(workdir / "metrics.json", json.dumps(doc, indent=2, default=float))
+    rows = [head] + [
+        row(ctrl, float(sc), s) for ctrl, cells in doc["results"].items() for sc, s in cells.items()
+    ]
+    write_text_atomic(workdir / "table.md", "\n".join(rows) + "\n")
 
 
 def run(config, workdir: str | Path, runner: Runner | None = None) -> dict[str, Any]:
@@ -235,33 +294,16 @@ def run(config, workdir: str | Path, runner: Runner | None = None) -> dict[str, 
     angles = bool(config.angles_only)
     store = cell_store(config, workdir)
     cells = [(c, x) for c in settings["controllers"] for x in settings["scales"]]
-    have = [stored_cell(store, c, x, angles) is not None for c, x in cells]
-    n = int(config.episodes)
-    print(
-        f"eval: {n} episodes x {config.swings} swings per cell; "
+    header = (
+        f"eval: {config.episodes} episodes x {config.swings} swings per cell; "
         f"perturbed: {kind}; grasp: {config.grasp}"
-        + (f"; {sum(have)} of {len(cells)} cells done before, in {store.folder}" * any(have))
     )
-    print(TABLE_HEAD)
-    results: dict[str, dict[str, Any]] = {}
-    with Progress(len(cells) * n, "episode", "eval", initial=sum(have) * n) as bar:
-        for ctrl, scale in cells:
-            s = run_cell(runner, store, ctrl, scale, angles, bar)
-            results.setdefault(ctrl, {})[f"{scale:g}"] = s
-            bar.write(_row(ctrl, scale, s))
-            t = s["timings"]
-            bar.write(
-                f"  ({t['episodes_per_s']:.2f} episodes/s, {t['steps_per_s']:.0f} env-steps/s, "
-                f"first chunk incl. compile {t['first_chunk_s']:.0f} s)"
-            )
+    results = run_grid(
+        runner, store, cells, angles, int(config.episodes), "eval", header, _row, TABLE_HEAD
+    )
     meta = {"config": config.to_dict(), "kind": kind, "paper_table1": PAPER_TABLE1}
     doc = {"meta": meta, "results": results}
-    workdir.mkdir(parents=True, exist_ok=True)
-    write_text_atomic(workdir / "metrics.json", json.dumps(doc, indent=2, default=float))
-    rows = [TABLE_HEAD] + [
-        _row(ctrl, float(sc), s) for ctrl, cells in results.items() for sc, s in cells.items()
-    ]
-    write_text_atomic(workdir / "table.md", "\n".join(rows) + "\n")
+    write_results(workdir, doc, _row, TABLE_HEAD)
     _plot(results, workdir / "success.png", f"{config.swings}-swing episodes, {kind}")
     print(f"eval: wrote {workdir / 'metrics.json'}, table.md, success.png")
     return doc
