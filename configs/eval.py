@@ -37,6 +37,9 @@ def get_config() -> ml_collections.ConfigDict:
     c.gail_handover = DEFAULT_HANDOVER
     c.kp = br.PD_KP  # PD stiffness of Eq. (7) on the elbow [N m / rad]
     c.kd = br.PD_KD  # PD damping of Eq. (7) [N m s / rad]
+    c.feedforward = br.FEEDFORWARD  # x the plan's elbow torque added to Eq. (7); 0: pure PD [-]
+    # elbow stiffness of PD while both hands hold and the old one lets go [N m / rad]
+    c.hold_kp = br.HOLD_KP
     c.hold_time = br.HOLD_TIME  # both hands hold this long before the old hand lets go [s]
     # secure handover: past hold_time the old hand waits until the new grasp point has been
     # within secure_offset of its bar for secure_time, or secure_wait more (0 m: off) [m, s, s]

@@ -64,6 +64,8 @@ def test_full_model_configs_take_the_controller_and_success_test_defaults(name):
     g = br.default_gains()
     assert (c.kp, c.kd) == (float(g.kp), float(g.kd)) == (br.PD_KP, br.PD_KD)
     assert c.hold_time == br.HOLD_TIME and c.trigger_radius == br.TRIGGER_RADIUS
+    assert c.feedforward == float(g.feedforward) == br.FEEDFORWARD
+    assert c.hold_kp == float(g.hold_kp) == br.HOLD_KP
     assert (c.secure_offset, c.secure_time, c.secure_wait) == (
         br.SECURE_OFFSET,
         br.SECURE_TIME,

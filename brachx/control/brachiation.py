@@ -44,6 +44,12 @@ from brachx.robot.config import RobotConfig
 
 SWING, HOLD, RELEASE = 0, 1, 2
 PD_KP, PD_KD = 40.0, 2.0  # Eq. (7) gains of the full model's elbow [N m/rad, N m s/rad]
+# The plan's own elbow torque added to Eq. (7), x this: 0 is the paper's pure PD, the default.
+FEEDFORWARD = 0.0  # [-]
+# Elbow stiffness of the PD trackers while both hands hold and the old hand releases (HOLD,
+# RELEASE): PD_KP holds the plan's final pose (the paper); a lower value lets the arm give
+# to the closed chain of the two grips instead of pushing the new hand off its bar.
+HOLD_KP = PD_KP  # [N m/rad]
 TRIGGER_RADIUS = 0.10  # grasp trigger distance of the swinging hand to its bar (paper) [m]
 HOLD_TIME = 1.0  # both hands hold this long before the old hand lets go [s]
 # Secure handover (HOLD above); offset 0 turns it off: the paper's timed release, the default.
@@ -57,6 +63,8 @@ class Gains(NamedTuple):
 
     kp: jax.Array  # () elbow PD stiffness [N m/rad]
     kd: jax.Array  # () elbow PD damping [N m s/rad]
+    feedforward: jax.Array  # () x the plan's elbow torque added to the PD law [-]
+    hold_kp: jax.Array  # () elbow stiffness of the PD trackers in HOLD and RELEASE [N m/rad]
     elbow_limit: jax.Array  # () elbow safety limit [N m]
     wrist_kp: jax.Array  # () swinging-wrist stiffness [N m/rad]
     wrist_kd: jax.Array  # () swinging-wrist damping [N m s/rad]
@@ -168,12 +176,22 @@ def observe(lay: Layout, cs: CtrlState, qpos: jax.Array, qvel: jax.Array) -> jax
     return jnp.concatenate([cs.t_swing[None], q, dq])
 
 
+def hold_command(q_final: jax.Array, g: Gains, obs: jax.Array, tau: jax.Array, ctrl) -> jax.Array:
+    """``tau`` while the swing runs; in HOLD and RELEASE the elbow PD on the plan's final
+    angle ``q_final`` [rad] with stiffness ``g.hold_kp`` (and damping ``g.kd``) [N m]."""
+    if ctrl is None:
+        return tau
+    hold = servo.pd_law(g.hold_kp, g.kd, q_final, obs[2], 0.0, obs[4], g.elbow_limit)
+    return jnp.where(ctrl.phase == SWING, tau, hold)
+
+
 def pd_swing(ref: pd.Reference, g: Gains):
-    """The PD swing policy of paper Eq. (7): ``obs (5,) -> elbow torque`` [N m] (holding frame)."""
+    """The PD swing policy of paper Eq. (7): ``(obs (5,), ctrl) -> elbow torque`` [N m]
+    (holding frame; one reference serves both hands); see :func:`hold_command` for the hold."""
 
     def policy(obs: jax.Array, ctrl: CtrlState | None = None) -> jax.Array:
-        del ctrl  # one reference serves both hands (holding frame)
-        return pd.elbow_command(ref, g, g.elbow_limit, obs[0], obs[1:3], obs[3:5])[0]
+        tau = pd.elbow_command(ref, g, g.elbow_limit, obs[0], obs[1:3], obs[3:5], g.feedforward)
+        return hold_command(ref.x[-1, pd.ELBOW], g, obs, tau[0], ctrl)
 
     return policy
 
@@ -326,6 +344,8 @@ def default_gains(
     return Gains(
         kp=f(PD_KP),
         kd=f(PD_KD),
+        feedforward=f(FEEDFORWARD),
+        hold_kp=f(HOLD_KP),
         elbow_limit=f(elbow_limit),
         wrist_kp=f(servo.WRIST_KP),
         wrist_kd=f(servo.WRIST_KD),

@@ -83,12 +83,23 @@ def pd_torque(
 
 
 def elbow_command(
-    ref: Reference, gains: PDGains, limit: jax.Array, t: jax.Array, q: jax.Array, dq: jax.Array
+    ref: Reference,
+    gains: PDGains,
+    limit: jax.Array,
+    t: jax.Array,
+    q: jax.Array,
+    dq: jax.Array,
+    feedforward: jax.Array | float = 0.0,
 ) -> jax.Array:
-    """Elbow torque (1,) [N m] at time t [s] for the swing state q, dq (2,) each."""
-    x_des, _ = reference_at(ref, t)
-    tau = pd_torque(gains, q[ELBOW], dq[ELBOW], x_des[ELBOW], x_des[2 + ELBOW], limit)
-    return tau[None]
+    """Elbow torque (1,) [N m] at time t [s] for the swing state q, dq (2,) each.
+
+    ``feedforward`` scales the plan's own torque ``u(t)`` added to Eq. (7) before the clip
+    (0: the paper's pure PD; 1: PD around the plan's torque) while the plan runs; past its
+    end (the hold, both hands on their bars) Eq. (7) alone holds the final pose."""
+    x_des, u_des = reference_at(ref, t)
+    tau = pd_torque(gains, q[ELBOW], dq[ELBOW], x_des[ELBOW], x_des[2 + ELBOW], jnp.inf)
+    ff = jnp.where(t <= ref.t[-1], feedforward * u_des[0], 0.0)
+    return jnp.clip(tau + ff, -limit, limit)[None]
 
 
 def from_solution(problem: trajopt.Problem, sol: trajopt.Solution, dtype=jnp.float32) -> Reference:

@@ -25,7 +25,7 @@ from jax.experimental import enable_x64
 
 from brachx import trajopt
 from brachx.control import brachiation as br
-from brachx.control import pd
+from brachx.control import lqr, pd
 from brachx.robot import course, swing_model
 from brachx.robot.config import RobotConfig, default_robot
 from brachx.robot.perturb import swapped
@@ -245,6 +245,57 @@ def course_references(
     return ref, conv.reshape(n, n_swings), timings
 
 
+def course_trackers(
+    cfgs: list[RobotConfig],
+    q0: np.ndarray,
+    courses: np.ndarray,
+    refs: pd.Reference,
+    horizon: float = trajopt.DEFAULT_HORIZON,
+    u_max: float | None = None,
+    hand_b: str = swing_model.DEFAULT_HAND_B,
+    weights: lqr.LQRWeights | None = None,
+    chunk: int = 256,
+) -> lqr.Tracker:
+    """Time-varying LQR trackers (:mod:`brachx.control.lqr`) of the course plans ``refs``
+    (leading axes (n, n_swings), from :func:`course_references` with the same arguments),
+    linearised on each swing's own problem; leading axes (n, n_swings).  Plans that did
+    not converge get gains too (their swings fail as "no plan")."""
+    n, n_swings = refs.t.shape[:2]
+    with enable_x64():
+        problems = [
+            p
+            for c, q, b in zip(cfgs, q0, courses, strict=True)
+            for p in course_problems(c, q, b, n_swings, horizon, u_max, hand_b)
+        ]
+        batch = trajopt.stack_problems(problems)
+        w = jax.tree.map(lambda a: jnp.asarray(a, jnp.float64), weights or lqr.default_weights())
+        flat = jax.tree.map(
+            lambda a: jnp.asarray(a, jnp.float64).reshape((-1,) + a.shape[2:]), refs
+        )
+        one = jax.jit(jax.vmap(lambda p, r: lqr.tracker(p, r, w).k))
+        m = len(problems)
+        ks = []
+        for start in range(0, m, chunk):  # one compiled program: every chunk padded to size
+            idx = np.arange(start, start + chunk) % m
+            take = lambda a, i=idx: a[i]  # noqa: E731
+            ks.append(np.asarray(one(jax.tree.map(take, batch), jax.tree.map(take, flat))))
+        k = np.concatenate(ks)[:m].reshape(n, n_swings, -1, 4)
+    return lqr.Tracker(refs, jnp.asarray(k, refs.x.dtype))
+
+
+def course_lqr_policy(gains: br.Gains):
+    """``policy(trackers (n_swings, ...), obs (5,), ctrl) -> elbow torque``: time-varying
+    LQR on the plan of the current swing (:func:`brachx.control.lqr.elbow_command`)."""
+
+    def policy(trs: lqr.Tracker, obs: jax.Array, ctrl: br.CtrlState) -> jax.Array:
+        k = jnp.clip(ctrl.swing, 0, trs.k.shape[0] - 1)
+        tr = jax.tree.map(lambda a: a[k], trs)
+        tau = lqr.elbow_command(tr, gains, gains.elbow_limit, obs[0], obs[1:3], obs[3:5])[0]
+        return br.hold_command(tr.ref.x[-1, pd.ELBOW], gains, obs, tau, ctrl)
+
+    return policy
+
+
 def course_pd_policy(gains: br.Gains):
     """``policy(refs (n_swings, ...), obs (5,), ctrl) -> elbow torque``: PD on the plan of
     the current swing (the last plan past the last swing)."""
@@ -252,7 +303,7 @@ def course_pd_policy(gains: br.Gains):
     def policy(refs: pd.Reference, obs: jax.Array, ctrl: br.CtrlState) -> jax.Array:
         k = jnp.clip(ctrl.swing, 0, refs.t.shape[0] - 1)
         r = jax.tree.map(lambda a: a[k], refs)
-        return br.pd_swing(r, gains)(obs)
+        return br.pd_swing(r, gains)(obs, ctrl)
 
     return policy
 
@@ -262,6 +313,6 @@ def pd_policy(gains: br.Gains):
 
     def policy(refs: pd.Reference, obs: jax.Array, ctrl: br.CtrlState) -> jax.Array:
         r = jax.tree.map(lambda a: a[ctrl.holding], refs)
-        return br.pd_swing(r, gains)(obs)
+        return br.pd_swing(r, gains)(obs, ctrl)
 
     return policy

@@ -3,7 +3,8 @@ gains and the grasp controller, built once from the job's config, and the pertur
 of one evaluation cell.
 
 The eval, Table 1 and fine-tune jobs (``configs/eval.py`` and the configs derived from it)
-read these fields: ``swings``, ``bar_count``, ``kp``, ``kd``, ``hold_time``,
+read these fields: ``swings``, ``bar_count``, ``kp``, ``kd``, ``feedforward``, ``hold_kp``,
+``hold_time``,
 ``secure_offset``, ``secure_time``, ``secure_wait``,
 ``trigger_radius``, ``release_tilt_deg``, ``check_time``, ``fall_distance``, ``max_slip``
 and ``max_slip_roll``.  Their defaults are :class:`~brachx.envs.brachiation.EnvSpec`'s and
@@ -68,6 +69,8 @@ class EpisodeSetup:
         )._replace(
             kp=jnp.float32(config.kp),
             kd=jnp.float32(config.kd),
+            feedforward=jnp.float32(config.feedforward),
+            hold_kp=jnp.float32(config.hold_kp),
             hold_time=jnp.float32(config.hold_time),
             secure_offset=jnp.float32(config.secure_offset),
             secure_time=jnp.float32(config.secure_time),

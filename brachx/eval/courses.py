@@ -5,6 +5,8 @@ Controllers (by name):
 * ``pd``        paper Eq. (7) tracking, for every swing of every episode, a plan solved
                 for that swing's gap and the episode's robot
                 (:func:`brachx.control.plans.course_references`, all in one batched solve);
+* ``lqr``       the same plans tracked by time-varying LQR (:mod:`brachx.control.lqr`,
+                gains from :func:`brachx.control.plans.course_trackers`);
 * ``gail``      the shipped learned swing policy (``gail_checkpoint``; it reads no bar
                 position: it was trained on the equal row, and is here as the baseline a
                 conditioned policy has to beat);
@@ -20,6 +22,7 @@ and height-step bins, speed and cost of transport.
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 from typing import Any
 
@@ -35,7 +38,7 @@ from brachx.utils.errors import InputError
 from brachx.utils.progress import Progress
 from brachx.utils.stats import mean_ci, wilson
 
-CONTROLLERS = ("pd", "gail")
+CONTROLLERS = ("pd", "lqr", "gail")
 BINS = 4  # bins of the gap and of the height-step ranges in the per-bin success
 GRAVITY = 9.81  # [m/s^2]
 
@@ -183,7 +186,7 @@ class CourseRunner(Runner):
         cell = self.setup.course_cell(courses, scale, int(c.seed), angles_only)
         h = int(c.handholds)
         info: dict[str, Any] = {}
-        if controller == "pd":
+        if controller in ("pd", "lqr"):
             with Progress(len(courses) * h, "plan", f"{controller} {scale:g}x plans") as bar:
                 refs, conv, tim = plans.course_references(
                     cell.cfgs, cell.q0, courses, h, hand_b=c.plan_model,
@@ -195,6 +198,11 @@ class CourseRunner(Runner):
             info["plan_s_per_trajectory"] = tim["per_trajectory_ms"] / 1e3
             info["plan_total_s"] = tim["total_s"]
             policy, pp = self._course_pd, refs
+            if controller == "lqr":
+                t1 = time.perf_counter()
+                pp = plans.course_trackers(cell.cfgs, cell.q0, courses, refs, hand_b=c.plan_model)
+                policy = plans.course_lqr_policy(self.gains)
+                info["lqr_gains_s"] = time.perf_counter() - t1
         else:
             policy, pp = self.gail(controller), gail.contexts(cell.cfgs)
             conv = np.ones((len(cell.cfgs), h), bool)

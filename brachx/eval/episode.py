@@ -107,9 +107,9 @@ def gail_checkpoint(config: Any, controller: str) -> str:
     return controller[5:] if controller.startswith("gail@") else str(config.gail_checkpoint)
 
 
-def check_controller(controller: str) -> str:
-    if controller not in CONTROLLERS and not controller.startswith("gail@"):
-        raise ValueError(f"controller {controller!r}: not one of {list(CONTROLLERS)} or gail@DIR")
+def check_controller(controller: str, names: tuple[str, ...] = CONTROLLERS) -> str:
+    if controller not in names and not controller.startswith("gail@"):
+        raise ValueError(f"controller {controller!r}: not one of {list(names)} or gail@DIR")
     return controller
 
 
@@ -125,7 +125,8 @@ class CellEpisodes:
             bars = courses.read_course(str(config.course), int(config.handholds))
             self.courses = courses.courses_of(config, bars)
             config = courses.eval_view(config)
-        self.config, self.controller = config, check_controller(controller)
+        names = CONTROLLERS if self.courses is None else courses.CONTROLLERS
+        self.config, self.controller = config, check_controller(controller, names)
         self.scale, self.angles_only = float(scale), bool(angles_only)
         self.n = int(config.episodes)
         grasp_fn = grasp_net.grasp_controller(
@@ -147,13 +148,18 @@ class CellEpisodes:
         self.n_steps = E.steps_for(self.swings, self.gains, self.env.spec, self.env.dt)
         nominal = pd.load_reference()
         self.plan_swings = np.full(self.n, self.swings)
-        if self.courses is not None and controller == "pd":
+        if self.courses is not None and controller in ("pd", "lqr"):
             refs, conv, _ = plans.course_references(
                 self.cfgs, self.q0, self.courses, self.swings, hand_b=config.plan_model
             )
             self.params = refs
             self.plan_swings = courses.planned_swings(conv)
             self.policy = plans.course_pd_policy(self.gains)
+            if controller == "lqr":
+                self.params = plans.course_trackers(
+                    self.cfgs, self.q0, self.courses, refs, hand_b=config.plan_model
+                )
+                self.policy = plans.course_lqr_policy(self.gains)
             self.plot_refs = lambda i: (jax.tree.map(lambda a: a[i], refs), None)
         elif controller == "pd":
             refs, conv, _ = plans.plan_references(self.cfgs, self.q0, hand_b=config.plan_model)

@@ -67,6 +67,8 @@ FIELDS: dict[str, Any] = {
     "grasp": Choice(GRASP_KINDS),
     "gail_handover": Real(lo=0, lo_open=True, hi=10),  # [s]
     **PD_FIELDS,
+    "feedforward": Real(lo=0, hi=2),  # x the plan's torque
+    "hold_kp": Real(lo=0, hi=10_000),  # [N m / rad]
     "hold_time": Real(lo=0, lo_open=True, hi=10),  # [s]
     "secure_offset": Real(lo=0, hi=0.08),  # [m]; 0 off; at most the drop distance
     "secure_time": Real(lo=0, hi=2),  # [s]

@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import pytest
 
 from brachx.control import brachiation as br
-from brachx.control import grasp
+from brachx.control import grasp, pd
 from brachx.robot import mjcf
 
 DT = 0.002
@@ -65,3 +65,22 @@ def test_a_secure_handover_waits_for_a_seated_grip_and_gives_up_after_its_wait(m
     # a grip that comes loose restarts the count
     flicker = lambda t: jnp.where((t > 0.45) & (t < 0.48), 0.05, 0.0)  # noqa: E731
     assert float(machine(g, flicker)) == pytest.approx(0.58, abs=2 * DT)
+
+
+def test_the_pd_trackers_hold_with_their_own_stiffness_once_the_swing_has_ended():
+    ref = pd.load_reference()
+    g = br.default_gains()._replace(hold_kp=jnp.float32(0.0))
+    policy = br.pd_swing(ref, g)
+    obs = jnp.array([0.9, 0.1, 1.0, 0.5, -2.0])  # past the plan, q2 off its final angle
+    swing = br.initial_state(2)
+    hold = swing._replace(phase=jnp.int32(br.HOLD))
+    release = swing._replace(phase=jnp.int32(br.RELEASE))
+    # in the swing: Eq. (7) on the plan's final pose; in HOLD and RELEASE: damping alone
+    tracked = pd.elbow_command(ref, g, g.elbow_limit, obs[0], obs[1:3], obs[3:5])[0]
+    assert float(policy(obs, swing)) == pytest.approx(float(tracked))
+    assert abs(float(tracked) - float(g.kd) * 2.0) > 1.0  # the stiffness term is there
+    for cs in (hold, release):
+        assert float(policy(obs, cs)) == pytest.approx(float(g.kd) * 2.0)
+    # the default keeps the paper's hold: the same law in every phase
+    paper = br.pd_swing(ref, br.default_gains())
+    assert float(paper(obs, hold)) == pytest.approx(float(paper(obs, swing)))
