@@ -104,3 +104,19 @@ def test_feedforward_follows_an_unkicked_plan_closer_than_pd(short_gap):
     e_ff = _track(cfg, tr, "ff", np.zeros(4))
     e_pd = _track(cfg, tr, "pd", np.zeros(4))
     assert e_ff < e_pd, (e_ff, e_pd)
+
+
+def test_the_course_lqr_policy_tracks_the_current_swing_and_holds_like_pd(short_gap):
+    _, tr = short_gap
+    g = br.default_gains()._replace(hold_kp=jnp.float32(0.0))
+    two = jax.tree.map(lambda a: jnp.stack([a, a + 0.5 * (a != 0)]), tr)  # two "swings"
+    policy = plans.course_lqr_policy(g)
+    obs = jnp.array([0.4, 0.2, 0.3, 1.0, -1.0])
+    cs = br.initial_state(2)
+    for k in (0, 1, 5):  # past the last swing: the last plan
+        trk = jax.tree.map(lambda a, k=k: a[min(k, 1)], two)
+        want = lqr.elbow_command(trk, g, g.elbow_limit, obs[0], obs[1:3], obs[3:5])[0]
+        got = policy(two, obs, cs._replace(swing=jnp.int32(k)))
+        assert float(got) == pytest.approx(float(want))
+    hold = policy(two, obs, cs._replace(phase=jnp.int32(br.HOLD)))
+    assert float(hold) == pytest.approx(float(g.kd) * 1.0)  # damping alone with hold_kp 0
