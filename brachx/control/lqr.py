@@ -106,15 +106,12 @@ def elbow_command(
     (holding frame); Eq. (7) with ``pd_gains`` (kp, kd) holding the final pose past the plan."""
     ref = tr.ref
     x_des, u_des = pd.reference_at(ref, t)
-    n = ref.t.shape[0]
-    hk = ref.t[1] - ref.t[0]
-    s = jnp.clip((t - ref.t[0]) / hk, 0.0, n - 1.0)
-    i = jnp.clip(jnp.floor(s).astype(jnp.int32), 0, n - 2)
-    frac = s - i
+    i, s = pd.node_interval(ref, t)
+    frac = s / (ref.t[1] - ref.t[0])
     k = tr.k[i] * (1.0 - frac) + tr.k[i + 1] * frac
     err = jnp.concatenate([x_des[:2] - q, x_des[2:] - dq])
     err = err.at[0].set(servo.wrap_angle(err[0]))
     tau_lqr = u_des[0] + k @ err
-    tau_pd = pd.pd_torque(pd_gains, q[pd.ELBOW], dq[pd.ELBOW], x_des[1], x_des[3], jnp.inf)
+    tau_pd = pd.elbow_command(ref, pd_gains, jnp.inf, t, q, dq)[0]  # the final pose, past T
     tau = jnp.where(t <= ref.t[-1], tau_lqr, tau_pd)
     return jnp.clip(tau, -limit, limit)[None]

@@ -54,13 +54,20 @@ class PDGains(NamedTuple):
     kd: jax.Array  # () [N m s / rad]
 
 
-def reference_at(ref: Reference, t: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """State (4,) [rad, rad/s] and torque (1,) [N m] of the reference at time t [s]."""
+def node_interval(ref: Reference, t: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """The collocation interval k (int, 0 .. N-2) holding time t [s], clipped to the plan,
+    and the time s [s] into it (0 .. h)."""
     n = ref.t.shape[0]
     h = ref.t[1] - ref.t[0]
     tc = jnp.clip(t, ref.t[0], ref.t[-1])
     k = jnp.clip(jnp.floor((tc - ref.t[0]) / h).astype(jnp.int32), 0, n - 2)
-    s = tc - ref.t[k]
+    return k, tc - ref.t[k]
+
+
+def reference_at(ref: Reference, t: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """State (4,) [rad, rad/s] and torque (1,) [N m] of the reference at time t [s]."""
+    h = ref.t[1] - ref.t[0]
+    k, s = node_interval(ref, t)
     f0, f1 = ref.dx[k], ref.dx[k + 1]
     x = ref.x[k] + f0 * s + (f1 - f0) * s * s / (2.0 * h)
     u = ref.u[k] + (ref.u[k + 1] - ref.u[k]) * s / h

@@ -169,7 +169,9 @@ class CourseRunner(Runner):
         super().__init__(eval_view(config))
         self.course_config = config
         self.bars = bars
+        # built once: the compiled rollout is keyed by the policy function
         self._course_pd = plans.course_pd_policy(self.gains)
+        self._course_lqr = plans.course_lqr_policy(self.gains)
 
     def check_serves(self, config) -> None:
         super().check_serves(eval_view(config))
@@ -201,7 +203,7 @@ class CourseRunner(Runner):
             if controller == "lqr":
                 t1 = time.perf_counter()
                 pp = plans.course_trackers(cell.cfgs, cell.q0, courses, refs, hand_b=c.plan_model)
-                policy = plans.course_lqr_policy(self.gains)
+                policy = self._course_lqr
                 info["lqr_gains_s"] = time.perf_counter() - t1
         else:
             policy, pp = self.gail(controller), gail.contexts(cell.cfgs)
