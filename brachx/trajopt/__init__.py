@@ -5,7 +5,8 @@ Modules, bottom to top: :mod:`~brachx.trajopt.problem` (the NLP as pure function
 :class:`Problem` pytree), :mod:`~brachx.trajopt.newton` (the structured Newton system),
 :mod:`~brachx.trajopt.solver` (:func:`solve`), :mod:`~brachx.trajopt.batch` (batched solves
 and retries), :mod:`~brachx.trajopt.swing` (the problem of a robot's swing),
-:mod:`~brachx.trajopt.reference` (scipy on the same NLP), :mod:`~brachx.trajopt.io`
+:mod:`~brachx.trajopt.reference` (scipy on the same NLP), :mod:`~brachx.trajopt.ipopt`
+(CasADi + IPOPT on the same NLP, an independent symbolic model), :mod:`~brachx.trajopt.io`
 (``.npz`` files) and ``python -m brachx.trajopt`` (:mod:`~brachx.trajopt.__main__`).
 
 The names below are the public API, importable from ``brachx.trajopt`` directly.
@@ -22,6 +23,7 @@ from brachx.trajopt.batch import (
     stack_problems,
 )
 from brachx.trajopt.io import load_solution, save_solution
+from brachx.trajopt.ipopt import solve_ipopt
 from brachx.trajopt.problem import (
     CONTROL_DIM,
     DEFAULT_HORIZON,
@@ -116,6 +118,7 @@ __all__ = [
     "solve",
     "solve_batch_with_retries",
     "solve_checked",
+    "solve_ipopt",
     "solve_reference",
     "stack_problems",
     "swing_problem",
