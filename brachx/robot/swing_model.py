@@ -99,7 +99,7 @@ def derive_swing_spec(
         cfg_q = (*cfg_q, mjcf.upright_wrist_b(*cfg_q))
     spec.add_key(name="start", qpos=list(cfg_q))
     if fuse:
-        _fuse_rigid_bodies(spec, point_mass_subtree="hand_b" if hand_b == "upright" else None)
+        fuse_rigid_bodies(spec, point_mass_subtree="hand_b" if hand_b == "upright" else None)
     if old_bar_contact:
         _old_bar_pair(spec)
     return spec
@@ -132,7 +132,7 @@ def _old_bar_pair(spec: mujoco.MjSpec) -> None:
     )
 
 
-def _fuse_rigid_bodies(spec: mujoco.MjSpec, point_mass_subtree: str | None = None) -> None:
+def fuse_rigid_bodies(spec: mujoco.MjSpec, point_mass_subtree: str | None = None) -> None:
     """Merge every joint-less leaf chain into its nearest moving (or root) ancestor.
 
     The compiler's own ``fusestatic`` misplaces the centre of mass of bodies
@@ -292,7 +292,7 @@ def _rigid_groups(m: mujoco.MjModel) -> tuple[list[int], list[int]]:
     return group1, group2
 
 
-def _composite(
+def planar_composite(
     m: mujoco.MjModel, d: mujoco.MjData, bodies: list[int]
 ) -> tuple[float, np.ndarray, float]:
     """Mass [kg], world centre of mass (3,) [m] and inertia about y through it [kg m^2]."""
@@ -325,7 +325,7 @@ def acrobot_params(m: mujoco.MjModel, dtype=np.float64) -> AcrobotParams:
     elbow = d.joint("elbow").xanchor.copy()
     grasp = d.site("grasp_b").xpos.copy()
     g1, g2 = _rigid_groups(m)
-    m1, c1, i1 = _composite(m, d, g1)
+    m1, c1, i1 = planar_composite(m, d, g1)
     hand_mass, hand_offset = 0.0, np.zeros(2)
     if servo:
         wrist = d.joint("wrist_b").xanchor.copy()
@@ -338,7 +338,7 @@ def acrobot_params(m: mujoco.MjModel, dtype=np.float64) -> AcrobotParams:
         hand_mass, hand_com, _ = _composite_full(m, d, hand_bodies)
         hand_offset = (hand_com - wrist)[[0, 2]]
     else:
-        m2, c2, i2 = _composite(m, d, g2)
+        m2, c2, i2 = planar_composite(m, d, g2)
 
     def local(c: np.ndarray, origin: np.ndarray) -> list[float]:
         return [origin[2] - c[2], c[0] - origin[0]]  # (along, across)
