@@ -23,7 +23,10 @@ nothing recompiles.  Robot 0 of every pool is the nominal robot.
 Swing success in the training model (:func:`swing_metrics`): the grasp point
 of hand B (site ``grasp_b``, x-z plane) comes within ``success_radius`` of the
 target bar axis with a speed below ``success_speed`` at some control step of
-the window ``t >= T - success_early`` (the rollout runs to ``horizon``).
+the window ``t >= T - success_early`` (the rollout runs to ``horizon``; :func:`catches`).
+
+:func:`rollout` scans :func:`control_step` (one control period) from :func:`initial_data`;
+:class:`brachx.envs.brax_env.SwingBraxEnv` steps the same functions one at a time.
 """
 
 from __future__ import annotations
@@ -187,9 +190,52 @@ def sample_starts(
     k_idx, k_ang = jax.random.split(key)
     ok = (pool.magnitude <= scale + 1e-6) | (jnp.arange(pool.magnitude.shape[0]) == 0)
     idx = jax.random.categorical(k_idx, jnp.where(ok, 0.0, -jnp.inf), shape=(n,))
-    ang = scale * angle_range * jax.random.uniform(k_ang, (n, 2), minval=-1.0, maxval=1.0)
-    q0 = pool.q_start[idx] + ang
-    return idx, jnp.concatenate([q0, jnp.zeros_like(q0)], axis=1)
+    return idx, start_states(k_ang, pool.q_start[idx], scale, angle_range)
+
+
+def start_states(
+    key: jax.Array, q_start: jax.Array, scale: jax.Array, angle_range: float
+) -> jax.Array:
+    """x0 (..., 4) at rest from the start postures ``q_start`` (..., 2) [rad], each angle
+    + ``scale * angle_range`` x U(-1, 1) [rad] (one draw of ``key`` for all of them)."""
+    u = jax.random.uniform(key, q_start.shape, minval=-1.0, maxval=1.0)
+    q0 = q_start + scale * angle_range * u
+    return jnp.concatenate([q0, jnp.zeros_like(q0)], axis=-1)
+
+
+def initial_data(mx: mjx.Model, x0: jax.Array) -> mjx.Data:
+    """The swing model's data at x0 (4,) [q1, q2, dq1, dq2], hand B upright, time 0."""
+    return make_data(mx, *servo.full_state(mx.nq, x0[:2], x0[2:]))
+
+
+def observation(d: mjx.Data, t: jax.Array, context: jax.Array) -> jax.Array:
+    """obs (5 + C,) [t, q1, q2, dq1, dq2, *context] of ``d`` at ``t`` since the swing began [s]."""
+    x = jnp.concatenate([jnp.asarray(t)[None], d.qpos[:2], d.qvel[:2]]).astype(jnp.float32)
+    return jnp.concatenate([x, context])
+
+
+def control_step(
+    mx: mjx.Model, d: mjx.Data, action: jax.Array, s: EnvSettings
+) -> tuple[mjx.Data, jax.Array, jax.Array]:
+    """One control period: the elbow torque ``action`` (1,) [N m], clipped to the torque
+    limit, held for ``s.substeps`` simulation steps.  Returns (data after it, the applied
+    torque (1,), its work |tau dq2| dt [J])."""
+    tau = jnp.clip(action, -s.torque_limit, s.torque_limit)
+
+    def sub(d, _):
+        # The elbow torque is held over the control step; the wrist servo (servo
+        # model) runs at the simulation rate, as in the full model.
+        d = d.replace(ctrl=servo.controls(d.qpos, d.qvel, tau, d.time).astype(d.ctrl.dtype))
+        d = mjx.step(mx, d)
+        return d, jnp.abs(d.qvel[1])
+
+    d, dq2 = jax.lax.scan(sub, d, None, length=s.substeps)
+    return d, tau, jnp.abs(tau[0]) * jnp.sum(dq2) * s.sim_dt
+
+
+def grasp_xz(d: mjx.Data, hand_site: int) -> jax.Array:
+    """(2,) x-z of the grasp point ``hand_site`` (grasp_b) in ``d`` [m]."""
+    return d.site_xpos[hand_site][jnp.array([0, 2])]
 
 
 def rollout(
@@ -210,41 +256,27 @@ def rollout(
     ``hand`` (S, 2) grasp-point x-z after the step [m], ``work`` (S,) |tau dq2| dt [J],
     ``hand0`` (2,) grasp-point x-z at the start, ``finite`` () no NaN anywhere.
     """
-    d0 = make_data(mx, *servo.full_state(mx.nq, x0[:2], x0[2:]))
+    d0 = initial_data(mx, x0)
     dt = s.control_dt
-    lim = s.torque_limit
     ctx = jnp.zeros((0,), jnp.float32) if context is None else jnp.asarray(context, jnp.float32)
 
     def body(d: mjx.Data, xs):
         k, eps = xs
-        x = jnp.concatenate([(k * dt)[None], d.qpos[:2], d.qvel[:2]]).astype(jnp.float32)
-        obs = jnp.concatenate([x, ctx])
+        obs = observation(d, k * dt, ctx)
         a = act(obs, eps)
-        tau = jnp.clip(a, -lim, lim)
-
-        def sub(d, _):
-            # The elbow torque is held over the control step; the wrist servo (servo
-            # model) runs at the simulation rate, as in the full model.
-            d = d.replace(ctrl=servo.controls(d.qpos, d.qvel, tau, d.time).astype(d.ctrl.dtype))
-            d = mjx.step(mx, d)
-            return d, jnp.abs(d.qvel[1])
-
-        d, dq2 = jax.lax.scan(sub, d, None, length=s.substeps)
-        hand = d.site_xpos[hand_site]
-        work = jnp.abs(tau[0]) * jnp.sum(dq2) * s.sim_dt
+        d, tau, work = control_step(mx, d, a, s)
         return d, {
             "obs": obs,
             "action": a,
             "torque": tau,
-            "hand": hand[jnp.array([0, 2])],
+            "hand": grasp_xz(d, hand_site),
             "work": work,
         }
 
     steps = jnp.arange(s.num_steps, dtype=jnp.float32)
     d_end, rec = jax.lax.scan(body, d0, (steps, noise))
     finite = jnp.all(jnp.isfinite(d_end.qpos)) & jnp.all(jnp.isfinite(rec["obs"]))
-    hand0 = d0.site_xpos[hand_site][jnp.array([0, 2])]
-    return rec | {"finite": finite, "hand0": hand0}
+    return rec | {"finite": finite, "hand0": grasp_xz(d0, hand_site)}
 
 
 def hand_kinematics(
@@ -257,14 +289,25 @@ def hand_kinematics(
     return dist, speed
 
 
+def catch_window(t_after: jax.Array, s: EnvSettings) -> jax.Array:
+    """Whether a control step ending ``t_after`` into the swing [s] is in the catch window."""
+    return t_after >= s.swing_time - s.success_early
+
+
+def catches(dist: jax.Array, speed: jax.Array, t_after: jax.Array, s: EnvSettings) -> jax.Array:
+    """The success rule of one control step: in the catch window, the grasp point within
+    ``success_radius`` of the bar axis [m] and slower than ``success_speed`` [m/s]."""
+    return catch_window(t_after, s) & (dist < s.success_radius) & (speed < s.success_speed)
+
+
 def swing_metrics(
     rec: dict[str, jax.Array], target_xz: jax.Array, s: EnvSettings
 ) -> dict[str, jax.Array]:
     """Success, closest approach [m], catch time [s] and energy [J] of one :func:`rollout`."""
     dist, speed = hand_kinematics(rec["hand"], rec["hand0"], target_xz, s.control_dt)
     t_after = (jnp.arange(dist.shape[0]) + 1) * s.control_dt
-    window = t_after >= s.swing_time - s.success_early
-    caught = window & (dist < s.success_radius) & (speed < s.success_speed)
+    window = catch_window(t_after, s)
+    caught = catches(dist, speed, t_after, s)
     first = jnp.argmax(caught)
     return {
         "success": jnp.any(caught) & rec["finite"],
