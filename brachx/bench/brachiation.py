@@ -67,6 +67,7 @@ def main(argv: list[str] | None = None) -> int:
     c_raw = n_steps / (time.perf_counter() - t0)
 
     print(f"full model, {args.swings}-swing PD episodes of {n_steps} steps, {args.grasp} grasp")
+    print(f"jax {jax.__version__}, mujoco {mujoco.__version__}, device {jax.devices()[0]}")
     print(f"MuJoCo C episode (controller jitted, Python loop): {c_ep:,.0f} steps/s")
     print(f"MuJoCo C bare physics (mujoco.rollout):            {c_raw:,.0f} steps/s")
     print(
