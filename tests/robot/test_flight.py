@@ -8,7 +8,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from brachx.robot import acrobot, flight, mjcf
+from brachx.robot import acrobot, flight, hand, mjcf, servo
 from brachx.robot.config import default_robot
 
 jax.config.update("jax_enable_x64", True)
@@ -120,3 +120,52 @@ def test_non_finite_locks_are_refused(field, value):
     locks = flight.FlightLocks(0.1, 0.2)._replace(**{field: value})
     with pytest.raises(ValueError, match=f"{field} = "):
         flight.build_flight_model(default_robot(), locks)
+
+
+def test_full_model_with_servoed_wrists_follows_the_flight_model():
+    """The 38-DOF model in MuJoCo C, contacts off, wrists servoed at the locks and fingers
+    held open, flies as the flight model does (measured: hand B 3.9 mm, theta 0.39 deg
+    apart after 0.3 s, 0.46 m of fall)."""
+    cfg = default_robot()
+    x_rel = np.array([0.5, 1.1, 3.0, 1.0])  # a forward release, mid-swing
+    locks = flight.FlightLocks.at_release(x_rel[0], x_rel[1])
+    p = flight.params_for(cfg, locks)
+    spec = mujoco.MjSpec.from_string(mjcf.mjcf_xml(cfg))
+    spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
+    m = spec.compile()
+    d = mujoco.MjData(m)
+    qa = lambda n: mjcf.joint_qpos_index(m, n)  # noqa: E731
+    va = lambda n: mjcf.joint_dof_index(m, n)  # noqa: E731
+    d.qpos[qa("wrist_a")], d.qpos[qa("wrist_b")] = locks
+    d.qpos[qa("elbow")] = x_rel[1]
+    d.qpos[qa("root_rot")] = x_rel[0] - locks.wrist_a  # hand A upright: theta = q1
+    d.qvel[va("root_rot")], d.qvel[va("elbow")] = x_rel[2], x_rel[3]
+    mujoco.mj_forward(m, d)
+    y0 = flight.from_swing(jnp.asarray(x_rel), jnp.asarray(d.site("grasp_a").xpos[[0, 2]]))
+    acts = {m.actuator(i).name: i for i in range(m.nu)}
+    fingers = [n for pre in mjcf.HANDS for n in hand.finger_joint_names(pre) if n in acts]
+    steps, dt = 150, m.opt.timestep
+    u = np.sin(np.arange(steps) * dt * 8.0)
+    for k in range(steps):
+        d.ctrl[:] = 0.0
+        d.ctrl[acts["elbow"]] = u[k]
+        for w, target in zip(("wrist_a", "wrist_b"), locks, strict=True):
+            d.ctrl[acts[w]] = servo.pd_law(
+                servo.WRIST_KP,
+                servo.WRIST_KD,
+                target,
+                d.qpos[qa(w)],
+                0.0,
+                d.qvel[va(w)],
+                servo.WRIST_LIMIT,
+            )
+        for f in fingers:
+            d.ctrl[acts[f]] = servo.pd_law(2.0, 0.05, 0.0, d.qpos[qa(f)], 0.0, d.qvel[va(f)], 1.2)
+        mujoco.mj_step(m, d)
+    y = flight.rollout(p, y0, jnp.asarray(u[:, None]), dt)[-1]
+    assert float(y0[1] - y[1]) > 0.4  # a real flight: it fell 0.46 m
+    theta = d.qpos[qa("root_rot")] + d.qpos[qa("wrist_a")]
+    assert abs(float(theta - y[2])) < math.radians(1.0)
+    assert abs(float(d.qpos[qa("elbow")] - y[3])) < math.radians(1.0)
+    hand_b = np.asarray(flight.hand_b_position(p, y[:4]))
+    assert np.linalg.norm(d.site("grasp_b").xpos[[0, 2]] - hand_b) < 0.01
