@@ -11,7 +11,7 @@ import pytest
 from brachx.robot import acrobot, flight, hand, mjcf, servo
 from brachx.robot.config import default_robot
 
-jax.config.update("jax_enable_x64", True)
+pytestmark = pytest.mark.usefixtures("float64_module")  # float64, this module only
 
 ROBOTS = {
     "nominal": default_robot(),
