@@ -10,6 +10,7 @@ fields it changes), on 70 experts.
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Any
 
 from brachx import trajopt
@@ -31,6 +32,7 @@ PAPER_VERSION = {
     "noise_corr_time": 0.0,
 }
 REWARD_TYPES = ("softplus", "logit")
+GENERATORS = ("reinforce", "ppo")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -97,6 +99,21 @@ class Settings:
     dagger_steps: int = 500  # Adam steps (bc_lr, bc_batch) on the aggregate per round [-]
     dagger_coef: float = 1.0  # weight of the relabelled regression in every policy step; 0 = paper
     dagger_loop_envs: int = 256  # expert-robot swings per epoch for that regression [-]
+    # --- generator (policy update); "reinforce" = the shipped runs ------------------------
+    # "reinforce": pg_steps steps of REINFORCE with a time-step mean baseline; "ppo": the
+    # clipped surrogate with GAE advantages and a value network (brachx.learn.gail.ppo,
+    # docs/gail.md).  The ppo_* and value_* fields matter only with "ppo".
+    generator: str = "reinforce"
+    ppo_clip: float = 0.2  # clip epsilon of the probability ratio, in (0, 1) [-]
+    ppo_lambda: float = 0.95  # GAE lambda, in [0, 1] [-]
+    ppo_value_coef: float = 0.5  # weight of the value loss 0.5 (V - V_target)^2 [-]
+    ppo_epochs: int = 4  # passes over the epoch's samples [-]
+    ppo_minibatch: int = 16384  # (state, action) samples per PPO Adam step [-]
+    value_hidden: tuple[int, ...] = (128, 128)  # value network hidden widths (ReLU) [-]
+    value_lr: float = 3e-4  # Adam step size of the value network [-]
+    # policy (and value) inputs normalised by running statistics of the rollouts (brax's
+    # running_statistics, started at the experts' statistics), else by the experts' [-]
+    ppo_normalize_obs: bool = False
 
     @property
     def uses_dagger(self) -> bool:
@@ -154,4 +171,36 @@ class Settings:
                 f"dagger_envs = {self.dagger_envs} and dagger_loop_envs ="
                 f" {self.dagger_loop_envs} must be >= 1"
             )
+        self._validate_generator()
         return self
+
+    def _validate_generator(self) -> None:
+        if self.generator not in GENERATORS:
+            raise ValueError(f"generator {self.generator!r}: choose one of {GENERATORS}")
+        # (field, lower, upper, lower bound open, upper bound open)
+        reals = (
+            ("ppo_clip", 0.0, 1.0, True, True),
+            ("ppo_lambda", 0.0, 1.0, False, False),
+            ("ppo_value_coef", 0.0, 1000.0, False, False),
+            ("value_lr", 0.0, 1.0, True, False),
+        )
+        for name, lo, hi, lo_open, hi_open in reals:
+            v = getattr(self, name)
+            ok = isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+            ok = ok and (v > lo if lo_open else v >= lo) and (v < hi if hi_open else v <= hi)
+            if not ok:
+                lb, rb = "(" if lo_open else "[", ")" if hi_open else "]"
+                raise ValueError(f"{name} = {v!r}: must be a finite number in {lb}{lo}, {hi}{rb}")
+        for name in ("ppo_epochs", "ppo_minibatch"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+                raise ValueError(f"{name} = {v!r}: must be an integer >= 1")
+        w = self.value_hidden
+        if not (
+            isinstance(w, tuple)
+            and w
+            and all(isinstance(h, int) and not isinstance(h, bool) and h > 0 for h in w)
+        ):
+            raise ValueError(f"value_hidden = {w!r}: must be a non-empty tuple of widths >= 1")
+        if not isinstance(self.ppo_normalize_obs, bool):
+            raise ValueError(f"ppo_normalize_obs = {self.ppo_normalize_obs!r}: must be a bool")

@@ -46,6 +46,11 @@ policy pairs, rewards from the updated discriminator, discounted returns,
 REINFORCE with a baseline (the mean return of the N swings at the same time
 step; advantages normalised), ``pg_steps`` Adam steps on minibatches of
 ``pg_batch`` (state, action) samples of the epoch, plus an entropy bonus.
+With ``generator="ppo"`` the REINFORCE steps are replaced by PPO on the same rewards: a value
+network, GAE advantages from brax's ``compute_gae``, ``ppo_epochs`` passes of minibatch Adam
+steps on the clipped surrogate + value loss - entropy bonus (+ the same BC / DAgger losses),
+optionally running-statistics input normalisation; the state is then
+:class:`brachx.learn.gail.ppo.PpoState` (docs/gail.md, "The PPO generator").
 :func:`make_trainer` returns the pure ``init(rng)`` and ``epoch(state, rng)``; the job
 (:mod:`brachx.jobs.gail`) scans ``epoch`` in jitted chunks between checkpoints, and
 ``jax.vmap`` over the rng trains several seeds.  All randomness of epoch e comes from
@@ -129,6 +134,7 @@ class Trainer(NamedTuple):
     policy: Callable[[TrainState], GailPolicy]
     settings: Settings
     expert: ExpertPairs
+    ppo: dict[str, Callable] | None = None  # PPO generator: its pieces (tests); else None
 
 
 def _bce_logits(l_expert: jax.Array, l_policy: jax.Array) -> jax.Array:
@@ -178,8 +184,25 @@ def make_trainer(
     rho = float(np.exp(-env.control_dt / s.noise_corr_time)) if s.noise_corr_time > 0 else 0.0
     c_rho = float(np.sqrt(1.0 - rho**2))
 
-    def pi_mean(pi, obs):
-        return t_scale * pi_net.apply({"params": pi["mlp"]}, (obs - mean_o) / std_o)
+    ppo = s.generator == "ppo"
+    if ppo:
+        from brachx.learn.gail import ppo as ppo_lib
+
+        v_net = MLP(tuple(s.value_hidden), 1)
+        v_opt = optax.adam(s.value_lr)
+
+    def pi_mean(pi, obs, nrm=None):
+        """Mean torque; ``nrm`` = (mean, std) of the policy's input normalisation (PPO with
+        running statistics), None = the experts'."""
+        if nrm is None:
+            return t_scale * pi_net.apply({"params": pi["mlp"]}, (obs - mean_o) / std_o)
+        return t_scale * pi_net.apply({"params": pi["mlp"]}, (obs - nrm[0]) / nrm[1])
+
+    def norm_of(state):
+        """The policy's input normalisation in ``state``: None = the experts' statistics."""
+        if ppo and s.ppo_normalize_obs:
+            return ppo_lib.stats_norm(state.obs_stats, STD_FLOOR[:dim])
+        return None
 
     def log_std(pi):
         return jnp.maximum(pi["log_std"], np.log(s.min_std))
@@ -189,10 +212,11 @@ def make_trainer(
         return d_net.apply({"params": dp}, x)[..., 0]
 
     def policy(state: TrainState) -> GailPolicy:
+        nrm = norm_of(state)
         return GailPolicy(
             state.pi["mlp"],
-            mean_o,
-            std_o,
+            mean_o if nrm is None else nrm[0],
+            std_o if nrm is None else nrm[1],
             log_std(state.pi),
             tuple(s.hidden),
             t_scale,
@@ -212,24 +236,24 @@ def make_trainer(
         z = jnp.concatenate([xi[:1], z], axis=0)  # z_0 ~ N(0, 1): stationary from the start
         return jnp.moveaxis(z, 0, 1)
 
-    def policy_swings(pi, p: RobotPool, idx, x0, noise):
+    def policy_swings(pi, p: RobotPool, idx, x0, noise, nrm=None):
         """Swings of robots ``idx`` (n,) of pool ``p`` from ``x0`` (n, 4) under the policy's
         mean plus ``noise`` (n, n_steps, 1) x its std, the robot inputs appended."""
         sd = jnp.exp(log_std(pi))
-        act = lambda obs, eps: pi_mean(pi, obs) + sd * eps  # noqa: E731
+        act = lambda obs, eps: pi_mean(pi, obs, nrm) + sd * eps  # noqa: E731
         one = lambda m, x, e, c: swing_env.rollout(m, x, act, e, env, p.hand_site, c)  # noqa: E731
         ctx = p.context[idx][:, : dim - OBS_DIM]  # (n, 4) or (n, 0)
         mx = swing_env.select(p, idx)
         return jax.vmap(one, in_axes=(p.in_axes, 0, 0, 0))(mx, x0, noise, ctx)
 
-    def expert_rollouts(pi, key, n):
+    def expert_rollouts(pi, key, n, nrm=None):
         """n stochastic swings of the policy on expert robots from the experts' starts, and the
         experts' torques in the visited states: (obs (n*S, D), labels (n*S, 1), ok (n*S,))."""
         dg = dagger
         k_idx, k_noise = jax.random.split(key)
         j = jax.random.randint(k_idx, (n,), 0, dg.pool.q_start.shape[0])
         x0 = jnp.concatenate([dg.pool.q_start[j], jnp.zeros((n, 2))], axis=1)
-        rec = policy_swings(pi, dg.pool, j, x0, exploration(k_noise, n))
+        rec = policy_swings(pi, dg.pool, j, x0, exploration(k_noise, n), nrm)
         lab = jax.vmap(jax.vmap(lambda k, o: expert_torque(dg.law, k, o), (None, 0)))(j, rec["obs"])
         obs = rec["obs"].reshape(-1, dim)
         lab = lab.reshape(-1, 1)
@@ -312,7 +336,55 @@ def make_trainer(
         if s.dagger_rounds > 0:
             pi = dagger_warm_start(pi, jax.random.fold_in(k_bc, 1))
         dp = d_net.init(k_d, jnp.zeros((1, dim + 1)))["params"]
+        if ppo:  # the value net's key leaves the draws above (REINFORCE's) unchanged
+            vp = v_net.init(jax.random.fold_in(rng, 11), z)["params"]
+            return ppo_lib.PpoState(
+                pi,
+                pi_opt.init(pi),
+                dp,
+                d_opt.init(dp),
+                jnp.zeros((), jnp.int32),
+                vp,
+                v_opt.init(vp),
+                ppo_lib.stats_init(mean_o, std_o, n_exp),
+            )
         return TrainState(pi, pi_opt.init(pi), dp, d_opt.init(dp), jnp.zeros((), jnp.int32))
+
+    def log_prob(pi, obs, act, pobs, pact, first, nrm=None, ls=None):
+        """log pi(a_t | s_t) (n,) of samples (n, .), up to a constant; with AR(1) noise the
+        conditional Gaussian pi(a_t | s_t, s_(t-1), a_(t-1)) given the previous step.
+        ``ls``: ``log_std(pi)`` when the caller uses it too (the same graph as before)."""
+        ls = log_std(pi) if ls is None else ls
+        resid = act - pi_mean(pi, obs, nrm)
+        sd = jnp.exp(ls)
+        if rho > 0:  # conditional Gaussian of the AR(1) noise given the previous step
+            first = first[:, None]
+            n_prev = pact - pi_mean(pi, pobs, nrm)
+            resid = jnp.where(first, resid, resid - rho * n_prev)
+            sd = jnp.where(first, sd, c_rho * sd)
+        return jnp.sum(-0.5 * (resid / sd) ** 2 - jnp.log(sd), axis=-1)
+
+    def extra_idx(k_b, n_dg):
+        """Minibatch indices of the expert pairs and of the DAgger samples of one step."""
+        ib = jax.random.randint(k_b, (s.bc_batch,), 0, n_exp)
+        idg = (
+            jax.random.randint(jax.random.fold_in(k_b, 1), (s.bc_batch,), 0, n_dg)
+            if (s.dagger_coef > 0)
+            else None
+        )
+        return ib, idg
+
+    def extra_losses(loss, pi, ib, idg, dg, nrm=None):
+        """``loss`` plus the behaviour-cloning and DAgger regressions (each when its weight > 0)."""
+        if s.bc_coef > 0:  # keep the policy near the experts' torques
+            mu_e = pi_mean(pi, expert.obs[ib], nrm)
+            loss = loss + s.bc_coef * jnp.mean(((mu_e - expert.torque[ib]) / t_scale) ** 2)
+        if s.dagger_coef > 0:  # ... and near their torques in the policy's own states
+            dg_obs, dg_lab, dg_ok = dg
+            w = dg_ok[idg].astype(jnp.float32)
+            e2 = ((pi_mean(pi, dg_obs[idg], nrm)[:, 0] - dg_lab[idg, 0]) / t_scale) ** 2
+            loss = loss + s.dagger_coef * jnp.sum(w * e2) / jnp.maximum(jnp.sum(w), 1.0)
+        return loss
 
     def curriculum(epoch: jax.Array) -> jax.Array:
         if s.curriculum_epochs <= 0:
@@ -320,25 +392,108 @@ def make_trainer(
         frac = jnp.minimum(1.0, epoch.astype(jnp.float32) / s.curriculum_epochs)
         return s.curriculum_start + (1.0 - s.curriculum_start) * frac
 
-    def rollouts(pi, key, scale, n, stochastic=True):
+    def rollouts(pi, key, scale, n, stochastic=True, nrm=None):
         k_start, k_noise = jax.random.split(key)
         k_start = jax.random.split(k_start)[0]  # keeps the start draws of the shipped runs
         idx, x0 = swing_env.sample_starts(k_start, pool, n, scale, angle_range)
         noise = exploration(k_noise, n) if stochastic else jnp.zeros((n, n_steps, 1))
-        rec = policy_swings(pi, pool, idx, x0, noise)
+        rec = policy_swings(pi, pool, idx, x0, noise, nrm)
         met = jax.vmap(lambda r: swing_env.swing_metrics(r, pool.target_xz, env))(rec)
         return rec, met
+
+    def value_of(vp, obs, nrm=None):
+        """V(s) (...,) of the value network, on the policy's input normalisation."""
+        m, sd = (mean_o, std_o) if nrm is None else nrm
+        return v_net.apply({"params": vp}, (obs - m) / sd)[..., 0]
+
+    def ppo_samples(state, rec, r, nrm=None):
+        """The PPO batch of the swings ``rec`` (N, S, .) with rewards ``r`` (N, S): GAE
+        advantages (normalised) and value targets from the state's value network, and the
+        rollout policy's log-probabilities.  Samples of a swing that went non-finite count 0."""
+        obs, act = rec["obs"], rec["action"]
+        n = obs.shape[0]
+        prev = lambda x: jnp.concatenate([x[:, :1], x[:, :-1]], axis=1)  # noqa: E731
+        f_obs, f_act = obs.reshape(-1, dim), act.reshape(-1, 1)
+        f_pobs, f_pact = prev(obs).reshape(-1, dim), prev(act).reshape(-1, 1)
+        f_first = jnp.tile(jnp.arange(n_steps) == 0, n)
+        ok = jnp.all(jnp.isfinite(f_obs), axis=1) & jnp.isfinite(f_act[:, 0])
+        ok &= jnp.all(jnp.isfinite(f_pobs), axis=1) & jnp.isfinite(f_pact[:, 0])
+        ok &= jnp.repeat(jnp.reshape(rec["finite"], (n,)), n_steps)
+        f_obs, f_act, f_pobs, f_pact = (
+            jnp.where(ok[:, None], x, 0.0) for x in (f_obs, f_act, f_pobs, f_pact)
+        )
+        w = ok.astype(jnp.float32)
+        v = jnp.where(ok, value_of(state.value, f_obs, nrm), 0.0).reshape(n, n_steps)
+        target, adv = ppo_lib.gae(
+            jnp.where(ok.reshape(n, n_steps), r, 0.0), v, s.gamma, s.ppo_lambda
+        )
+        logp = log_prob(state.pi, f_obs, f_act, f_pobs, f_pact, f_first, nrm)
+        return ppo_lib.PpoBatch(
+            obs=f_obs,
+            act=f_act,
+            pobs=f_pobs,
+            pact=f_pact,
+            first=f_first,
+            w=w,
+            adv=ppo_lib.normalise(adv.reshape(-1), w),
+            target=jnp.where(ok, target.reshape(-1), 0.0),
+            logp_old=jnp.where(ok, logp, 0.0),
+        )
+
+    def ppo_loss(pi, vp, b, ib=None, idg=None, dg=None, nrm=None):
+        """PPO loss of the (mini)batch ``b``: clipped surrogate + value loss - entropy bonus,
+        plus the extra policy losses (BC, DAgger) on the indices ``ib``, ``idg``."""
+        logp = log_prob(pi, b.obs, b.act, b.pobs, b.pact, b.first, nrm)
+        surr, aux = ppo_lib.surrogate(logp, b.logp_old, b.adv, b.w, s.ppo_clip)
+        v = value_of(vp, b.obs, nrm)
+        v_loss = 0.5 * jnp.sum(b.w * (v - b.target) ** 2) / jnp.maximum(jnp.sum(b.w), 1.0)
+        loss = surr + s.ppo_value_coef * v_loss - s.entropy_coef * jnp.sum(log_std(pi))
+        if ib is not None:
+            loss = extra_losses(loss, pi, ib, idg, dg, nrm)
+        return loss, aux | {"surrogate": surr, "value_loss": v_loss, "loss": loss}
+
+    def ppo_update(state, b, key, dg=None, nrm=None):
+        """``ppo_epochs`` passes of minibatch Adam steps over the batch ``b`` (a fresh
+        permutation each; a remainder of n mod ppo_minibatch samples sits out the pass):
+        ``((pi, pi_opt, value, value_opt), aux (ppo_epochs, minibatches))``."""
+        n_all = b.obs.shape[0]
+        mb = min(s.ppo_minibatch, n_all)
+        n_mb = n_all // mb
+        n_dg = 0 if dg is None else dg[0].shape[0]
+
+        def sgd_step(carry, xs):
+            pi, pst, vp, vst = carry
+            j, k = xs
+            ib, idg = extra_idx(k, n_dg)
+            sub = jax.tree.map(lambda x: x[j], b)
+            grad = jax.value_and_grad(
+                lambda pv: ppo_loss(pv[0], pv[1], sub, ib, idg, dg, nrm), has_aux=True
+            )
+            (_, aux), (g_pi, g_v) = grad((pi, vp))
+            up, pst = pi_opt.update(g_pi, pst, pi)
+            pi = optax.apply_updates(pi, up)
+            up, vst = v_opt.update(g_v, vst, vp)
+            vp = optax.apply_updates(vp, up)
+            return (pi, pst, vp, vst), aux
+
+        def one_pass(carry, k):
+            k_perm, k_x = jax.random.split(k)
+            perm = jax.random.permutation(k_perm, n_all)[: n_mb * mb].reshape(n_mb, mb)
+            return jax.lax.scan(sgd_step, carry, (perm, jax.random.split(k_x, n_mb)))
+
+        carry = (state.pi, state.pi_opt, state.value, state.value_opt)
+        return jax.lax.scan(one_pass, carry, jax.random.split(key, s.ppo_epochs))
 
     def epoch(state: TrainState, rng: jax.Array) -> tuple[TrainState, dict[str, jax.Array]]:
         key = jax.random.fold_in(rng, state.epoch)
         k_roll, k_disc, k_pg = jax.random.split(key, 3)
         scale = curriculum(state.epoch)
-        rec, met = rollouts(state.pi, k_roll, scale, s.num_envs)
+        nrm = norm_of(state)
+        rec, met = rollouts(state.pi, k_roll, scale, s.num_envs, nrm=nrm)
+        dg, n_dg = None, 0
         if s.dagger_coef > 0:  # on-policy states of expert robots, labelled by their experts
-            dg_obs, dg_lab, dg_ok = expert_rollouts(
-                state.pi, jax.random.fold_in(k_roll, 7), s.dagger_loop_envs
-            )
-            n_dg = dg_obs.shape[0]
+            dg = expert_rollouts(state.pi, jax.random.fold_in(k_roll, 7), s.dagger_loop_envs, nrm)
+            n_dg = dg[0].shape[0]
         obs, act, tau = rec["obs"], rec["action"], rec["torque"]  # (N, S, .)
         p_obs = obs[:, :n_gail].reshape(-1, dim)
         p_tau = tau[:, :n_gail].reshape(-1, 1)
@@ -379,6 +534,39 @@ def make_trainer(
         )
         r = s.gail_weight * r_gail + s.arrival_weight * r_arrive - s.energy_weight * rec["work"]
         r = jnp.where(jnp.isfinite(r), r, 0.0)
+        fin = met["success"]
+        metrics = {
+            "disc/loss": d_loss.mean(),
+            "disc/acc_expert": acc_e.mean(),
+            "disc/acc_policy": acc_p.mean(),
+            "gen/loss": g_adv.mean(),
+            "gen/pg_loss": jnp.zeros(()),
+            "reward/disc": jnp.mean(r_gail[:, :n_gail]),
+            "reward/arrival": jnp.mean(r_arrive),
+            "reward/total": jnp.mean(r),
+            "swing/success": jnp.mean(fin),
+            "swing/min_dist": jnp.mean(jnp.minimum(met["min_dist"], 10.0)),
+            "swing/energy": jnp.mean(jnp.where(rec["finite"], met["energy"], 0.0)),
+            "swing/finite": jnp.mean(rec["finite"]),
+            "policy/std": jnp.zeros(()),
+            "curriculum/scale": scale,
+        }
+        if ppo:
+            batch = ppo_samples(state, rec, r, nrm)
+            (pi, pst, vp, vst), aux = ppo_update(state, batch, k_pg, dg, nrm)
+            st = state.obs_stats  # fixed (unused) without running statistics
+            if s.ppo_normalize_obs:  # after the PPO steps: their ratios start at exactly 1
+                st = ppo_lib.stats_update(st, batch.obs, batch.w)
+            metrics |= {
+                "gen/pg_loss": aux["loss"].mean(),
+                "policy/std": jnp.exp(log_std(pi))[0],
+                "ppo/surrogate": aux["surrogate"].mean(),
+                "ppo/value_loss": aux["value_loss"].mean(),
+                "ppo/clip_frac": aux["clip_frac"].mean(),
+                "ppo/approx_kl": aux["approx_kl"].mean(),
+            }
+            new = ppo_lib.PpoState(pi, pst, dp, dst, state.epoch + 1, vp, vst, st)
+            return new, metrics
 
         # REINFORCE with a per-time-step baseline
         g = discounted_returns(r, s.gamma)
@@ -403,33 +591,14 @@ def make_trainer(
             pi, st = carry
             k_i, k_b = jax.random.split(k)
             i = jax.random.randint(k_i, (pg_batch,), 0, n_all)
-            ib = jax.random.randint(k_b, (s.bc_batch,), 0, n_exp)
-            idg = (
-                jax.random.randint(jax.random.fold_in(k_b, 1), (s.bc_batch,), 0, n_dg)
-                if (s.dagger_coef > 0)
-                else None
-            )
+            ib, idg = extra_idx(k_b, n_dg)
 
             def loss(pi):
                 ls = log_std(pi)
-                resid = f_act[i] - pi_mean(pi, f_obs[i])
-                sd = jnp.exp(ls)
-                if rho > 0:  # conditional Gaussian of the AR(1) noise given the previous step
-                    first = f_first[i][:, None]
-                    n_prev = f_pact[i] - pi_mean(pi, f_pobs[i])
-                    resid = jnp.where(first, resid, resid - rho * n_prev)
-                    sd = jnp.where(first, sd, c_rho * sd)
-                logp = jnp.sum(-0.5 * (resid / sd) ** 2 - jnp.log(sd), axis=-1)
+                logp = log_prob(pi, f_obs[i], f_act[i], f_pobs[i], f_pact[i], f_first[i], ls=ls)
                 ent = jnp.sum(ls)
                 pg = -jnp.mean(logp * f_adv[i]) - s.entropy_coef * ent
-                if s.bc_coef > 0:  # keep the policy near the experts' torques
-                    mu_e = pi_mean(pi, expert.obs[ib])
-                    pg = pg + s.bc_coef * jnp.mean(((mu_e - expert.torque[ib]) / t_scale) ** 2)
-                if s.dagger_coef > 0:  # ... and near their torques in the policy's own states
-                    w = dg_ok[idg].astype(jnp.float32)
-                    e2 = ((pi_mean(pi, dg_obs[idg])[:, 0] - dg_lab[idg, 0]) / t_scale) ** 2
-                    pg = pg + s.dagger_coef * jnp.sum(w * e2) / jnp.maximum(jnp.sum(w), 1.0)
-                return pg
+                return extra_losses(pg, pi, ib, idg, dg)
 
             v, gr = jax.value_and_grad(loss)(pi)
             up, st = pi_opt.update(gr, st, pi)
@@ -438,26 +607,19 @@ def make_trainer(
         (pi, pst), pg_loss = jax.lax.scan(
             pg_step, (state.pi, state.pi_opt), jax.random.split(k_pg, s.pg_steps)
         )
-        fin = met["success"]
-        metrics = {
-            "disc/loss": d_loss.mean(),
-            "disc/acc_expert": acc_e.mean(),
-            "disc/acc_policy": acc_p.mean(),
-            "gen/loss": g_adv.mean(),
-            "gen/pg_loss": pg_loss.mean(),
-            "reward/disc": jnp.mean(r_gail[:, :n_gail]),
-            "reward/arrival": jnp.mean(r_arrive),
-            "reward/total": jnp.mean(r),
-            "swing/success": jnp.mean(fin),
-            "swing/min_dist": jnp.mean(jnp.minimum(met["min_dist"], 10.0)),
-            "swing/energy": jnp.mean(jnp.where(rec["finite"], met["energy"], 0.0)),
-            "swing/finite": jnp.mean(rec["finite"]),
-            "policy/std": jnp.exp(log_std(pi))[0],
-            "curriculum/scale": scale,
-        }
+        metrics |= {"gen/pg_loss": pg_loss.mean(), "policy/std": jnp.exp(log_std(pi))[0]}
         return TrainState(pi, pst, dp, dst, state.epoch + 1), metrics
 
-    return Trainer(init, epoch, policy, s, expert)
+    parts = None
+    if ppo:  # the PPO pieces on their own (tests)
+        parts = {
+            "rollouts": rollouts,
+            "samples": ppo_samples,
+            "loss": ppo_loss,
+            "update": ppo_update,
+            "norm": norm_of,
+        }
+    return Trainer(init, epoch, policy, s, expert, parts)
 
 
 def build_pool(s: Settings, range_scale: float | None = None, seed: int | None = None) -> RobotPool:
