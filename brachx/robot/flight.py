@@ -47,7 +47,7 @@ import numpy as np
 from brachx.robot import acrobot, hand, mjcf
 from brachx.robot.acrobot import AcrobotParams
 from brachx.robot.config import RobotConfig, default_robot
-from brachx.robot.swing_model import fuse_rigid_bodies, planar_composite
+from brachx.robot.swing_model import fuse_rigid_bodies, link_params, planar_composite
 
 FLIGHT_JOINTS = (*mjcf.ROOT_JOINTS, "elbow")  # the derived model's qpos order
 STATE_DIM = 8  # [x, z, theta, q2, dx, dz, dtheta, dq2]
@@ -128,26 +128,9 @@ def flight_params(m: mujoco.MjModel, dtype=np.float64) -> AcrobotParams:
     pivot = d.xpos[link1].copy()
     elbow = d.joint("elbow").xanchor.copy()
     grasp = d.site("grasp_b").xpos.copy()
-    m1, c1, i1 = planar_composite(m, d, group1)
-    m2, c2, i2 = planar_composite(m, d, group2)
-
-    def local(c: np.ndarray, origin: np.ndarray) -> list[float]:
-        return [origin[2] - c[2], c[0] - origin[0]]  # (along, across)
-
+    links = (planar_composite(m, d, group1), planar_composite(m, d, group2))
     dofs = [mjcf.joint_dof_index(m, n) for n in ("root_rot", "elbow")]
-    arr = lambda v: np.asarray(v, dtype=dtype)  # noqa: E731
-    return AcrobotParams(
-        length1=arr(np.linalg.norm(elbow - pivot)),
-        length2=arr(np.linalg.norm(grasp - elbow)),
-        mass=arr([m1, m2]),
-        com=arr([local(c1, pivot), local(c2, elbow)]),
-        inertia=arr([i1, i2]),
-        armature=arr(m.dof_armature[dofs]),
-        damping=arr(m.dof_damping[dofs]),
-        gravity=arr(-m.opt.gravity[2]),
-        hand_mass=arr(0.0),
-        hand_offset=arr([0.0, 0.0]),
-    )
+    return link_params(m, (pivot, elbow, grasp), links, dofs, dtype)
 
 
 def _rigid_groups(m: mujoco.MjModel) -> tuple[list[int], list[int]]:

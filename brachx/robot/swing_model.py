@@ -339,11 +339,31 @@ def acrobot_params(m: mujoco.MjModel, dtype=np.float64) -> AcrobotParams:
         hand_offset = (hand_com - wrist)[[0, 2]]
     else:
         m2, c2, i2 = planar_composite(m, d, g2)
+    dofs = [int(m.jnt_dofadr[m.joint(n).id]) for n in SWING_JOINTS]
+    return link_params(
+        m, (pivot, elbow, grasp), ((m1, c1, i1), (m2, c2, i2)), dofs, dtype, hand_mass, hand_offset
+    )
+
+
+def link_params(
+    m: mujoco.MjModel,
+    points: tuple[np.ndarray, np.ndarray, np.ndarray],
+    links: tuple[tuple[float, np.ndarray, float], tuple[float, np.ndarray, float]],
+    dofs: list[int],
+    dtype=np.float64,
+    hand_mass: float = 0.0,
+    hand_offset: np.ndarray | None = None,
+) -> AcrobotParams:
+    """:class:`AcrobotParams` from the world pivot, elbow and grasp point (3,) [m] and each
+    link's (mass [kg], world centre of mass (3,) [m], inertia about y [kg m^2]), read with
+    both links hanging straight down (the "along" axis world -z, "across" world +x);
+    armature and damping of the two joints ``dofs``."""
+    pivot, elbow, grasp = points
+    (m1, c1, i1), (m2, c2, i2) = links
 
     def local(c: np.ndarray, origin: np.ndarray) -> list[float]:
         return [origin[2] - c[2], c[0] - origin[0]]  # (along, across)
 
-    dofs = [int(m.jnt_dofadr[m.joint(n).id]) for n in SWING_JOINTS]
     arr = lambda v: np.asarray(v, dtype=dtype)  # noqa: E731
     return AcrobotParams(
         length1=arr(np.linalg.norm(elbow - pivot)),
@@ -355,7 +375,7 @@ def acrobot_params(m: mujoco.MjModel, dtype=np.float64) -> AcrobotParams:
         damping=arr(m.dof_damping[dofs]),
         gravity=arr(-m.opt.gravity[2]),
         hand_mass=arr(hand_mass),
-        hand_offset=arr(hand_offset),
+        hand_offset=arr(np.zeros(2) if hand_offset is None else hand_offset),
     )
 
 

@@ -185,6 +185,23 @@ def _hand_xz(ca, p: AcrobotParams, q1, q2):
     return x, z
 
 
+def nlpsol_options(settings: tuple[tuple[str, Any], ...]) -> dict[str, Any]:
+    """CasADi ``nlpsol`` options of every IPOPT solve here: silent, exact Hessian, MUMPS, no
+    "acceptable" early exit, the final point inside its bounds; ``settings`` on top."""
+    return {
+        "print_time": False,
+        "ipopt": {
+            "print_level": 0,
+            "sb": "yes",
+            "hessian_approximation": "exact",
+            "linear_solver": "mumps",
+            "acceptable_iter": 0,
+            "honor_original_bounds": "yes",
+            **dict(settings),
+        },
+    }
+
+
 _SOLVERS: dict[tuple, Any] = {}  # built solvers by (N, approach window, IPOPT settings)
 
 
@@ -220,18 +237,7 @@ def _build(num_nodes: int, window: tuple[bool, ...], settings: tuple[tuple[str, 
     for k in np.flatnonzero(window):
         xh, zh = _hand_xz(ca, params, xs[k][0], xs[k][1])
         rows.append((xh - xh_f) - margin - slope * (zh - zh_f))
-    opts = {
-        "print_time": False,
-        "ipopt": {
-            "print_level": 0,
-            "sb": "yes",
-            "hessian_approximation": "exact",
-            "linear_solver": "mumps",
-            "acceptable_iter": 0,
-            "honor_original_bounds": "yes",
-            **dict(settings),
-        },
-    }
+    opts = nlpsol_options(settings)
     nlp = {"x": z, "p": p, "f": objective, "g": ca.vertcat(*rows)}
     return ca.nlpsol("swing_ipopt", "ipopt", nlp, opts)
 

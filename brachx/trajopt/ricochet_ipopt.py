@@ -70,8 +70,9 @@ import numpy as np
 from brachx.robot import acrobot, flight, mjcf, swing_model
 from brachx.robot.acrobot import AcrobotParams
 from brachx.robot.config import RobotConfig, default_robot
-from brachx.trajopt.ipopt import _PARAM_SHAPES, DEFAULT_IPOPT, _casadi
+from brachx.trajopt.ipopt import _PARAM_SHAPES, DEFAULT_IPOPT, _casadi, _hand_xz, nlpsol_options
 from brachx.trajopt.ipopt import forward_dynamics as swing_dynamics
+from brachx.trajopt.problem import trapezoid_weights
 
 _NUM_ROBOT = sum(int(np.prod(s)) for s in _PARAM_SHAPES.values())  # 18
 # p = (swing robot (18,), flight robot (18,), x0 (4,), target (2,), v_catch, time_weight)
@@ -123,8 +124,7 @@ def _coms(ca, p: AcrobotParams, s):
 
 def hand_b_xz(ca, p: AcrobotParams, s):
     """Hand B's grasp point (2,) [m], world (flight.hand_b_position)."""
-    a1, a2 = s[2], s[2] + s[3]
-    return s[0:2] + p.length1 * _direction(ca, a1) + p.length2 * _direction(ca, a2)
+    return s[0:2] + ca.vertcat(*_hand_xz(ca, p, s[2], s[3]))
 
 
 @functools.cache
@@ -154,12 +154,6 @@ def flight_dynamics_function():
     tau = ca.vertcat(0, 0, 0, u) - damping - bias
     dds = ca.solve(m, tau)
     return ca.Function("flight_dynamics", [pf, y, u], [ca.vertcat(ds, dds)])
-
-
-def _trapezoid(n: int) -> np.ndarray:
-    w = np.ones(n)
-    w[0] = w[-1] = 0.5
-    return w
 
 
 _SOLVERS: dict[tuple, Any] = {}
@@ -208,7 +202,7 @@ def _build(n1: int, n2: int, settings: tuple[tuple[str, Any], ...]):
     dt1, dt2 = t1 / (n1 - 1), t2 / (n2 - 1)
     f1 = [swing_dynamics(ca, ps, xs[k], u1[k]) for k in range(n1)]
     f2 = [fdyn(pf, ys[k], u2[k]) for k in range(n2)]
-    wt1, wt2 = _trapezoid(n1), _trapezoid(n2)
+    wt1, wt2 = (np.asarray(trapezoid_weights(n, np.float64)) for n in (n1, n2))
     objective = dt1 * sum(float(wt1[k]) * u1[k] ** 2 for k in range(n1))
     objective += dt2 * sum(float(wt2[k]) * u2[k] ** 2 for k in range(n2))
     objective += time_weight * (t1 + t2)
@@ -224,18 +218,7 @@ def _build(n1: int, n2: int, settings: tuple[tuple[str, Any], ...]):
     # inequalities (<= 0): catch speed, then the approach signs
     rows.append(ca.sumsqr(v_hand) - v_catch**2)
     rows += [-v_hand[0], -v_hand[1]]
-    opts = {
-        "print_time": False,
-        "ipopt": {
-            "print_level": 0,
-            "sb": "yes",
-            "hessian_approximation": "exact",
-            "linear_solver": "mumps",
-            "acceptable_iter": 0,
-            "honor_original_bounds": "yes",
-            **dict(settings),
-        },
-    }
+    opts = nlpsol_options(settings)
     nlp = {"x": z, "p": p, "f": objective, "g": ca.vertcat(*rows)}
     solver = ca.nlpsol("ricochet_ipopt", "ipopt", nlp, opts)
     extra = ca.Function("catch_velocity", [z, p], [v_hand])
