@@ -4,6 +4,7 @@ it work on the full model.
 Modules: :mod:`~brachx.learn.gail.settings` (every default of a run),
 :mod:`~brachx.learn.gail.networks` (policy and discriminator MLPs, :class:`GailPolicy`),
 :mod:`~brachx.learn.gail.dagger` (the experts' feedback law for DAgger labels),
+:mod:`~brachx.learn.gail.inputs` (expert pairs, robot pool),
 :mod:`~brachx.learn.gail.train` (the pure trainer), :mod:`~brachx.learn.gail.evaluate`
 (deterministic swings in the training model), :mod:`~brachx.learn.gail.checkpoint`
 (export, load), :mod:`~brachx.learn.gail.controller` (the policy as the full model's
@@ -16,18 +17,10 @@ from brachx.learn.gail.checkpoint import load_policy, policy_meta, save_policy
 from brachx.learn.gail.controller import contexts, elbow_torque, gail_policy, gail_swing
 from brachx.learn.gail.dagger import Dagger, ExpertLaw, expert_law, expert_torque, make_dagger
 from brachx.learn.gail.evaluate import evaluate
+from brachx.learn.gail.inputs import ExpertPairs, build_pool, expert_pairs, experts_path
 from brachx.learn.gail.networks import MLP, OBS_NAMES, GailPolicy
 from brachx.learn.gail.settings import PAPER_VERSION, Settings
-from brachx.learn.gail.train import (
-    ExpertPairs,
-    Trainer,
-    TrainState,
-    build_pool,
-    discounted_returns,
-    expert_pairs,
-    experts_path,
-    make_trainer,
-)
+from brachx.learn.gail.train import Trainer, TrainState, discounted_returns, make_trainer
 
 __all__ = [
     "MLP",
