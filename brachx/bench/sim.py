@@ -25,6 +25,7 @@ from mujoco import mjx, rollout
 from brachx.control import grasp
 from brachx.robot import mjcf, swing_model
 from brachx.robot.config import RobotConfig, default_robot
+from brachx.robot.sim import make_data
 
 
 def _workload(name: str, cfg: RobotConfig) -> tuple[mujoco.MjModel, np.ndarray, np.ndarray]:
@@ -65,7 +66,7 @@ def mjx_steps_per_second(
 ) -> tuple[float, float, bool]:
     """MJX throughput [env-steps/s], compile time [s], and whether all states stayed finite."""
     mx = mjx.put_model(m)
-    d0 = mjx.forward(mx, mjx.make_data(mx).replace(qpos=jnp.asarray(qpos, jnp.float32)))
+    d0 = make_data(mx, np.asarray(qpos, np.float32))
     # Tiny per-environment offsets so that the batch is not one state repeated.
     noise = 1e-3 * jax.random.normal(jax.random.PRNGKey(0), (batch, m.nq))
     qpos_b = d0.qpos[None] + noise.at[:, : min(3, m.nq)].set(0.0)

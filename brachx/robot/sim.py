@@ -48,13 +48,24 @@ def c_rollout(
     return jax.tree.map(lambda *xs: np.stack(xs), *out)
 
 
+_forward_compiled = jax.jit(mjx.forward)
+
+
 def make_data(mx: mjx.Model, qpos: np.ndarray, qvel: np.ndarray | None = None) -> mjx.Data:
-    """MJX data at (qpos, qvel), with kinematics computed."""
+    """MJX data at (qpos, qvel), with kinematics computed.
+
+    Inside a trace (jit, vmap, scan) the forward pass is traced into the caller's program.
+    Called on concrete arrays it runs as one compiled program: eager ``mjx.forward`` of the
+    full model dispatches thousands of small operations one by one (131 s on this 2-core
+    CPU, against 34 s to compile it and 13 s from the compilation cache).
+    """
     d = mjx.make_data(mx)
     d = d.replace(qpos=jnp.asarray(qpos, d.qpos.dtype))
     if qvel is not None:
         d = d.replace(qvel=jnp.asarray(qvel, d.qvel.dtype))
-    return mjx.forward(mx, d)
+    if any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves((mx, d))):
+        return mjx.forward(mx, d)
+    return _forward_compiled(mx, d)
 
 
 def is_finite(d: mjx.Data) -> jax.Array:
