@@ -54,7 +54,7 @@ from brachx.trajopt.problem import (
 from brachx.trajopt.solver import initial_guess
 
 # Shapes of the AcrobotParams leaves in the parameter vector p (their field order).
-_PARAM_SHAPES: dict[str, tuple[int, ...]] = {
+PARAM_SHAPES: dict[str, tuple[int, ...]] = {
     "length1": (),
     "length2": (),
     "mass": (2,),
@@ -66,9 +66,9 @@ _PARAM_SHAPES: dict[str, tuple[int, ...]] = {
     "hand_mass": (),
     "hand_offset": (2,),
 }
-_NUM_ROBOT = sum(int(np.prod(s)) for s in _PARAM_SHAPES.values())  # 18
+NUM_ROBOT = sum(int(np.prod(s)) for s in PARAM_SHAPES.values())  # 18
 # p = (robot (18,), x0 (4,), xF (4,), T, m_a, s_a)
-NUM_PARAMETERS = _NUM_ROBOT + 2 * STATE_DIM + 3
+NUM_PARAMETERS = NUM_ROBOT + 2 * STATE_DIM + 3
 
 DEFAULT_IPOPT: dict[str, float] = {
     "tol": 1e-8,  # overall scaled NLP error [-]
@@ -78,7 +78,7 @@ DEFAULT_IPOPT: dict[str, float] = {
 }
 
 
-def _casadi():
+def casadi_module():
     """The casadi module (imported here: it is an optional dependency)."""
     try:
         import casadi  # noqa: PLC0415
@@ -104,31 +104,42 @@ def _single_thread_blas(casadi) -> None:
             continue
 
 
-def parameter_vector(problem: Problem) -> np.ndarray:
-    """p (NUM_PARAMETERS,) float64 of one problem: robot, x0, xF, T, m_a, s_a (SI units)."""
-    robot = []
-    for name, shape in _PARAM_SHAPES.items():
-        leaf = np.asarray(getattr(problem.params, name), np.float64)
+def robot_vector(params: AcrobotParams) -> np.ndarray:
+    """(18,) float64: the AcrobotParams leaves of one robot raveled in field order."""
+    out = []
+    for name, shape in PARAM_SHAPES.items():
+        leaf = np.asarray(getattr(params, name), np.float64)
         if leaf.shape != shape:
             raise ValueError(f"params.{name} has shape {leaf.shape}, expected {shape} (one robot)")
-        robot.append(leaf.ravel())
+        out.append(leaf.ravel())
+    return np.concatenate(out)
+
+
+def robot_unpack(ca, flat) -> AcrobotParams:
+    """Symbolic AcrobotParams from the (18,) vector of :func:`robot_vector`."""
+    leaves, i = {}, 0
+    for name, shape in PARAM_SHAPES.items():
+        size = int(np.prod(shape))
+        piece = flat[i : i + size]
+        # row-major like numpy's ravel: (2, 2) is filled as [[p0, p1], [p2, p3]]
+        leaves[name] = ca.reshape(piece, shape[1], shape[0]).T if len(shape) == 2 else piece
+        i += size
+    return AcrobotParams(**leaves)
+
+
+def parameter_vector(problem: Problem) -> np.ndarray:
+    """p (NUM_PARAMETERS,) float64 of one problem: robot, x0, xF, T, m_a, s_a (SI units)."""
     scalars = (problem.horizon, problem.approach_margin, problem.approach_slope)
     rest = [np.asarray(problem.x0, np.float64), np.asarray(problem.xf, np.float64)]
-    return np.concatenate([*robot, *rest, np.asarray(scalars, np.float64)])
+    return np.concatenate([robot_vector(problem.params), *rest, np.asarray(scalars, np.float64)])
 
 
 def _unpack(ca, p) -> tuple[AcrobotParams, Any, Any, Any, Any, Any]:
     """Symbolic (params, x0 (4,), xF (4,), T, m_a, s_a) from p (the layout above)."""
-    leaves, i = {}, 0
-    for name, shape in _PARAM_SHAPES.items():
-        size = int(np.prod(shape))
-        flat = p[i : i + size]
-        # row-major like numpy's ravel: (2, 2) is filled as [[p0, p1], [p2, p3]]
-        leaves[name] = ca.reshape(flat, shape[1], shape[0]).T if len(shape) == 2 else flat
-        i += size
+    i = NUM_ROBOT
     x0, xf = p[i : i + STATE_DIM], p[i + STATE_DIM : i + 2 * STATE_DIM]
     i += 2 * STATE_DIM
-    return AcrobotParams(**leaves), x0, xf, p[i], p[i + 1], p[i + 2]
+    return robot_unpack(ca, p[:NUM_ROBOT]), x0, xf, p[i], p[i + 1], p[i + 2]
 
 
 def forward_dynamics(ca, p: AcrobotParams, x, u):
@@ -178,7 +189,7 @@ def forward_dynamics(ca, p: AcrobotParams, x, u):
     return ca.vertcat(dq1, dq2, ddq1, ddq2)
 
 
-def _hand_xz(ca, p: AcrobotParams, q1, q2):
+def hand_xz(ca, p: AcrobotParams, q1, q2):
     """(x_h, z_h) of the grasp point [m] (:func:`brachx.trajopt.problem.hand_xz`)."""
     x = p.length1 * ca.sin(q1) + p.length2 * ca.sin(q1 + q2)
     z = -p.length1 * ca.cos(q1) - p.length2 * ca.cos(q1 + q2)
@@ -219,7 +230,7 @@ def _solver(num_nodes: int, window: tuple[bool, ...], settings: tuple[tuple[str,
 def _build(num_nodes: int, window: tuple[bool, ...], settings: tuple[tuple[str, Any], ...]):
     """The CasADi ``nlpsol`` (IPOPT, exact Hessian) of the NLP with N nodes, the approach
     wedge at the nodes of ``window`` (N,) and the IPOPT options ``settings``."""
-    ca = _casadi()
+    ca = casadi_module()
     n = num_nodes
     z = ca.SX.sym("z", n * NODE_DIM)
     p = ca.SX.sym("p", NUM_PARAMETERS)
@@ -233,9 +244,9 @@ def _build(num_nodes: int, window: tuple[bool, ...], settings: tuple[tuple[str, 
     objective = dt * sum(float(weights[k]) * us[k] * us[k] for k in range(n))
     rows = [xs[k + 1] - xs[k] - 0.5 * dt * (f[k] + f[k + 1]) for k in range(n - 1)]
     rows += [xs[0] - x0, xs[-1] - xf]
-    xh_f, zh_f = _hand_xz(ca, params, xf[0], xf[1])
+    xh_f, zh_f = hand_xz(ca, params, xf[0], xf[1])
     for k in np.flatnonzero(window):
-        xh, zh = _hand_xz(ca, params, xs[k][0], xs[k][1])
+        xh, zh = hand_xz(ca, params, xs[k][0], xs[k][1])
         rows.append((xh - xh_f) - margin - slope * (zh - zh_f))
     opts = nlpsol_options(settings)
     nlp = {"x": z, "p": p, "f": objective, "g": ca.vertcat(*rows)}

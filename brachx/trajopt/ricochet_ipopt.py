@@ -70,38 +70,23 @@ import numpy as np
 from brachx.robot import acrobot, flight, mjcf, swing_model
 from brachx.robot.acrobot import AcrobotParams
 from brachx.robot.config import RobotConfig, default_robot
-from brachx.trajopt.ipopt import _PARAM_SHAPES, DEFAULT_IPOPT, _casadi, _hand_xz, nlpsol_options
+from brachx.trajopt.ipopt import (
+    DEFAULT_IPOPT,
+    NUM_ROBOT,
+    casadi_module,
+    hand_xz,
+    nlpsol_options,
+    robot_unpack,
+    robot_vector,
+)
 from brachx.trajopt.ipopt import forward_dynamics as swing_dynamics
 from brachx.trajopt.problem import trapezoid_weights
 
-_NUM_ROBOT = sum(int(np.prod(s)) for s in _PARAM_SHAPES.values())  # 18
 # p = (swing robot (18,), flight robot (18,), x0 (4,), target (2,), v_catch, time_weight)
-NUM_PARAMETERS = 2 * _NUM_ROBOT + 4 + 2 + 2
+NUM_PARAMETERS = 2 * NUM_ROBOT + 4 + 2 + 2
 SWING_NODE = 5  # (x (4,), u)
 FLIGHT_NODE = 9  # (y (8,), u)
 HALF_PERIOD = 0.6  # about the hanging robot's half period of swing [s], for the guesses
-
-
-def robot_vector(params: AcrobotParams) -> np.ndarray:
-    """(18,) float64: the AcrobotParams leaves of one robot raveled in field order."""
-    out = []
-    for name, shape in _PARAM_SHAPES.items():
-        leaf = np.asarray(getattr(params, name), np.float64)
-        if leaf.shape != shape:
-            raise ValueError(f"params.{name} has shape {leaf.shape}, expected {shape} (one robot)")
-        out.append(leaf.ravel())
-    return np.concatenate(out)
-
-
-def robot_unpack(ca, flat) -> AcrobotParams:
-    """Symbolic AcrobotParams from the (18,) vector of :func:`robot_vector`."""
-    leaves, i = {}, 0
-    for name, shape in _PARAM_SHAPES.items():
-        size = int(np.prod(shape))
-        piece = flat[i : i + size]
-        leaves[name] = ca.reshape(piece, shape[1], shape[0]).T if len(shape) == 2 else piece
-        i += size
-    return AcrobotParams(**leaves)
 
 
 def _direction(ca, a):
@@ -124,7 +109,7 @@ def _coms(ca, p: AcrobotParams, s):
 
 def hand_b_xz(ca, p: AcrobotParams, s):
     """Hand B's grasp point (2,) [m], world (flight.hand_b_position)."""
-    return s[0:2] + ca.vertcat(*_hand_xz(ca, p, s[2], s[3]))
+    return s[0:2] + ca.vertcat(*hand_xz(ca, p, s[2], s[3]))
 
 
 @functools.cache
@@ -135,8 +120,8 @@ def flight_dynamics_function():
     CasADi jacobian of link b's centre of mass; bias = (dM/dt) ds - dK/ds + dV/ds; the
     elbow torque and the damping as :func:`brachx.robot.flight.forward_dynamics`.
     """
-    ca = _casadi()
-    pf = ca.SX.sym("p", _NUM_ROBOT)
+    ca = casadi_module()
+    pf = ca.SX.sym("p", NUM_ROBOT)
     y = ca.SX.sym("y", 8)
     u = ca.SX.sym("u", 1)
     p = robot_unpack(ca, pf)
@@ -182,13 +167,13 @@ def _num_eq(n1: int, n2: int) -> int:
 
 
 def _build(n1: int, n2: int, settings: tuple[tuple[str, Any], ...]):
-    ca = _casadi()
+    ca = casadi_module()
     lay = _layout(n1, n2)
     nz = lay["T2"].stop
     z = ca.SX.sym("z", nz)
     p = ca.SX.sym("p", NUM_PARAMETERS)
-    ps, pf = robot_unpack(ca, p[0:_NUM_ROBOT]), p[_NUM_ROBOT : 2 * _NUM_ROBOT]
-    i = 2 * _NUM_ROBOT
+    ps, pf = robot_unpack(ca, p[0:NUM_ROBOT]), p[NUM_ROBOT : 2 * NUM_ROBOT]
+    i = 2 * NUM_ROBOT
     x0, target, v_catch, time_weight = p[i : i + 4], p[i + 4 : i + 6], p[i + 6], p[i + 7]
     pflight = robot_unpack(ca, pf)
     fdyn = flight_dynamics_function()

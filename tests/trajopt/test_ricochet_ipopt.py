@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from brachx.robot import flight
-from brachx.trajopt import ricochet_ipopt
+from brachx.trajopt import ipopt, ricochet_ipopt
 
 pytestmark = [
     pytest.mark.usefixtures("float64_module"),
@@ -31,7 +31,7 @@ def test_casadi_flight_dynamics_equal_the_jax_model(cfg):
             y = rng.normal(size=8) * [1.0, 1.0, 2.0, 2.0, 2.0, 2.0, 5.0, 5.0]
             u = rng.normal(size=1) * 5.0
             ref = np.asarray(flight.forward_dynamics(p, jnp.asarray(y), jnp.asarray(u)))
-            got = np.asarray(f(ricochet_ipopt.robot_vector(p), y, u)).ravel()
+            got = np.asarray(f(ipopt.robot_vector(p), y, u)).ravel()
             np.testing.assert_allclose(got, ref, rtol=1e-12, atol=1e-12)
 
 
