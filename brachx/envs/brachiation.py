@@ -54,6 +54,7 @@ from brachx.control import grasp
 from brachx.robot import mjcf, servo
 from brachx.robot.batch import batched_mjx_model
 from brachx.robot.config import RobotConfig, default_robot
+from brachx.robot.sim import make_data
 
 # Failure causes (SwingStats.cause); OK also means "not decided yet" for pending swings.
 OK, MISSED, FELL, DROPPED, SLIPPED, FAULT, UNFINISHED = range(7)
@@ -220,7 +221,7 @@ class BrachiationEnv:
         """Start of an episode: hand A holds bar ``first_bar`` at arm angles ``params.q0``."""
         del rng  # start states are inputs (params.q0); kept for the usual signature
         qpos = start_qpos(self.lay, self.qpos_template, params.q0)
-        data = mjx.forward(params.mx, mjx.make_data(params.mx).replace(qpos=qpos))
+        data = make_data(params.mx, qpos)  # compiled when called outside a trace
         return self.start(data, params.mx.geom_pos[self.bar_ids][:, jnp.array([0, 2])])
 
     def start(self, data, bars: jax.Array | None = None) -> State:
