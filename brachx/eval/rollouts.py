@@ -53,6 +53,38 @@ def _compiled_rollout(env, policy, policy_axes, axes, n_steps: int) -> Callable:
     return _ROLLOUTS[key]
 
 
+def switched_policy(policies: tuple[Callable, ...]) -> Callable:
+    """One policy over several: ``policy((i, (p_0, ..., p_k)), obs, ctrl)`` runs
+    ``policies[i](p_i, obs, ctrl)``.
+
+    ``i`` is a traced int32 scalar that is not batched (its policy axis is ``None``), so
+    under ``vmap`` the ``lax.switch`` stays a conditional and only the chosen policy runs;
+    the other policies' parameters are placeholders of the right shapes.  Controllers that
+    go through one switched policy share one compiled rollout (a full-model program costs
+    about 35 s to trace and lower and 60 s to compile on this 2-core CPU).
+    """
+
+    def policy(params, obs, ctrl):
+        i, each = params
+        branches = [lambda o, c, f=f, p=p: f(p, o, c) for f, p in zip(policies, each, strict=True)]
+        return jax.lax.switch(i, branches, obs, ctrl)
+
+    return policy
+
+
+def _take_params(policy_params: Any, policy_axes: Any, idx: np.ndarray) -> Any:
+    """The policy parameters of episodes ``idx``: leaves on an axis-0 subtree are indexed,
+    those on a ``None`` subtree (shared by every episode) are passed whole."""
+    if policy_axes is None:
+        return policy_params
+    return jax.tree.map(
+        lambda ax, sub: sub if ax is None else jax.tree.map(lambda a: a[idx], sub),
+        policy_axes,
+        policy_params,
+        is_leaf=lambda x: x is None,
+    )
+
+
 def run(
     env: E.BrachiationEnv,
     policy: Callable[[Any, jax.Array, jax.Array], jax.Array],
@@ -69,7 +101,8 @@ def run(
     """Evaluate ``policy(pp, obs, ctrl)`` on every robot of the batch; (arrays, timings).
 
     ``policy_params`` is either shared (``policy_axes = None``) or carries a
-    leading episode axis (``policy_axes = 0``), e.g. per-episode PD plans.  ``progress``
+    leading episode axis (``policy_axes = 0``), e.g. per-episode PD plans; ``policy_axes``
+    may also be a prefix tree of both (as for :func:`switched_policy`).  ``progress``
     is called with the number of episodes of each chunk as it finishes.
     """
     n = int(q0.shape[0])
@@ -77,18 +110,18 @@ def run(
     chunk = max(1, min(chunk, n))
 
     roll = _compiled_rollout(env, policy, policy_axes, axes, n_steps)
-    take_pp = (
-        (lambda idx: policy_params)
-        if policy_axes is None
-        else (lambda idx: jax.tree.map(lambda a: a[idx], policy_params))
-    )
     out: list[E.State] = []
     t_compile = t_run = 0.0
     for start in range(0, n, chunk):
         idx = np.arange(start, start + chunk) % n  # pad the last chunk by wrapping
         t0 = time.perf_counter()
         s = jax.block_until_ready(
-            roll(take(mx, axes, idx), jnp.asarray(q0[idx], jnp.float32), take_pp(idx), gains)
+            roll(
+                take(mx, axes, idx),
+                jnp.asarray(q0[idx], jnp.float32),
+                _take_params(policy_params, policy_axes, idx),
+                gains,
+            )
         )
         dt = time.perf_counter() - t0
         if start == 0:

@@ -11,8 +11,9 @@ Controllers (by name):
                   the plain paper version, in one table).
 
 :class:`Runner` holds the job's :class:`brachx.envs.episodes.EpisodeSetup` and one
-compiled rollout per controller; every cell (any perturbation size, angles only or robots
-too) of that controller runs the same compiled program.
+compiled rollout per controller (PD, PD nominal and the config's GAIL policy share one, by
+:func:`brachx.eval.rollouts.switched_policy`, when ``gail`` is among the controllers); every
+cell (any perturbation size, angles only or robots too) runs the same compiled program.
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ from brachx.envs.episodes import EpisodeSetup
 from brachx.eval import rollouts
 from brachx.learn import gail, grasp_net
 from brachx.robot.config import RobotConfig
-from brachx.utils.configs import config_dict
+from brachx.utils.configs import config_dict, names
 
 CONTROLLERS = ("pd", "pd_nominal", "gail")
 # Fields that choose what a job evaluates, not how a cell runs: a Runner serves any values.
@@ -63,6 +64,9 @@ class Runner:
         self.nominal_ref = pd.load_reference()
         self._gail: dict[str, Any] = {}
         self._pd = plans.pd_policy(self.gains)
+        # PD and the config's own GAIL policy share one compiled rollout when both are listed
+        self._share = "gail" in names(config, "controllers")
+        self._both = None
 
     def check_serves(self, config) -> None:
         """Raise ``ValueError`` unless ``config`` agrees with the runner's own on every field
@@ -84,6 +88,24 @@ class Runner:
                 ckpt, self.gains.kd, float(self.config.gail_handover)
             )
         return self._gail[controller]
+
+    def _one_program(self, controller: str, policy, pp, cell) -> tuple[Any, Any, Any]:
+        """(policy, parameters, policy axes) for :func:`brachx.eval.rollouts.run`.
+
+        With ``gail`` among the config's controllers, ``pd``, ``pd_nominal`` and ``gail``
+        go through one :func:`brachx.eval.rollouts.switched_policy`, so their cells run one
+        compiled program instead of two; the branch not taken gets the nominal plans or the
+        episodes' contexts as placeholders.  ``gail@DIR`` keeps a program of its own.
+        """
+        if not self._share or controller.startswith("gail@"):
+            return policy, pp, 0
+        if self._both is None:
+            self._both = rollouts.switched_policy((self._pd, self.gail("gail")))
+        is_gail = controller == "gail"
+        n = len(cell.cfgs)
+        refs = plans.nominal_references(self.nominal_ref, n) if is_gail else pp
+        ctx = pp if is_gail else gail.contexts(cell.cfgs)
+        return self._both, (jnp.int32(int(is_gail)), (refs, ctx)), (None, (0, 0))
 
     def cell(
         self, controller: str, scale: float, angles_only: bool | None = None, progress=None
@@ -109,11 +131,12 @@ class Runner:
         else:
             policy, pp = self.gail(controller), gail.contexts(cell.cfgs)
             conv = np.ones((n, 2), bool)
+        policy, pp, axes = self._one_program(controller, policy, pp, cell)
         res, timings = rollouts.run(
             cell.env,
             policy,
             pp,
-            0,
+            axes,
             self.gains,
             cell.mx,
             cell.axes,

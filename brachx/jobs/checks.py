@@ -237,11 +237,6 @@ class Names:
             )
 
 
-def names(config: Any, key: str) -> list[str]:
-    """The names of a :class:`Names` field, in order."""
-    return [c.strip() for c in str(config[key]).split(",") if c.strip()]
-
-
 def check_text(config: Any, key: str) -> None:
     """A free field is still a string (a path, a name)."""
     if not isinstance(config[key], str):

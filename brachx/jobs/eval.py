@@ -36,14 +36,13 @@ from brachx.jobs.checks import (
     Numbers,
     Real,
     check_fields,
-    names,
 )
 from brachx.learn.gail.checkpoint import read_policy_meta
 from brachx.learn.grasp_net import GRASP_KINDS
 from brachx.learn.grasp_net import check_checkpoint as check_grasp_checkpoint
 from brachx.robot.config import RobotConfig
 from brachx.robot.swing_model import HAND_B_MODES
-from brachx.utils.configs import config_dict
+from brachx.utils.configs import config_dict, names
 from brachx.utils.errors import CheckpointError, InputError
 from brachx.utils.files import atomic_path, write_text_atomic
 from brachx.utils.progress import Progress

@@ -76,3 +76,8 @@ def settings_from(cls: type[T], config: Any, **overrides: Any) -> T:
             v = d[f.name]
             kw[f.name] = tuple(v) if isinstance(v, list | tuple) else v
     return cls(**(kw | overrides))
+
+
+def names(config: Any, key: str) -> list[str]:
+    """The names of a comma-separated field (``"pd, gail"`` -> ``["pd", "gail"]``), in order."""
+    return [c.strip() for c in str(config[key]).split(",") if c.strip()]
