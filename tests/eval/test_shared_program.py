@@ -7,6 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from brachx.control import plans
 from brachx.eval import rollouts
 from brachx.eval.runner import Runner
 from brachx.utils.configs import load_config
@@ -51,8 +52,7 @@ def _config(controllers: str):
 def test_runner_shares_one_policy_between_pd_and_its_gail_only_when_gail_is_listed():
     r = Runner(_config("pd,pd_nominal,gail"))
     cell = r.setup.cell(3, 1.0, 7)
-    refs = jax.tree.map(np.asarray, r.nominal_ref)
-    refs = jax.tree.map(lambda a: np.broadcast_to(a, (3, 2) + a.shape), refs)
+    refs = plans.nominal_references(r.nominal_ref, 3)
     pol_pd, pp_pd, ax_pd = r._one_program("pd", r._pd, refs, cell)
     pol_g, pp_g, ax_g = r._one_program("gail", r.gail("gail"), np.zeros((3, 4)), cell)
     assert pol_pd is pol_g and ax_pd == ax_g == (None, (0, 0))

@@ -154,9 +154,8 @@ def make_trainer(
     def pi_mean(pi, obs, nrm=None):
         """Mean torque; ``nrm`` = (mean, std) of the policy's input normalisation (PPO with
         running statistics), None = the experts'."""
-        if nrm is None:
-            return t_scale * pi_net.apply({"params": pi["mlp"]}, (obs - mean_o) / std_o)
-        return t_scale * pi_net.apply({"params": pi["mlp"]}, (obs - nrm[0]) / nrm[1])
+        m, sd = (mean_o, std_o) if nrm is None else nrm
+        return t_scale * pi_net.apply({"params": pi["mlp"]}, (obs - m) / sd)
 
     def norm_of(state):
         """The policy's input normalisation in ``state``: None = the experts' statistics."""
