@@ -14,7 +14,7 @@ non-zero exit code and nothing half-written:
   are kept), so a rejected run leaves no files behind.
 
 Range checks: every job module has its ``validate(config)`` (:mod:`brachx.jobs`), driven by
-its table of field domains (:mod:`brachx.jobs.checks`: type, finite, range, choice) plus its
+its table of field domains (:mod:`brachx.utils.checks`: type, finite, range, choice) plus its
 checks of combinations and of the input checkpoints' ``meta.json``, and a config file may
 define its own ``validate(config)`` next to ``get_config()``; both run.  Each raises
 :class:`InputError` with a message like ``config.epochs=0: must be >= 1 and <= 100000``.

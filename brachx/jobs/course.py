@@ -20,9 +20,9 @@ from typing import Any
 
 from brachx.eval.courses import BINS, CONTROLLERS, CourseRunner, read_course, spec_of
 from brachx.jobs import eval as eval_job
-from brachx.jobs.checks import ConflictError, Int, Names, Real, check_fields, check_order
 from brachx.robot import course
 from brachx.robot.config import ConfigError
+from brachx.utils.checks import ConflictError, Int, Names, Real, check_fields, check_order
 from brachx.utils.configs import names
 from brachx.utils.stats import fmt_mean, fmt_rate
 

@@ -26,7 +26,12 @@ import numpy as np
 
 from brachx.eval.paper import PAPER_TABLE1
 from brachx.eval.runner import CONTROLLERS, JOB_FIELDS, Runner
-from brachx.jobs.checks import (
+from brachx.learn.gail.checkpoint import read_policy_meta
+from brachx.learn.grasp_net import GRASP_KINDS
+from brachx.learn.grasp_net import check_checkpoint as check_grasp_checkpoint
+from brachx.robot.config import RobotConfig
+from brachx.robot.swing_model import HAND_B_MODES
+from brachx.utils.checks import (
     MAX_SEED,
     PD_FIELDS,
     Choice,
@@ -37,11 +42,6 @@ from brachx.jobs.checks import (
     Real,
     check_fields,
 )
-from brachx.learn.gail.checkpoint import read_policy_meta
-from brachx.learn.grasp_net import GRASP_KINDS
-from brachx.learn.grasp_net import check_checkpoint as check_grasp_checkpoint
-from brachx.robot.config import RobotConfig
-from brachx.robot.swing_model import HAND_B_MODES
 from brachx.utils.configs import config_dict, names
 from brachx.utils.errors import CheckpointError, InputError
 from brachx.utils.files import atomic_path, write_text_atomic

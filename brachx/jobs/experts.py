@@ -17,7 +17,9 @@ import numpy as np
 
 from brachx import trajopt
 from brachx.datasets.experts import ExpertSettings, build_dataset, save_experts
-from brachx.jobs.checks import (
+from brachx.robot.config import default_robot
+from brachx.robot.swing_model import HAND_B_MODES
+from brachx.utils.checks import (
     MAX_SEED,
     MAX_TORQUE,
     PD_FIELDS,
@@ -28,8 +30,6 @@ from brachx.jobs.checks import (
     Real,
     check_fields,
 )
-from brachx.robot.config import default_robot
-from brachx.robot.swing_model import HAND_B_MODES
 from brachx.utils.configs import config_dict, settings_from
 from brachx.utils.resume import UnitStore
 

@@ -26,19 +26,6 @@ import numpy as np
 
 from brachx.datasets import experts
 from brachx.envs.swing import RobotPool
-from brachx.jobs.checks import (
-    MAX_SEED,
-    MAX_TORQUE,
-    PERTURBATION_FIELDS,
-    Choice,
-    ConflictError,
-    Flag,
-    Int,
-    Real,
-    Widths,
-    check_fields,
-    check_order,
-)
 from brachx.learn.gail import (
     ExpertPairs,
     Settings,
@@ -53,8 +40,21 @@ from brachx.learn.gail import (
     save_policy,
 )
 from brachx.learn.gail.checkpoint import REMAKE, manager, policy_arrays
-from brachx.learn.gail.settings import GENERATORS, REWARD_TYPES
+from brachx.learn.gail.settings import GENERATOR_FIELDS, REWARD_TYPES
 from brachx.robot.perturb import PAPER_RANGES
+from brachx.utils.checks import (
+    MAX_SEED,
+    MAX_TORQUE,
+    PERTURBATION_FIELDS,
+    Choice,
+    ConflictError,
+    Flag,
+    Int,
+    Real,
+    Widths,
+    check_fields,
+    check_order,
+)
 from brachx.utils.configs import config_dict, settings_from
 from brachx.utils.errors import CheckpointError
 from brachx.utils.files import atomic_path, write_json_atomic
@@ -109,15 +109,7 @@ FIELDS: dict[str, Any] = {
     "pg_batch": Int(1, 4_194_304),
     "gamma": Real(lo=0, hi=1),
     "entropy_coef": Real(lo=0, hi=1000),
-    "generator": Choice(GENERATORS),
-    "ppo_clip": Real(lo=0, lo_open=True, hi=1, hi_open=True),
-    "ppo_lambda": Real(lo=0, hi=1),
-    "ppo_value_coef": Real(lo=0, hi=1000),
-    "ppo_epochs": Int(1, 1000),
-    "ppo_minibatch": Int(1, 4_194_304),
-    "value_hidden": Widths(),
-    "value_lr": Real(lo=0, lo_open=True, hi=1),
-    "ppo_normalize_obs": Flag(),
+    **GENERATOR_FIELDS,
     "reward_type": Choice(REWARD_TYPES),
     "gail_weight": Real(lo=0, hi=1000),
     "arrival_weight": Real(lo=0, hi=1000),

@@ -26,11 +26,11 @@ import numpy as np
 
 from brachx.envs.episodes import EpisodeSetup
 from brachx.jobs import eval as eval_job
-from brachx.jobs.checks import MAX_SEED, Flag, Int, Names, Real
 from brachx.learn.gail import load_policy, save_policy
 from brachx.learn.gail.finetune import Labelled, collect, fit
 from brachx.learn.grasp_net import grasp_controller
 from brachx.robot.config import RobotConfig
+from brachx.utils.checks import MAX_SEED, Flag, Int, Names, Real
 from brachx.utils.configs import config_dict
 from brachx.utils.files import atomic_path
 from brachx.utils.progress import Progress

@@ -21,9 +21,9 @@ import jax
 import numpy as np
 
 from brachx.datasets import grasp_data as gd
-from brachx.jobs.checks import MAX_SEED, Int, Real, Widths, check_fields, check_order
 from brachx.learn import grasp_net as gn
 from brachx.robot.config import default_robot
+from brachx.utils.checks import MAX_SEED, Int, Real, Widths, check_fields, check_order
 from brachx.utils.configs import config_dict
 from brachx.utils.files import atomic_path, write_json_atomic
 from brachx.utils.progress import Progress

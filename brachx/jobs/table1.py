@@ -31,8 +31,8 @@ from brachx import trajopt
 from brachx.eval.paper import PAPER_TABLE1
 from brachx.eval.runner import Runner, swing_inference_seconds
 from brachx.jobs import eval as eval_job
-from brachx.jobs.checks import Numbers
 from brachx.learn.gail import contexts
+from brachx.utils.checks import Numbers
 from brachx.utils.files import write_text_atomic
 from brachx.utils.progress import Progress
 from brachx.utils.resume import UnitStore

@@ -5,7 +5,7 @@ a field's domain (NaN, +-inf, below the lower or above the upper bound, huge, wr
 make :func:`brachx.app.cli.train` return 2 with one line on stderr naming the field and the
 value, and leave no workdir; values drawn inside the domain reach the job's ``run`` (which
 the test replaces so that nothing long starts).  Each job's domains are its ``FIELDS`` table
-(:mod:`brachx.jobs.checks`); its ``FREE`` fields (the job's name, paths) must be strings.
+(:mod:`brachx.utils.checks`); its ``FREE`` fields (the job's name, paths) must be strings.
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ from hypothesis import strategies as st
 
 from brachx.app import cli
 from brachx.jobs import JOBS, job_module
-from brachx.jobs.checks import (
+from brachx.utils.checks import (
     Choice,
     ConflictError,
     Flag,

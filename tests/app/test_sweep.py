@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from brachx.app import cli, sweep
-from brachx.jobs.checks import check
+from brachx.utils.checks import check
 
 
 def _config() -> ml_collections.ConfigDict:

@@ -29,15 +29,15 @@ def ppo_config(**over):
 @pytest.mark.parametrize(
     "field, value, match",
     [
-        ("generator", "a2c", "generator 'a2c'"),
-        ("ppo_clip", 0.0, "ppo_clip = 0.0"),
-        ("ppo_clip", float("nan"), "ppo_clip = nan"),
-        ("ppo_lambda", 1.5, "ppo_lambda = 1.5"),
-        ("ppo_value_coef", float("inf"), "ppo_value_coef = inf"),
-        ("value_lr", -1e-3, "value_lr = -0.001"),
-        ("ppo_epochs", 0, "ppo_epochs = 0"),
-        ("ppo_minibatch", 0, "ppo_minibatch = 0"),
-        ("value_hidden", (), r"value_hidden = \(\)"),
+        ("generator", "a2c", r"config.generator='a2c': choose one of"),
+        ("ppo_clip", 0.0, r"config.ppo_clip=0.0: must be > 0 and < 1"),
+        ("ppo_clip", float("nan"), r"config.ppo_clip=nan: must be finite"),
+        ("ppo_lambda", 1.5, r"config.ppo_lambda=1.5: must be >= 0 and <= 1"),
+        ("ppo_value_coef", float("inf"), r"config.ppo_value_coef=inf: must be finite"),
+        ("value_lr", -1e-3, r"config.value_lr=-0.001: must be > 0"),
+        ("ppo_epochs", 0, r"config.ppo_epochs=0: must be >= 1"),
+        ("ppo_minibatch", 0, r"config.ppo_minibatch=0: must be >= 1"),
+        ("value_hidden", (), r"config.value_hidden=\(\): must be a non-empty tuple"),
     ],
 )
 def test_bad_generator_settings_are_refused(field, value, match):

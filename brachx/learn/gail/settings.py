@@ -10,13 +10,13 @@ fields it changes), on 70 experts.
 from __future__ import annotations
 
 import dataclasses
-import math
 from typing import Any
 
 from brachx import trajopt
 from brachx.envs.swing import CONTEXT_NAMES, OBS_DIM, EnvSettings
 from brachx.robot.config import RobotConfig
 from brachx.robot.perturb import PAPER_RANGES, Ranges
+from brachx.utils.checks import Choice, Flag, Int, Real, Widths, check_fields
 from brachx.utils.configs import settings_from
 
 # The fields that turn the recommended run into the paper's GAIL (Sec. 3.2, 4.1).
@@ -33,6 +33,19 @@ PAPER_VERSION = {
 }
 REWARD_TYPES = ("softplus", "logit")
 GENERATORS = ("reinforce", "ppo")
+# The domains of the generator's fields: Settings checks them itself (a run built in Python
+# is refused as one built from a config), and the gail job's field table includes them.
+GENERATOR_FIELDS = {
+    "generator": Choice(GENERATORS),
+    "ppo_clip": Real(lo=0, lo_open=True, hi=1, hi_open=True),
+    "ppo_lambda": Real(lo=0, hi=1),
+    "ppo_value_coef": Real(lo=0, hi=1000),
+    "ppo_epochs": Int(1, 1000),
+    "ppo_minibatch": Int(1, 4_194_304),
+    "value_hidden": Widths(),
+    "value_lr": Real(lo=0, lo_open=True, hi=1),
+    "ppo_normalize_obs": Flag(),
+}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -175,32 +188,4 @@ class Settings:
         return self
 
     def _validate_generator(self) -> None:
-        if self.generator not in GENERATORS:
-            raise ValueError(f"generator {self.generator!r}: choose one of {GENERATORS}")
-        # (field, lower, upper, lower bound open, upper bound open)
-        reals = (
-            ("ppo_clip", 0.0, 1.0, True, True),
-            ("ppo_lambda", 0.0, 1.0, False, False),
-            ("ppo_value_coef", 0.0, 1000.0, False, False),
-            ("value_lr", 0.0, 1.0, True, False),
-        )
-        for name, lo, hi, lo_open, hi_open in reals:
-            v = getattr(self, name)
-            ok = isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
-            ok = ok and (v > lo if lo_open else v >= lo) and (v < hi if hi_open else v <= hi)
-            if not ok:
-                lb, rb = "(" if lo_open else "[", ")" if hi_open else "]"
-                raise ValueError(f"{name} = {v!r}: must be a finite number in {lb}{lo}, {hi}{rb}")
-        for name in ("ppo_epochs", "ppo_minibatch"):
-            v = getattr(self, name)
-            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
-                raise ValueError(f"{name} = {v!r}: must be an integer >= 1")
-        w = self.value_hidden
-        if not (
-            isinstance(w, tuple)
-            and w
-            and all(isinstance(h, int) and not isinstance(h, bool) and h > 0 for h in w)
-        ):
-            raise ValueError(f"value_hidden = {w!r}: must be a non-empty tuple of widths >= 1")
-        if not isinstance(self.ppo_normalize_obs, bool):
-            raise ValueError(f"ppo_normalize_obs = {self.ppo_normalize_obs!r}: must be a bool")
+        check_fields(dataclasses.asdict(self), GENERATOR_FIELDS)

@@ -6,7 +6,9 @@ A job module declares every field's domain once, in a table (``FIELDS = {"kp": R
 hi=...), ...}``), and lists the fields that are deliberately free (``FREE``: ``job`` and the
 paths, which :func:`brachx.app.cli.check_input_checkpoints` checks); its ``validate`` is
 :func:`check_fields` over that table plus the explicit checks of combinations, which raise
-:class:`ConflictError`.  Types are part of a domain: a bool is not a number, a float is not
+:class:`ConflictError`.  A settings class below the jobs may check its own fields with the
+same domains (``brachx.learn.gail.settings.GENERATOR_FIELDS``), which the job's table then
+includes rather than repeats.  Types are part of a domain: a bool is not a number, a float is not
 an integer, a number is not a string.
 """
 
