@@ -21,10 +21,25 @@ from brachx.robot import mjcf
 from brachx.robot.config import RobotConfig
 from brachx.robot.perturb import sample_robots
 
-# Static mjx.Model fields that differ between perturbed robots but do not enter
-# mjx.step of the swing model: geom bounding boxes (collision only; the swing
-# model disables contacts) and keyframe qpos (not used by stepping).
+# Static (numpy) mjx.Model fields that differ between perturbed robots but that mjx never
+# reads for these models: geom bounding boxes and keyframe qpos (stored only), and the
+# implementation's hfield bounds (read only for heightfield collisions; the robots have no
+# heightfield).  A batch sets them to zeros: jit keys its cache on a pytree's static data,
+# so batches that kept their first robot's values would compile once per cell.
 UNUSED_STATIC_FIELDS = ("geom_aabb", "key_qpos")
+UNUSED_STATIC_IMPL_FIELDS = ("geom_rbound_hfield",)
+
+
+def canonical_static(mx: mjx.Model, model: mujoco.MjModel) -> mjx.Model:
+    """``mx`` with :data:`UNUSED_STATIC_FIELDS` (and the implementation's
+    :data:`UNUSED_STATIC_IMPL_FIELDS`) zeroed, so that every batch of one layout has one
+    pytree structure and one compiled program serves them all."""
+    zero = {f: np.zeros_like(getattr(mx, f)) for f in UNUSED_STATIC_FIELDS}
+    impl = mx._impl
+    if model.nhfield == 0 and all(hasattr(impl, f) for f in UNUSED_STATIC_IMPL_FIELDS):
+        zeros = {f: np.zeros_like(getattr(impl, f)) for f in UNUSED_STATIC_IMPL_FIELDS}
+        impl = impl.replace(**zeros)
+    return mx.replace(_impl=impl, **zero)
 
 
 def batched_mjx_model(
@@ -35,12 +50,13 @@ def batched_mjx_model(
     Every array field of ``mjx.Model`` that also exists on ``MjModel`` is
     compared across the K models; the traced fields that differ anywhere are
     stacked (axis 0), all others are shared.  Static fields may differ only if
-    listed in :data:`UNUSED_STATIC_FIELDS`.  Model sizes must agree.  Fields
+    listed in :data:`UNUSED_STATIC_FIELDS` (zeroed: :func:`canonical_static`).  Model sizes
+    must agree.  Fields
     named in ``always`` (``stat.<name>`` for mjStatistic) are stacked even
     where they agree, so batches of different perturbation sizes share one
     ``in_axes`` (and one compiled rollout).
     """
-    mx = mjx.put_model(models[0])
+    mx = canonical_static(mjx.put_model(models[0]), models[0])
     batched: dict[str, jax.Array] = {}
     for f in dataclasses.fields(mx):
         ref = getattr(models[0], f.name, None)

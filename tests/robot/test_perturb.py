@@ -48,3 +48,34 @@ def test_batched_mjx_model_is_exact():
     for i, m in enumerate(models):
         own = mjx.put_model(m)
         np.testing.assert_array_equal(batched[i], own_step(own, qpos[i]))
+
+
+def test_batches_of_one_layout_share_one_compiled_program():
+    """Batches of other robots (another perturbation size, angles only) have one pytree
+    structure: the static fields mjx never reads for these models are zeroed, so jit traces
+    and compiles once for all of them."""
+    from brachx.robot import mjcf
+
+    base = default_robot()
+    always = batch.perturbed_fields(base)
+    batches = []
+    for scale, seed, angles_only in ((1.0, 0, False), (1.5, 3, False), (2.0, 0, True)):
+        cfgs, _, _ = perturb.sample_robots(2, scale, seed, base, angles_only=angles_only)
+        models = [mjcf.build_full_model(c) for c in cfgs]
+        mx, axes = batch.batched_mjx_model(models, always)
+        assert batch.check_batched_model(mx, axes, models, [0, 1]) == 0.0
+        assert not np.any(mx.geom_aabb) and not np.any(mx.key_qpos)
+        batches.append((mx, axes))
+    structure = lambda t: jax.tree.structure(t, is_leaf=lambda x: x is None)  # noqa: E731
+    assert len({structure(mx) for mx, _ in batches}) == 1
+    assert len({structure(ax) for _, ax in batches}) == 1
+    traces = []
+
+    @jax.jit
+    def mass(mx):
+        traces.append(1)
+        return jnp.sum(mx.body_mass)
+
+    for mx, _ in batches:
+        mass(mx)
+    assert len(traces) == 1
