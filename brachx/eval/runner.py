@@ -10,10 +10,12 @@ Controllers (by name):
 * ``gail@DIR``    the learned swing policy of the checkpoint ``DIR`` (to put variants, e.g.
                   the plain paper version, in one table).
 
-:class:`Runner` holds the job's :class:`brachx.envs.episodes.EpisodeSetup` and one
-compiled rollout per controller (PD, PD nominal and the config's GAIL policy share one, by
-:func:`brachx.eval.rollouts.switched_policy`, when ``gail`` is among the controllers); every
-cell (any perturbation size, angles only or robots too) runs the same compiled program.
+:class:`Runner` holds the job's :class:`brachx.envs.episodes.EpisodeSetup` and the compiled
+rollouts of its controllers: PD, PD nominal and every GAIL policy of one network
+architecture share one (:func:`brachx.eval.rollouts.switched_policy` over PD and
+:func:`brachx.learn.gail.net_policy`, the network a parameter), so a job compiles one
+full-model program per architecture listed; every cell (any perturbation size, angles only
+or robots too) runs the same compiled program.
 """
 
 from __future__ import annotations
@@ -63,10 +65,13 @@ class Runner:
         self.base, self.gains = self.setup.base, self.setup.gains
         self.nominal_ref = pd.load_reference()
         self._gail: dict[str, Any] = {}
+        self._nets: dict[str, Any] = {}
         self._pd = plans.pd_policy(self.gains)
-        # PD and the config's own GAIL policy share one compiled rollout when both are listed
-        self._share = "gail" in names(config, "controllers")
-        self._both = None
+        # PD and the GAIL policies share compiled rollouts when any GAIL policy is listed;
+        # PD joins the program of the first one
+        listed = [n for n in names(config, "controllers") if n.startswith("gail")]
+        self._lead = listed[0] if listed else None
+        self._programs: dict[Any, Any] = {}  # network pytree structure -> switched policy
 
     def check_serves(self, config) -> None:
         """Raise ``ValueError`` unless ``config`` agrees with the runner's own on every field
@@ -79,33 +84,48 @@ class Runner:
                     f"the runner was built for {k} = {mine.get(k)!r}, the job has {theirs.get(k)!r}"
                 )
 
+    def _checkpoint(self, controller: str) -> str:
+        return controller[5:] if controller.startswith("gail@") else self.config.gail_checkpoint
+
     def gail(self, controller: str = "gail"):
         """A GAIL policy as ``policy(context, obs, holding)`` (see
         :func:`brachx.learn.gail.gail_policy`)."""
         if controller not in self._gail:
-            ckpt = controller[5:] if controller.startswith("gail@") else self.config.gail_checkpoint
             self._gail[controller] = gail.gail_policy(
-                ckpt, self.gains.kd, float(self.config.gail_handover)
+                self._checkpoint(controller), self.gains.kd, float(self.config.gail_handover)
             )
         return self._gail[controller]
+
+    def net(self, controller: str) -> gail.GailPolicy:
+        """The policy network of a GAIL controller (``gail`` or ``gail@DIR``), loaded once."""
+        if controller not in self._nets:
+            self._nets[controller] = gail.load_policy(self._checkpoint(controller))
+        return self._nets[controller]
 
     def _one_program(self, controller: str, policy, pp, cell) -> tuple[Any, Any, Any]:
         """(policy, parameters, policy axes) for :func:`brachx.eval.rollouts.run`.
 
-        With ``gail`` among the config's controllers, ``pd``, ``pd_nominal`` and ``gail``
-        go through one :func:`brachx.eval.rollouts.switched_policy`, so their cells run one
-        compiled program instead of two; the branch not taken gets the nominal plans or the
-        episodes' contexts as placeholders.  ``gail@DIR`` keeps a program of its own.
+        With a GAIL policy among the config's controllers, ``pd``, ``pd_nominal`` and every
+        GAIL policy whose network has the same pytree structure (widths, inputs, torque
+        scale) go through one :func:`brachx.eval.rollouts.switched_policy` of PD and
+        :func:`brachx.learn.gail.net_policy`, the network passed as a parameter shared by
+        the cell's episodes; the branch not taken gets placeholders (the nominal plans, the
+        first listed GAIL network, the episodes' contexts).  Their cells run one compiled
+        program; a GAIL network of another structure gets a program of its own.
         """
-        if not self._share or controller.startswith("gail@"):
+        if self._lead is None:
             return policy, pp, 0
-        if self._both is None:
-            self._both = rollouts.switched_policy((self._pd, self.gail("gail")))
-        is_gail = controller == "gail"
+        is_gail = controller.startswith("gail")
+        net = self.net(controller if is_gail else self._lead)
+        group = jax.tree.structure(net)
+        if group not in self._programs:
+            learned = gail.net_policy(self.gains.kd, float(self.config.gail_handover))
+            self._programs[group] = rollouts.switched_policy((self._pd, learned))
         n = len(cell.cfgs)
         refs = plans.nominal_references(self.nominal_ref, n) if is_gail else pp
         ctx = pp if is_gail else gail.contexts(cell.cfgs)
-        return self._both, (jnp.int32(int(is_gail)), (refs, ctx)), (None, (0, 0))
+        params = (jnp.int32(int(is_gail)), (refs, (net, ctx)))
+        return self._programs[group], params, (None, (0, (None, 0)))
 
     def cell(
         self, controller: str, scale: float, angles_only: bool | None = None, progress=None
@@ -129,8 +149,9 @@ class Runner:
                 info["compute_s_per_trajectory"] = float("nan")  # one offline solve for all
             policy, pp = self._pd, refs
         else:
-            policy, pp = self.gail(controller), gail.contexts(cell.cfgs)
-            conv = np.ones((n, 2), bool)
+            # with a GAIL policy listed, _one_program passes the network as a parameter
+            policy = self.gail(controller) if self._lead is None else None
+            pp, conv = gail.contexts(cell.cfgs), np.ones((n, 2), bool)
         policy, pp, axes = self._one_program(controller, policy, pp, cell)
         res, timings = rollouts.run(
             cell.env,

@@ -7,6 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from brachx.control import brachiation as br
 from brachx.control import plans
 from brachx.eval import rollouts
 from brachx.eval.runner import Runner
@@ -49,18 +50,33 @@ def _config(controllers: str):
     return c
 
 
-def test_runner_shares_one_policy_between_pd_and_its_gail_only_when_gail_is_listed():
-    r = Runner(_config("pd,pd_nominal,gail"))
+def test_runner_shares_one_program_between_pd_and_gail_networks_of_one_structure():
+    pre, plain = CHECKPOINTS_DIR / "gail_pre_finetune", CHECKPOINTS_DIR / "gail_plain"
+    r = Runner(_config(f"pd,pd_nominal,gail,gail@{pre},gail@{plain}"))
     cell = r.setup.cell(3, 1.0, 7)
     refs = plans.nominal_references(r.nominal_ref, 3)
+    ctx = np.zeros((3, 4))
     pol_pd, pp_pd, ax_pd = r._one_program("pd", r._pd, refs, cell)
-    pol_g, pp_g, ax_g = r._one_program("gail", r.gail("gail"), np.zeros((3, 4)), cell)
-    assert pol_pd is pol_g and ax_pd == ax_g == (None, (0, 0))
-    assert int(pp_pd[0]) == 0 and int(pp_g[0]) == 1
+    pol_g, pp_g, ax_g = r._one_program("gail", None, ctx, cell)
+    pol_pre, pp_pre, _ = r._one_program(f"gail@{pre}", None, ctx, cell)
+    pol_plain, pp_plain, _ = r._one_program(f"gail@{plain}", None, ctx, cell)
+    # the shipped policy and the GAIL job's have one architecture (9-D input): one program
+    assert pol_pd is pol_g is pol_pre and ax_pd == ax_g == (None, (0, (None, 0)))
+    assert [int(p[0]) for p in (pp_pd, pp_g, pp_pre)] == [0, 1, 1]
+    # each GAIL cell passes its own network; PD's placeholder is the first listed one
+    leaf = lambda pp: jax.tree.leaves(pp[1][1][0])[0]  # noqa: E731
+    assert not np.array_equal(leaf(pp_g), leaf(pp_pre))
+    np.testing.assert_array_equal(leaf(pp_pd), leaf(pp_g))
     # the placeholders have the shapes of the branch they stand in for
-    shapes = lambda t: jax.tree.map(np.shape, t)  # noqa: E731
+    shapes = lambda t: (jax.tree.structure(t), [np.shape(a) for a in jax.tree.leaves(t)])  # noqa: E731
     assert shapes(pp_pd[1]) == shapes(pp_g[1])
-    other = r._one_program("gail@x", r._pd, refs, cell)
-    assert other[0] is r._pd and other[2] == 0
+    # the paper's 5-D policy has another structure, so a program of its own
+    assert pol_plain is not pol_g and len(r._programs) == 2
+    # one episode through the switched program gives that network's own torque
+    obs = jnp.asarray([0.1, -0.7, -1.4, 0.5, 1.0])
+    ctrl = br.initial_state(2)
+    first = jax.tree.map(lambda a: a[0], pp_pre[1][0])
+    got = pol_pre((pp_pre[0], (first, (pp_pre[1][1][0], ctx[0]))), obs, ctrl)
+    np.testing.assert_allclose(got, r.gail(f"gail@{pre}")(ctx[0], obs, ctrl), rtol=1e-6)
     alone = Runner(_config("pd"))
     assert alone._one_program("pd", alone._pd, refs, cell)[0] is alone._pd

@@ -14,7 +14,13 @@ The names below are the public API, importable from ``brachx.learn.gail`` direct
 """
 
 from brachx.learn.gail.checkpoint import load_policy, policy_meta, save_policy
-from brachx.learn.gail.controller import contexts, elbow_torque, gail_policy, gail_swing
+from brachx.learn.gail.controller import (
+    contexts,
+    elbow_torque,
+    gail_policy,
+    gail_swing,
+    net_policy,
+)
 from brachx.learn.gail.dagger import Dagger, ExpertLaw, expert_law, expert_torque, make_dagger
 from brachx.learn.gail.evaluate import evaluate
 from brachx.learn.gail.inputs import ExpertPairs, build_pool, expert_pairs, experts_path
@@ -47,6 +53,7 @@ __all__ = [
     "load_policy",
     "make_dagger",
     "make_trainer",
+    "net_policy",
     "policy_meta",
     "save_policy",
 ]

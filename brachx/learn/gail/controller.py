@@ -59,6 +59,22 @@ def elbow_torque(
     return jnp.where(obs[0] <= handover, tau, -kd * obs[4])
 
 
+def net_policy(
+    kd: float | jax.Array = DEFAULT_KD, handover: float = DEFAULT_HANDOVER
+) -> Callable[[tuple[GailPolicy, jax.Array], jax.Array, CtrlState | None], jax.Array]:
+    """The full-model swing controller of any policy network as ``policy((net, context
+    (4,)), obs (5,), ctrl) -> torque`` [N m]: the network is a parameter, not a constant,
+    so policies of one architecture (one pytree structure) share one compiled rollout."""
+    check_handover(handover)
+
+    def policy(params, obs: jax.Array, ctrl: CtrlState | None = None) -> jax.Array:
+        net, context = params
+        h = jnp.int32(0) if ctrl is None else ctrl.holding
+        return elbow_torque(net, context, obs, h, kd, handover)
+
+    return policy
+
+
 def gail_policy(
     checkpoint: str, kd: float | jax.Array = DEFAULT_KD, handover: float = DEFAULT_HANDOVER
 ) -> Callable[[jax.Array, jax.Array, jax.Array | None], jax.Array]:
@@ -68,14 +84,9 @@ def gail_policy(
     ``context`` is the episode's :func:`brachx.envs.swing.robot_context` (a policy with the
     paper's 5-D input ignores it); see :func:`contexts`.
     """
-    check_handover(handover)
+    pol = net_policy(kd, handover)
     net = load_policy(checkpoint)
-
-    def policy(context: jax.Array, obs: jax.Array, ctrl: CtrlState | None = None) -> jax.Array:
-        h = jnp.int32(0) if ctrl is None else ctrl.holding
-        return elbow_torque(net, context, obs, h, kd, handover)
-
-    return policy
+    return lambda context, obs, ctrl=None: pol((net, context), obs, ctrl)
 
 
 def contexts(cfgs: list[RobotConfig]) -> np.ndarray:
