@@ -105,6 +105,7 @@ FIELDS: dict[str, Any] = {
     "disc_lr": Real(lo=0, lo_open=True, hi=1),
     "disc_steps": Int(1, 1000),
     "disc_batch": Int(1, 1_048_576),
+    "disc_grad_penalty": Real(lo=0, hi=1000),
     "pg_steps": Int(1, 1000),
     "pg_batch": Int(1, 4_194_304),
     "gamma": Real(lo=0, hi=1),

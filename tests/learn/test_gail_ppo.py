@@ -156,3 +156,26 @@ def test_ppo_state_holds_the_value_net_and_statistics(ppo_parts):
     pol = gail.make_trainer(sn, gail.build_pool(sn), tr.expert).policy(st)
     np.testing.assert_array_equal(np.asarray(pol.obs_mean), np.ones(9))
     np.testing.assert_array_equal(np.asarray(pol.obs_std), np.full(9, 2.0))
+
+
+def test_gradient_penalty_flattens_the_discriminator_on_expert_pairs():
+    """Twenty discriminator steps of one epoch with and without the R1 penalty, from the same
+    start: the penalty is logged only when on, and it leaves the logit's gradient on expert
+    pairs several times smaller."""
+    data = experts.load_experts(small_experts_path())
+    grads = {}
+    for w in (0.0, 100.0):
+        s = gail.Settings.from_config(
+            ppo_config(dagger_rounds=0, dagger_coef=0.0, disc_steps=20, disc_grad_penalty=w)
+        )
+        expert = gail.expert_pairs(data, s.robot_inputs)
+        tr = gail.make_trainer(s, gail.build_pool(s), expert)
+        state, m = jax.jit(tr.epoch)(tr.init(jax.random.key(0)), jax.random.key(1))
+        assert ("disc/grad_penalty" in m) == (w > 0)
+        obs, tau = expert.obs[:512], expert.torque[:512]
+        one = lambda o, t, dp=state.disc, tr=tr: tr.disc_logit(dp, o, t)  # noqa: E731
+        g = jax.vmap(jax.grad(one, argnums=(0, 1)))(obs, tau)
+        grads[w] = float(jnp.mean(sum(jnp.sum(x**2, axis=-1) for x in g)))
+        if w > 0:
+            assert np.isfinite(float(m["disc/grad_penalty"])) and float(m["disc/grad_penalty"]) > 0
+    assert grads[100.0] < 0.3 * grads[0.0], grads

@@ -86,6 +86,9 @@ class Settings:
     disc_lr: float = 3e-4  # Adam step size of the discriminator [-]
     disc_steps: int = 4  # discriminator Adam steps per epoch [-]
     disc_batch: int = 4096  # expert and policy pairs per discriminator step (each) [-]
+    # R1 gradient penalty: this x 0.5 E|grad_x logit|^2 on the (normalised) expert pairs
+    # added to the discriminator loss, a stabiliser of adversarial imitation; 0 = off (paper)
+    disc_grad_penalty: float = 0.0
     pg_steps: int = 4  # REINFORCE Adam steps per epoch [-]
     pg_batch: int = 16384  # (state, action) samples per REINFORCE step [-]
     gamma: float = 0.98  # discount of the returns (per 8 ms control step) [-]

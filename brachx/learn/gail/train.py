@@ -95,6 +95,7 @@ class Trainer(NamedTuple):
     settings: Settings
     expert: ExpertPairs
     ppo: dict[str, Callable] | None = None  # PPO generator: its pieces (tests); else None
+    disc_logit: Callable | None = None  # (disc params, obs (..., D), tau (..., 1)) -> logit
 
 
 def _bce_logits(l_expert: jax.Array, l_policy: jax.Array) -> jax.Array:
@@ -166,9 +167,17 @@ def make_trainer(
     def log_std(pi):
         return jnp.maximum(pi["log_std"], np.log(s.min_std))
 
+    def d_input(obs, tau):  # the discriminator's normalised (state, torque) pair
+        return jnp.concatenate([(obs - mean_o) / std_o, tau / t_scale], axis=-1)
+
     def d_logit(dp, obs, tau):
-        x = jnp.concatenate([(obs - mean_o) / std_o, tau / t_scale], axis=-1)
-        return d_net.apply({"params": dp}, x)[..., 0]
+        return d_net.apply({"params": dp}, d_input(obs, tau))[..., 0]
+
+    def grad_penalty(dp, obs, tau):
+        """R1: 0.5 x the mean squared norm of the logit's gradient on expert inputs."""
+        one = lambda x: d_net.apply({"params": dp}, x)[0]  # noqa: E731
+        g = jax.vmap(jax.grad(one))(d_input(obs, tau))
+        return 0.5 * jnp.mean(jnp.sum(g**2, axis=-1))
 
     def policy(state: TrainState) -> GailPolicy:
         nrm = norm_of(state)
@@ -468,14 +477,17 @@ def make_trainer(
             def loss(dp):
                 le = d_logit(dp, expert.obs[ie], expert.torque[ie])
                 lp = d_logit(dp, p_obs[ip], p_tau[ip])
-                return _bce_logits(le, lp), (le, lp)
+                pen = jnp.zeros(())
+                if s.disc_grad_penalty > 0:
+                    pen = grad_penalty(dp, expert.obs[ie], expert.torque[ie])
+                return _bce_logits(le, lp) + s.disc_grad_penalty * pen, (le, lp, pen)
 
-            (v, (le, lp)), g = jax.value_and_grad(loss, has_aux=True)(dp)
+            (v, (le, lp, pen)), g = jax.value_and_grad(loss, has_aux=True)(dp)
             up, st = d_opt.update(g, st, dp)
-            accs = (jnp.mean(le > 0), jnp.mean(lp < 0), jnp.mean(jax.nn.softplus(-lp)))
+            accs = (jnp.mean(le > 0), jnp.mean(lp < 0), jnp.mean(jax.nn.softplus(-lp)), pen)
             return (optax.apply_updates(dp, up), st), (v, *accs)
 
-        (dp, dst), (d_loss, acc_e, acc_p, g_adv) = jax.lax.scan(
+        (dp, dst), (d_loss, acc_e, acc_p, g_adv, d_pen) = jax.lax.scan(
             d_step, (state.disc, state.disc_opt), jax.random.split(k_disc, s.disc_steps)
         )
 
@@ -498,6 +510,7 @@ def make_trainer(
             "disc/loss": d_loss.mean(),
             "disc/acc_expert": acc_e.mean(),
             "disc/acc_policy": acc_p.mean(),
+            **({"disc/grad_penalty": d_pen.mean()} if s.disc_grad_penalty > 0 else {}),
             "gen/loss": g_adv.mean(),
             "gen/pg_loss": jnp.zeros(()),
             "reward/disc": jnp.mean(r_gail[:, :n_gail]),
@@ -578,4 +591,4 @@ def make_trainer(
             "update": ppo_update,
             "norm": norm_of,
         }
-    return Trainer(init, epoch, policy, s, expert, parts)
+    return Trainer(init, epoch, policy, s, expert, parts, d_logit)
