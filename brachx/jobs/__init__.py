@@ -11,6 +11,8 @@ job                config                      module
 ``gail_finetune``  ``configs/gail_finetune.py`` :mod:`brachx.jobs.gail_finetune`
 ``eval``           ``configs/eval.py``         :mod:`brachx.jobs.eval`
 ``table1``         ``configs/table1.py``       :mod:`brachx.jobs.table1`
+``course``         ``configs/course.py``       :mod:`brachx.jobs.course`
+``ablation``       ``configs/ablation.py``     :mod:`brachx.jobs.ablation`
 =================  ==========================  ============================================
 
 Modules are imported when a job is asked for, so that a command line can reject bad input
@@ -25,7 +27,16 @@ from types import ModuleType
 # job name -> the module that runs it
 JOBS: dict[str, str] = {
     name: f"brachx.jobs.{name}"
-    for name in ("experts", "grasp", "gail", "gail_finetune", "eval", "table1", "course")
+    for name in (
+        "experts",
+        "grasp",
+        "gail",
+        "gail_finetune",
+        "eval",
+        "table1",
+        "course",
+        "ablation",
+    )
 }
 EVALUATION_JOBS = ("eval", "table1", "course")  # the jobs of eval.py; train.py runs any
 
