@@ -13,6 +13,7 @@ job                config                      module
 ``table1``         ``configs/table1.py``       :mod:`brachx.jobs.table1`
 ``course``         ``configs/course.py``       :mod:`brachx.jobs.course`
 ``ablation``       ``configs/ablation.py``     :mod:`brachx.jobs.ablation`
+``pipeline``       ``configs/pipeline.py``     :mod:`brachx.jobs.pipeline`
 =================  ==========================  ============================================
 
 Modules are imported when a job is asked for, so that a command line can reject bad input
@@ -36,6 +37,7 @@ JOBS: dict[str, str] = {
         "table1",
         "course",
         "ablation",
+        "pipeline",
     )
 }
 EVALUATION_JOBS = ("eval", "table1", "course")  # the jobs of eval.py; train.py runs any

@@ -82,6 +82,27 @@ _EVAL = {
 }
 
 
+def composed_defaults(job: str) -> Any:
+    """The defaults a job made of the others starts from (``configs/ablation.py``,
+    ``configs/pipeline.py``): the gail job's training fields, the fine-tune's size and the
+    evaluation's episodes, seed and chunk, each read from its own config file."""
+    import ml_collections
+
+    gail = load_config(CONFIGS_DIR / "gail.py")
+    table1_c = load_config(CONFIGS_DIR / "table1.py")
+    finetune = load_config(CONFIGS_DIR / "gail_finetune.py")
+    c = ml_collections.ConfigDict()
+    c.job = job  # which job train.py runs
+    for k in TRAINING_FIELDS:
+        c[k] = gail[k]
+    c.finetune_rounds = finetune.rounds  # full-model DAgger rounds [-]
+    c.finetune_episodes = finetune.episodes  # episodes per scale per round [-]
+    c.eval_episodes = table1_c.episodes  # full-model episodes per cell [-]
+    c.eval_seed = table1_c.seed  # the evaluation's robots and starts (no training seed) [-]
+    c.eval_chunk = table1_c.chunk  # episodes per compiled batch [-]
+    return c
+
+
 def row_config(config: Any, row: str, workdir: Path | None = None) -> Any:
     """The ``gail`` job's config of ``row``: ``configs/gail.py`` with the config's training
     fields, then the row's own (its policy in ``<workdir>/rows/<row>/policy``)."""
