@@ -43,8 +43,15 @@ from brachx.utils.stats import fmt_mean, fmt_rate
 
 NO_DAGGER = {"dagger_rounds": 0, "dagger_coef": 0.0}
 NO_BC = {"bc_steps": 0, "bc_coef": 0.0}
-# The PPO rows' step size and input statistics (docs/gail.md, "The PPO generator").
-PPO = {"generator": "ppo", "policy_lr": 1e-4, "ppo_normalize_obs": True}
+# The PPO rows' settings (docs/gail.md, "The PPO generator"): a larger step than REINFORCE's,
+# running input statistics, the R1 penalty on the discriminator and a wider arrival bonus.
+PPO = {
+    "generator": "ppo",
+    "policy_lr": 3e-4,
+    "ppo_normalize_obs": True,
+    "disc_grad_penalty": 10.0,
+    "arrival_radius": 0.1,
+}
 # row -> (what it is, the gail fields it sets over the config's)
 ROWS: dict[str, tuple[str, dict[str, Any]]] = {
     "bc": ("behaviour cloning only", {"epochs": 0, **NO_DAGGER}),
