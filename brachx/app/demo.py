@@ -68,7 +68,7 @@ def run(
     runner = Runner(config)
     print(
         f"[2/4] evaluating {settings['controllers']} on {episodes} perturbed robots x "
-        f"{swings} swings (MJX, one compile per controller)",
+        f"{swings} swings (MJX, one compiled rollout shared by the controllers)",
         flush=True,
     )
     t0 = time.perf_counter()
