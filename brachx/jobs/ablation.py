@@ -110,12 +110,20 @@ def composed_defaults(job: str) -> Any:
     return c
 
 
-def row_config(config: Any, row: str, workdir: Path | None = None) -> Any:
-    """The ``gail`` job's config of ``row``: ``configs/gail.py`` with the config's training
-    fields, then the row's own (its policy in ``<workdir>/rows/<row>/policy``)."""
+def gail_config(config: Any) -> Any:
+    """``configs/gail.py`` with the training fields of ``config`` (an ablation or pipeline
+    config)."""
     c = load_config(CONFIGS_DIR / "gail.py")
-    for k in (*TRAINING_FIELDS, "experts_path"):
+    for k in TRAINING_FIELDS:
         c[k] = config[k]
+    return c
+
+
+def row_config(config: Any, row: str, workdir: Path | None = None) -> Any:
+    """The ``gail`` job's config of ``row``: :func:`gail_config`, the config's experts, then
+    the row's own fields (its policy in ``<workdir>/rows/<row>/policy``)."""
+    c = gail_config(config)
+    c.experts_path = config.experts_path
     for k, v in ROWS[row][1].items():
         c[k] = v
     c.checkpoint_dir = str(row_dir(workdir, row) / "policy") if workdir else ""
@@ -136,22 +144,30 @@ def finetune_config(config: Any, start: str) -> Any:
     return c
 
 
-def eval_config(config: Any, policies: list[str]) -> Any:
-    """Table 1 over the rows' policies: ``configs/table1.py`` with the ``eval_*`` fields."""
+def eval_config(config: Any, controllers: str) -> Any:
+    """Table 1 of ``controllers``: ``configs/table1.py`` with those of the ``eval_*`` fields
+    that ``config`` has (an ablation config has all, a pipeline config some)."""
     c = load_config(CONFIGS_DIR / "table1.py")
-    c.controllers = ",".join(f"gail@{p}" for p in policies)
+    c.controllers = controllers
     for mine, theirs in _EVAL.items():
-        c[theirs] = config[mine]
+        if mine in config:
+            c[theirs] = config[mine]
     return c
+
+
+def policy_columns(policies: list[str]) -> str:
+    """The rows' policies as Table 1 controllers (``gail@DIR,...``)."""
+    return ",".join(f"gail@{p}" for p in policies)
 
 
 def _conflict(where: str, err: Exception) -> ConflictError:
     return ConflictError(f"{where}: {err}")
 
 
-def validate(config: Any) -> dict[str, Any]:
-    """Every field against its domain, then each row's gail config, the fine-tune's and the
-    evaluation's as their own jobs check them (one line naming the row and the field)."""
+def validate(config: Any) -> list[str]:
+    """The rows, once every field is in its domain and each row's gail config, the
+    fine-tune's and the evaluation's pass their own jobs' checks (one line naming the row
+    and the field otherwise)."""
     check_fields(config, FIELDS, FREE)
     rows = names(config, "rows")
     if len(set(rows)) != len(rows):
@@ -167,12 +183,12 @@ def validate(config: Any) -> dict[str, Any]:
             gail_finetune.validate(finetune_config(config, start))
         except ValueError as err:
             raise _conflict("the fine-tune", err) from None
-    ev = eval_config(config, [str(CHECKPOINTS_DIR / "gail")])  # its fields; the rows' later
+    ev = eval_config(config, policy_columns([str(CHECKPOINTS_DIR / "gail")]))  # rows' later
     try:
-        settings = table1.validate(ev)
+        table1.validate(ev)
     except ValueError as err:
         raise _conflict("the evaluation", err) from None
-    return {"rows": rows, "eval": settings}
+    return rows
 
 
 def swing_model_steps(s: Settings) -> int:
@@ -249,13 +265,12 @@ def render(trained: dict[str, dict], results: dict[str, Any], ev: dict[str, Any]
 
 def run(config: Any, workdir: str | Path) -> dict[str, Any]:
     """The job: train every row (resuming), then evaluate their policies in one Table 1."""
-    checked = validate(config)
+    rows = validate(config)
     workdir = Path(workdir)
     workdir.mkdir(parents=True, exist_ok=True)
     training = {k: v for k, v in config_dict(config).items() if k not in (*_EVAL, "rows")}
     done = UnitStore(workdir / "rows" / "done", training)
     trained: dict[str, dict] = {}
-    rows = checked["rows"]
     before = [r for r in rows if done.get(r) is not None]
     if before:
         print(f"ablation: rows {before} trained before, in {done.folder}", flush=True)
@@ -266,7 +281,7 @@ def run(config: Any, workdir: str | Path) -> dict[str, Any]:
                 doc = done.put(row, train_row(config, row, workdir))
                 bar.update(f"{row} trained in {doc['train_s']:.0f} s")
             trained[row] = doc
-    ev = eval_config(config, [d["policy"] for d in trained.values()])
+    ev = eval_config(config, policy_columns([d["policy"] for d in trained.values()]))
     settings = table1.validate(ev)  # the rows' policies as the controllers, checked
     runner = Runner(ev)
     store = eval_job.cell_store(ev, workdir / "eval")

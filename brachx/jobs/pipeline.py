@@ -30,7 +30,13 @@ import jax
 from brachx.jobs import experts as experts_job
 from brachx.jobs import gail as gail_job
 from brachx.jobs import gail_finetune, table1
-from brachx.jobs.ablation import OWN_FIELDS, TRAINING_FIELDS, finetune_config
+from brachx.jobs.ablation import (
+    OWN_FIELDS,
+    TRAINING_FIELDS,
+    eval_config,
+    finetune_config,
+    gail_config,
+)
 from brachx.utils.checks import ConflictError, Names, check_fields
 from brachx.utils.configs import config_dict, load_config
 from brachx.utils.files import write_text_atomic
@@ -38,12 +44,12 @@ from brachx.utils.paths import CHECKPOINTS_DIR, CONFIGS_DIR
 from brachx.utils.progress import Progress
 from brachx.utils.resume import UnitStore
 
-STAGES = ("experts", "gail", "finetune", "table1")
+# the ablation job's own fields that the pipeline has too, with their domains
+_SHARED = ("finetune_rounds", "finetune_episodes", "eval_episodes", "eval_seed", "eval_chunk")
 FIELDS: dict[str, Any] = {
     **{k: gail_job.FIELDS[k] for k in TRAINING_FIELDS},
     "num_experts": experts_job.FIELDS["num_experts"],
-    **{k: OWN_FIELDS[k] for k in ("finetune_rounds", "finetune_episodes")},
-    **{k: OWN_FIELDS[k] for k in ("eval_episodes", "eval_seed", "eval_chunk")},
+    **{k: OWN_FIELDS[k] for k in _SHARED},
     "eval_controllers": Names(("pd", "pd_nominal", "gail"), note="gail: the pipeline's policy"),
 }
 FREE = ("job",)
@@ -69,35 +75,26 @@ def stage_config(config: Any, stage: str, workdir: Path | None) -> Any:
         c.num_experts = int(config.num_experts)
         return c
     if stage == "gail":
-        c = load_config(CONFIGS_DIR / "gail.py")
-        for k in TRAINING_FIELDS:
-            c[k] = config[k]
+        c = gail_config(config)
         c.experts_path = str(out["experts"]) if out else ""
         c.checkpoint_dir = str(out["gail"]) if out else ""
         return c
     if stage == "finetune":
         start = out["gail"] if out else CHECKPOINTS_DIR / "gail_pre_finetune"
         return finetune_config(config, str(start))
-    c = load_config(CONFIGS_DIR / "table1.py")
-    c.controllers = str(config.eval_controllers)
+    c = eval_config(config, str(config.eval_controllers))
     c.gail_checkpoint = str(out["finetune"] if out else CHECKPOINTS_DIR / "gail")
-    c.episodes, c.seed = int(config.eval_episodes), int(config.eval_seed)
-    c.chunk = int(config.eval_chunk)
     return c
 
 
-_VALIDATE = {
-    "experts": experts_job.validate,
-    "gail": gail_job.validate,
-    "finetune": gail_finetune.validate,
-    "table1": table1.validate,
+# stage -> the job module that runs it
+JOBS: dict[str, Any] = {
+    "experts": experts_job,
+    "gail": gail_job,
+    "finetune": gail_finetune,
+    "table1": table1,
 }
-_RUN = {
-    "experts": experts_job.run,
-    "gail": gail_job.run,
-    "finetune": gail_finetune.run,
-    "table1": table1.run,
-}
+STAGES = tuple(JOBS)  # in the order they run
 
 
 def validate(config: Any) -> None:
@@ -106,19 +103,17 @@ def validate(config: Any) -> None:
     check_fields(config, FIELDS, FREE)
     for stage in STAGES:
         try:
-            _VALIDATE[stage](stage_config(config, stage, None))
+            JOBS[stage].validate(stage_config(config, stage, None))
         except ValueError as err:
             raise ConflictError(f"stage {stage}: {err}") from None
 
 
 def _run_stage(stage: str, c: Any, workdir: Path) -> dict[str, Any]:
-    if stage != "experts":
-        return _RUN[stage](c, workdir)
     # the experts job solves in float64 and switches it on for the process: switch it back,
     # so that the stages after it run their float32 programs as they do on their own
     x64 = bool(jax.config.jax_enable_x64)
     try:
-        return _RUN[stage](c, workdir)
+        return JOBS[stage].run(c, workdir)
     finally:
         jax.config.update("jax_enable_x64", x64)
 

@@ -7,7 +7,7 @@ from __future__ import annotations
 import json
 
 import pytest
-from test_gail import small_experts_path
+from test_gail import TINY_GAIL, small_experts_path
 
 from brachx.app import cli
 from brachx.envs.brachiation import steps_for
@@ -20,28 +20,12 @@ from brachx.learn.gail.settings import PAPER_VERSION, Settings
 from brachx.utils.configs import load_config, settings_from
 from brachx.utils.paths import CHECKPOINTS_DIR, CONFIGS_DIR
 
-# the tiny GAIL run of tests/learn/test_gail.py, with the ablation's own fields tiny too
+# the tiny GAIL run of tests/learn/test_gail.py, with the PPO rows and the ablation's own
+# fields tiny too
 TINY = dict(
-    epochs=4,
-    checkpoint_every=2,
-    num_envs=8,
-    pool_size=2,
-    horizon=0.4,
-    swing_time=0.32,
-    bc_steps=20,
-    bc_batch=128,
-    disc_batch=64,
-    pg_batch=256,
+    **TINY_GAIL,
     ppo_minibatch=128,
     ppo_epochs=2,
-    disc_steps=2,
-    pg_steps=2,
-    eval_envs=0,
-    progress=False,
-    dagger_rounds=1,
-    dagger_envs=4,
-    dagger_steps=5,
-    dagger_loop_envs=4,
     eval_episodes=2,
     eval_chunk=2,
     eval_scales="1",
@@ -70,7 +54,7 @@ def test_each_row_sets_its_own_fields_over_the_shared_ones():
     assert rows["gail_ppo_bc"].generator == "ppo" and rows["gail_ppo_bc"].bc_steps == 77
     assert rows["shipped"].generator == "reinforce" and rows["shipped"].dagger_rounds > 0
     # the evaluation is Table 1's, on its own seed, over every row's policy
-    ev = ablation.eval_config(c, ["a", "b"])
+    ev = ablation.eval_config(c, ablation.policy_columns(["a", "b"]))
     assert ev.job == "table1" and ev.controllers == "gail@a,gail@b" and ev.seed == c.eval_seed
 
 

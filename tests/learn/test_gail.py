@@ -50,35 +50,37 @@ def small_experts_path(k: int = 16) -> str:
     return _SMALL[k]
 
 
+# A tiny GAIL run's fields (8 swings of 0.4 s, a pool of 2): the experts aside, which
+# tiny_config adds (a temporary file); test_ablation and test_pipeline start from these too.
+TINY_GAIL = dict(
+    epochs=4,
+    checkpoint_every=2,
+    num_envs=8,
+    pool_size=2,
+    horizon=0.4,
+    swing_time=0.32,
+    bc_steps=20,
+    bc_batch=128,
+    disc_batch=64,
+    pg_batch=256,
+    disc_steps=2,
+    pg_steps=2,
+    eval_envs=0,
+    progress=False,
+    # switch on the optional terms so that the tiny runs exercise them too
+    curriculum_epochs=3,
+    energy_weight=0.01,
+    dagger_rounds=1,
+    dagger_envs=4,
+    dagger_steps=5,
+    dagger_coef=0.5,
+    dagger_loop_envs=4,
+)
+
+
 def tiny_config(**over):
     c = load_config(CONFIGS_DIR / "gail.py")
-    c.update(
-        dict(
-            experts_path=small_experts_path(),
-            epochs=4,
-            checkpoint_every=2,
-            num_envs=8,
-            pool_size=2,
-            horizon=0.4,
-            swing_time=0.32,
-            bc_steps=20,
-            bc_batch=128,
-            disc_batch=64,
-            pg_batch=256,
-            disc_steps=2,
-            pg_steps=2,
-            eval_envs=0,
-            progress=False,
-            # switch on the optional terms so that the tiny runs exercise them too
-            curriculum_epochs=3,
-            energy_weight=0.01,
-            dagger_rounds=1,
-            dagger_envs=4,
-            dagger_steps=5,
-            dagger_coef=0.5,
-            dagger_loop_envs=4,
-        )
-    )
+    c.update(dict(experts_path=small_experts_path(), **TINY_GAIL))
     c.update(over)
     return c
 

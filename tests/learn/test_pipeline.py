@@ -8,14 +8,12 @@ import json
 
 import jax
 import pytest
-from test_ablation import TINY
+from test_gail import TINY_GAIL
 
 from brachx.app import cli
 from brachx.jobs import pipeline
 from brachx.utils.configs import load_config
 from brachx.utils.paths import CONFIGS_DIR
-
-GAIL_TINY = {k: v for k, v in TINY.items() if not k.startswith("eval_")}
 
 
 def _config(**over):
@@ -53,7 +51,7 @@ def test_stages_read_the_outputs_before_them(tmp_path):
 @pytest.mark.slow
 def test_the_pipeline_runs_every_stage_from_nothing_and_resumes(tmp_path, monkeypatch):
     c = _config(
-        **GAIL_TINY,
+        **TINY_GAIL,
         num_experts=6,
         finetune_rounds=1,
         finetune_episodes=2,
@@ -79,6 +77,7 @@ def test_the_pipeline_runs_every_stage_from_nothing_and_resumes(tmp_path, monkey
     def refuse(*args, **kwargs):
         raise AssertionError("ran again")
 
-    monkeypatch.setattr(pipeline, "_RUN", {s: refuse for s in pipeline.STAGES})
+    for job in pipeline.JOBS.values():
+        monkeypatch.setattr(job, "run", refuse)
     again = pipeline.run(c, tmp_path)
     assert again["stages"] == json.loads(json.dumps(doc["stages"]))
