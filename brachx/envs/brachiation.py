@@ -221,7 +221,8 @@ class BrachiationEnv:
         """Start of an episode: hand A holds bar ``first_bar`` at arm angles ``params.q0``."""
         del rng  # start states are inputs (params.q0); kept for the usual signature
         qpos = start_qpos(self.lay, self.qpos_template, params.q0)
-        data = make_data(params.mx, qpos)  # compiled when called outside a trace
+        # poses only: the first step reads site_xpos, and mjx.step recomputes the rest
+        data = make_data(params.mx, qpos, kinematics_only=True)
         return self.start(data, params.mx.geom_pos[self.bar_ids][:, jnp.array([0, 2])])
 
     def start(self, data, bars: jax.Array | None = None) -> State:

@@ -49,12 +49,24 @@ def c_rollout(
 
 
 _forward_compiled = jax.jit(mjx.forward)
+_kinematics_compiled = jax.jit(mjx.kinematics)
 
 
-def make_data(mx: mjx.Model, qpos: np.ndarray, qvel: np.ndarray | None = None) -> mjx.Data:
-    """MJX data at (qpos, qvel), with kinematics computed.
+def make_data(
+    mx: mjx.Model, qpos: np.ndarray, qvel: np.ndarray | None = None, kinematics_only: bool = False
+) -> mjx.Data:
+    """MJX data at (qpos, qvel), with the forward pass computed.
 
-    Inside a trace (jit, vmap, scan) the forward pass is traced into the caller's program.
+    ``kinematics_only``: only ``mjx.kinematics`` (body and site poses: ``xpos``, ``xquat``,
+    ``site_xpos``, ...), not the contacts, constraint forces and accelerations of the full
+    forward pass.  That is all a state needs whose next use is ``mjx.step``, which
+    recomputes everything else from ``qpos``, ``qvel`` and ``ctrl`` (the solver's warm start
+    ``qacc_warmstart`` is zero either way: only the integrator writes it), so the rollout
+    that follows is the same to the bit; in a compiled rollout it saves a second full
+    forward pass (the collision and constraint code, about a third of a full-model
+    program's compile time).
+
+    Inside a trace (jit, vmap, scan) the pass is traced into the caller's program.
     Called on concrete arrays it runs as one compiled program: eager ``mjx.forward`` of the
     full model dispatches thousands of small operations one by one (131 s on this 2-core
     CPU, against 34 s to compile it and 13 s from the compilation cache).
@@ -63,9 +75,10 @@ def make_data(mx: mjx.Model, qpos: np.ndarray, qvel: np.ndarray | None = None) -
     d = d.replace(qpos=jnp.asarray(qpos, d.qpos.dtype))
     if qvel is not None:
         d = d.replace(qvel=jnp.asarray(qvel, d.qvel.dtype))
-    if any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves((mx, d))):
-        return mjx.forward(mx, d)
-    return _forward_compiled(mx, d)
+    traced = any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves((mx, d)))
+    if kinematics_only:
+        return mjx.kinematics(mx, d) if traced else _kinematics_compiled(mx, d)
+    return mjx.forward(mx, d) if traced else _forward_compiled(mx, d)
 
 
 def is_finite(d: mjx.Data) -> jax.Array:
