@@ -123,14 +123,15 @@ def test_eval_job_writes_rows_metrics_and_plot(evaluated, runner, tmp_path):
 def test_padded_chunks_give_every_episode_its_own_result(runner):
     """10 episodes in chunks of 6: the last chunk is padded by wrapping.  Rotating the
     episodes by 5 puts each one in another chunk and lane (and others in the padding); every
-    episode's statistics are bit for bit the same."""
+    episode's statistics are bit for bit the same.  The jobs' own program runs them (the
+    runner's switched PD/GAIL rollout, compiled once for this file)."""
     cell = runner.setup.cell(EPISODES, 1.0, SEED)
-    pol, ctx = runner.gail("gail"), gail.contexts(cell.cfgs)
+    pol, pp, axes = runner._one_program("gail", None, gail.contexts(cell.cfgs), cell)
 
     def run(order):
         res, _ = rollouts.run(
-            cell.env, pol, ctx[order], 0, runner.gains, take(cell.mx, cell.axes, order),
-            cell.axes, cell.q0[order], 1, CHUNK,
+            cell.env, pol, rollouts._take_params(pp, axes, order), axes, runner.gains,
+            take(cell.mx, cell.axes, order), cell.axes, cell.q0[order], 1, CHUNK,
         )  # fmt: skip
         return res
 
