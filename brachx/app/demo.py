@@ -4,14 +4,17 @@ End to end, on the CPU, in a few minutes:
 
 1. solve the nominal swing (trapezoidal collocation, paper Eq. 3-6) and write
    it to ``out/nominal.npz``;
-2. evaluate PD (re-planned per episode) and the shipped GAIL policy
+2. replay one episode of each controller in MuJoCo C and write a video, a
+   joint-angle plot and a motion trail per controller;
+3. evaluate PD (re-planned per episode) and the shipped GAIL policy
    (``checkpoints/gail``) with the shipped grasp regressor
    (``checkpoints/grasp_net``) on perturbed robots in one jit-compiled MJX
    batch each, over two swings per episode, and in the recovery test;
-3. print the paper's Table 1 beside ours (demo-sized: ``--episodes`` per
-   cell; the full table is ``python eval.py --config=configs/table1.py``);
-4. replay one episode of each controller in MuJoCo C and write a video, a
-   joint-angle plot and a motion trail per controller.
+4. print the paper's Table 1 beside ours (demo-sized: ``--episodes`` per
+   cell; the full table is ``python eval.py --config=configs/table1.py``).
+
+The evaluation's rollout compiles in a background thread from the start
+(:meth:`brachx.eval.runner.Runner.prepare`), beside steps 1 and 2 and the PD plans.
 """
 
 from __future__ import annotations
@@ -62,25 +65,16 @@ def run(
     from brachx.jobs import table1
 
     out.mkdir(parents=True, exist_ok=True)
-    print(f"[1/4] nominal swing: {solve_nominal(out)}", flush=True)
     config = demo_config(episodes, swings, controllers)
     settings = table1.validate(config)
     runner = Runner(config)
-    print(
-        f"[2/4] evaluating {settings['controllers']} on {episodes} perturbed robots x "
-        f"{swings} swings (MJX, one compiled rollout shared by the controllers)",
-        flush=True,
-    )
-    t0 = time.perf_counter()
-    results = table1.evaluate(runner, settings, episodes, desc="      demo")
-    print(f"      {time.perf_counter() - t0:.0f} s", flush=True)
-    print("[3/4] Table 1 (demo size)\n")
-    print(
-        table1.render(results, settings["recovery"], episodes).replace(
-            "one swing each", f"{swings} swings each"
-        )
-    )
-    print("[4/4] replays (MuJoCo C):", flush=True)
+    # the first cell's rollout compiles in a background thread from here on
+    first = settings["controllers"][0]
+    _, scale, angles_only = table1.cell_plan(first, settings["recovery"], settings["scales"])[0]
+    runner.prepare(first, scale, angles_only)
+    print(f"[1/4] nominal swing: {solve_nominal(out)}", flush=True)
+    # the replays run in MuJoCo C while XLA compiles the evaluation's rollout
+    print("[2/4] replays (MuJoCo C):", flush=True)
     for ctrl in settings["controllers"]:
         swing = "gail" if ctrl == "gail" else "pd"
         s = replay.run(
@@ -94,6 +88,20 @@ def run(
         )
         files = ", ".join(str(s[k]) for k in ("video", "joints", "trail") if k in s)
         print(f"      {swing}: {s['holds_reached']} holds reached; wrote {files}", flush=True)
+    print(
+        f"[3/4] evaluating {settings['controllers']} on {episodes} perturbed robots x "
+        f"{swings} swings (MJX, one compiled rollout shared by the controllers)",
+        flush=True,
+    )
+    t0 = time.perf_counter()
+    results = table1.evaluate(runner, settings, episodes, desc="      demo")
+    print(f"      {time.perf_counter() - t0:.0f} s", flush=True)
+    print("[4/4] Table 1 (demo size)\n")
+    print(
+        table1.render(results, settings["recovery"], episodes).replace(
+            "one swing each", f"{swings} swings each"
+        )
+    )
     return results
 
 

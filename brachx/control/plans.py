@@ -31,9 +31,11 @@ from brachx.robot.config import RobotConfig, default_robot
 from brachx.robot.perturb import swapped
 
 
-def nominal_references(ref: pd.Reference, n: int) -> pd.Reference:
-    """The one nominal plan for both parities of n episodes: leading axes (n, 2)."""
-    return jax.tree.map(lambda a: jnp.broadcast_to(a, (n, 2) + a.shape), ref)
+def nominal_references(ref: pd.Reference, n: int, swings: int = 2) -> pd.Reference:
+    """The one nominal plan for every swing of n episodes: leading axes (n, ``swings``)
+    (2: both parities of a row, as :func:`plan_references`; a course's handholds, as
+    :func:`course_references`)."""
+    return jax.tree.map(lambda a: jnp.broadcast_to(a, (n, swings) + a.shape), ref)
 
 
 def plan_references(

@@ -188,6 +188,12 @@ class CourseRunner(Runner):
         cell = self.setup.course_cell(courses, scale, int(c.seed), angles_only)
         h = int(c.handholds)
         info: dict[str, Any] = {}
+        if controller == "pd":  # the rollout compiles while the plans solve
+            stand_in = plans.nominal_references(self.nominal_ref, len(cell.cfgs), h)
+            rollouts.prepare(
+                cell.env, self._course_pd, stand_in, 0, self.gains, cell.mx, cell.axes,
+                cell.q0, h, int(c.chunk),
+            )  # fmt: skip
         if controller in ("pd", "lqr"):
             with Progress(len(courses) * h, "plan", f"{controller} {scale:g}x plans") as bar:
                 refs, conv, tim = plans.course_references(

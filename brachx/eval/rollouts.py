@@ -4,7 +4,10 @@
 :class:`brachx.envs.episodes.EpisodeSetup`) in chunks and
 returns the per-swing :class:`brachx.envs.brachiation.SwingStats` as NumPy arrays, and
 :func:`summarize` turns them into rates with 95% Wilson intervals and means
-with 95% normal intervals.  Faults (NaN, divergence) are their own failure
+with 95% normal intervals.  :func:`prepare` compiles a cell's program in a background
+thread from placeholder parameters of the right shapes (:mod:`brachx.utils.ahead`), so that
+a job can solve its PD plans while XLA compiles the rollout; :func:`run` then uses that
+executable.  Faults (NaN, divergence) are their own failure
 cause; they never enter the energy or time statistics, which are taken over
 successful swings only.
 """
@@ -14,6 +17,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
+from concurrent.futures import Future
 from typing import Any
 
 import jax
@@ -23,6 +27,7 @@ import numpy as np
 from brachx.control import brachiation as br
 from brachx.envs import brachiation as E
 from brachx.robot.batch import take
+from brachx.utils import ahead
 from brachx.utils.stats import mean_ci, wilson
 
 
@@ -51,6 +56,54 @@ def _compiled_rollout(env, policy, policy_axes, axes, n_steps: int) -> Callable:
         # keep env and policy alive while their ids key the cache
         _ROLLOUTS[(key, "refs")] = (env, policy)
     return _ROLLOUTS[key]
+
+
+def _chunk_args(mx, axes, q0, policy_params, policy_axes, gains, idx: np.ndarray) -> tuple:
+    """The rollout's arguments for the episodes ``idx`` of a cell."""
+    return (
+        take(mx, axes, idx),
+        jnp.asarray(q0[idx], jnp.float32),
+        _take_params(policy_params, policy_axes, idx),
+        gains,
+    )
+
+
+def _program(
+    env: E.BrachiationEnv,
+    policy,
+    policy_axes,
+    axes,
+    gains: br.Gains,
+    n: int,
+    n_swings: int,
+    chunk: int,
+) -> tuple[Callable, int, int]:
+    """(compiled rollout, steps, chunk) of a cell of ``n`` episodes of ``n_swings`` swings."""
+    n_steps = E.steps_for(n_swings, gains, env.spec, env.dt)
+    roll = _compiled_rollout(env, policy, policy_axes, axes, n_steps)
+    return roll, n_steps, max(1, min(chunk, n))
+
+
+def prepare(
+    env: E.BrachiationEnv,
+    policy: Callable[[Any, jax.Array, jax.Array], jax.Array],
+    policy_params: Any,
+    policy_axes: Any,
+    gains: br.Gains,
+    mx,
+    axes,
+    q0: np.ndarray,  # (n, 2) [rad]
+    n_swings: int,
+    chunk: int = 64,
+) -> Future:
+    """Start compiling, in a background thread, the program :func:`run` will use for these
+    arguments (the same as :func:`run`'s); ``policy_params`` may be placeholders of the real
+    parameters' types (e.g. nominal plans for the PD plans still to be solved).  Returns the
+    Future of the executable; :func:`run` waits for it."""
+    n = int(q0.shape[0])
+    roll, _, chunk = _program(env, policy, policy_axes, axes, gains, n, n_swings, chunk)
+    args = _chunk_args(mx, axes, q0, policy_params, policy_axes, gains, np.arange(chunk) % n)
+    return ahead.executable(roll, args, background=True)
 
 
 def switched_policy(policies: tuple[Callable, ...]) -> Callable:
@@ -106,23 +159,14 @@ def run(
     is called with the number of episodes of each chunk as it finishes.
     """
     n = int(q0.shape[0])
-    n_steps = E.steps_for(n_swings, gains, env.spec, env.dt)
-    chunk = max(1, min(chunk, n))
-
-    roll = _compiled_rollout(env, policy, policy_axes, axes, n_steps)
+    roll, n_steps, chunk = _program(env, policy, policy_axes, axes, gains, n, n_swings, chunk)
     out: list[E.State] = []
     t_compile = t_run = 0.0
     for start in range(0, n, chunk):
         idx = np.arange(start, start + chunk) % n  # pad the last chunk by wrapping
         t0 = time.perf_counter()
-        s = jax.block_until_ready(
-            roll(
-                take(mx, axes, idx),
-                jnp.asarray(q0[idx], jnp.float32),
-                _take_params(policy_params, policy_axes, idx),
-                gains,
-            )
-        )
+        args = _chunk_args(mx, axes, q0, policy_params, policy_axes, gains, idx)
+        s = jax.block_until_ready(ahead.call(roll, *args))
         dt = time.perf_counter() - t0
         if start == 0:
             t_compile = dt

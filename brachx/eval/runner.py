@@ -72,6 +72,7 @@ class Runner:
         listed = [n for n in names(config, "controllers") if n.startswith("gail")]
         self._lead = listed[0] if listed else None
         self._programs: dict[Any, Any] = {}  # network pytree structure -> switched policy
+        self._cells: dict[tuple[float, bool], Any] = {}  # (scale, angles_only) -> robots
 
     def check_serves(self, config) -> None:
         """Raise ``ValueError`` unless ``config`` agrees with the runner's own on every field
@@ -91,8 +92,8 @@ class Runner:
         """A GAIL policy as ``policy(context, obs, holding)`` (see
         :func:`brachx.learn.gail.gail_policy`)."""
         if controller not in self._gail:
-            self._gail[controller] = gail.gail_policy(
-                self._checkpoint(controller), self.gains.kd, float(self.config.gail_handover)
+            self._gail[controller] = gail.bound_policy(  # the one load of its checkpoint
+                self.net(controller), self.gains.kd, float(self.config.gail_handover)
             )
         return self._gail[controller]
 
@@ -127,6 +128,34 @@ class Runner:
         params = (jnp.int32(int(is_gail)), (refs, (net, ctx)))
         return self._programs[group], params, (None, (0, (None, 0)))
 
+    def _cell(self, scale: float, angles_only: bool | None = None):
+        """The robots of the (scale, angles_only) cell, built once."""
+        c = self.config
+        angles_only = bool(c.angles_only) if angles_only is None else angles_only
+        key = (float(scale), angles_only)
+        if key not in self._cells:
+            self._cells[key] = self.setup.cell(int(c.episodes), scale, int(c.seed), angles_only)
+        return self._cells[key]
+
+    def prepare(self, controller: str, scale: float, angles_only: bool | None = None) -> None:
+        """Start compiling the rollout of a (controller, scale) cell in a background thread
+        (:func:`brachx.eval.rollouts.prepare`), with nominal plans standing in for PD's
+        per-episode plans: a job then solves those plans, or does anything else, while XLA
+        compiles, and :meth:`cell` runs the compiled program."""
+        c = self.config
+        cell = self._cell(scale, angles_only)
+        n = len(cell.cfgs)
+        if controller.startswith("gail"):
+            policy = self.gail(controller) if self._lead is None else None
+            pp = gail.contexts(cell.cfgs)
+        else:
+            policy, pp = self._pd, plans.nominal_references(self.nominal_ref, n)
+        policy, pp, axes = self._one_program(controller, policy, pp, cell)
+        rollouts.prepare(
+            cell.env, policy, pp, axes, self.gains, cell.mx, cell.axes, cell.q0,
+            int(c.swings), int(c.chunk),
+        )  # fmt: skip
+
     def cell(
         self, controller: str, scale: float, angles_only: bool | None = None, progress=None
     ) -> dict[str, Any]:
@@ -134,12 +163,12 @@ class Runner:
         outcome, :func:`brachx.eval.rollouts.per_episode`) and ``timings``.  ``progress``
         is called with the episodes of each chunk as it finishes."""
         c = self.config
-        angles_only = bool(c.angles_only) if angles_only is None else angles_only
-        cell = self.setup.cell(int(c.episodes), scale, int(c.seed), angles_only)
+        cell = self._cell(scale, angles_only)
         info: dict[str, Any] = {}
         n = len(cell.cfgs)
         if controller in ("pd", "pd_nominal"):
             if controller == "pd":
+                self.prepare(controller, scale, angles_only)  # compiles while the plans solve
                 refs, conv, tim = plans.plan_references(cell.cfgs, cell.q0, hand_b=c.plan_model)
                 info["plans_converged"] = int(conv.all(axis=1).sum())
                 info["compute_s_per_trajectory"] = tim["per_trajectory_ms"] / 1e3

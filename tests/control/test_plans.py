@@ -49,3 +49,19 @@ def test_each_robot_gets_a_plan_per_holding_hand_from_its_start_to_the_next_bar(
         assert cfg.link_length1 != pytest.approx(cfg.link_length2, abs=1e-4)
         assert np.abs(x[i, 0, -1, :2] - x[i, 1, -1, :2]).max() > 1e-3
     assert timings["per_trajectory_ms"] > 0 and timings["chunk"] == 4.0
+
+
+def test_nominal_plans_stand_in_for_solved_ones_with_the_same_types(planned):
+    """The Runner compiles a PD cell's rollout from nominal plans while the real ones solve
+    (:meth:`brachx.eval.runner.Runner.prepare`): the executable serves the solved plans only
+    if both have one pytree structure and the same leaf types (shape, dtype, weak type)."""
+    import jax
+
+    from brachx.control import pd
+
+    refs = planned[2]
+    stand_in = plans.nominal_references(pd.load_reference(), 2)
+    assert jax.tree.structure(stand_in) == jax.tree.structure(refs)
+    assert [jax.typeof(a) for a in jax.tree.leaves(stand_in)] == [
+        jax.typeof(a) for a in jax.tree.leaves(refs)
+    ]

@@ -46,6 +46,12 @@ def short_gap():
     q0 = start_angles(cfg)
     refs, conv, _ = plans.course_references([cfg], q0[None], bars[None], 1)
     assert conv.all()
+    # the course job compiles its PD rollout from nominal plans of the same types
+    stand_in = plans.nominal_references(pd.load_reference(), 1, 1)
+    assert jax.tree.structure(stand_in) == jax.tree.structure(refs)
+    assert [jax.typeof(a) for a in jax.tree.leaves(stand_in)] == [
+        jax.typeof(a) for a in jax.tree.leaves(refs)
+    ]
     trs = plans.course_trackers([cfg], q0[None], bars[None], refs)
     assert trs.k.shape == (1, 1, trajopt.DEFAULT_NUM_NODES, 4)
     tr = jax.tree.map(lambda a: a[0, 0], trs)

@@ -15,6 +15,7 @@ The names below are the public API, importable from ``brachx.learn.gail`` direct
 
 from brachx.learn.gail.checkpoint import load_policy, policy_meta, save_policy
 from brachx.learn.gail.controller import (
+    bound_policy,
     contexts,
     elbow_torque,
     gail_policy,
@@ -39,6 +40,7 @@ __all__ = [
     "Settings",
     "TrainState",
     "Trainer",
+    "bound_policy",
     "build_pool",
     "contexts",
     "discounted_returns",

@@ -84,8 +84,15 @@ def gail_policy(
     ``context`` is the episode's :func:`brachx.envs.swing.robot_context` (a policy with the
     paper's 5-D input ignores it); see :func:`contexts`.
     """
+    return bound_policy(load_policy(checkpoint), kd, handover)
+
+
+def bound_policy(
+    net: GailPolicy, kd: float | jax.Array = DEFAULT_KD, handover: float = DEFAULT_HANDOVER
+) -> Callable[[jax.Array, jax.Array, jax.Array | None], jax.Array]:
+    """A loaded network as ``policy(context (4,), obs (5,), ctrl) -> torque`` (see
+    :func:`gail_policy`): :func:`net_policy` with ``net`` bound."""
     pol = net_policy(kd, handover)
-    net = load_policy(checkpoint)
     return lambda context, obs, ctrl=None: pol((net, context), obs, ctrl)
 
 

@@ -30,12 +30,13 @@ import numpy as np
 import optax
 
 from brachx.control import brachiation as br
-from brachx.control import plans
+from brachx.control import pd, plans
 from brachx.envs import brachiation as E
 from brachx.envs.episodes import EpisodeSetup
 from brachx.learn.gail.controller import contexts, elbow_torque, policy_input
 from brachx.learn.gail.networks import GailPolicy
 from brachx.robot.batch import take
+from brachx.utils import ahead
 
 
 class Labelled(NamedTuple):
@@ -58,7 +59,7 @@ def _recorder(setup: EpisodeSetup, env: E.BrachiationEnv, axes, n_steps: int, ha
     shared) driving the elbow, recording its inputs ``x`` (T, D), PD's torque ``y`` (T,)
     and ``live`` (T,), the steps it drives."""
     g = setup.gains
-    pd = plans.pd_policy(g)
+    pd_law = plans.pd_policy(g)
 
     def episode(mx, q0, net, context, refs):
         params = E.EnvParams(mx, q0)
@@ -70,7 +71,7 @@ def _recorder(setup: EpisodeSetup, env: E.BrachiationEnv, axes, n_steps: int, ha
             x = policy_input(net, obs, h, context)
             tau = elbow_torque(net, context, obs, h, g.kd, handover)
             live = ~s.done & (obs[0] <= handover) & (s.ctrl.phase != br.RELEASE)
-            return env.step(params, g, s, tau), (x, pd(refs, obs, s.ctrl), live)
+            return env.step(params, g, s, tau), (x, pd_law(refs, obs, s.ctrl), live)
 
         s, rec = jax.lax.scan(one, s0, None, length=n_steps)
         return (E.finalize(s).stats, *rec)
@@ -92,7 +93,6 @@ def collect(
     """Roll ``net`` out on ``n`` robots drawn at ``scale`` with ``seed``; (Labelled, success
     rate of the first swing, the compiled recorder, to pass back on the next call)."""
     cell = setup.cell(n, scale, seed)
-    refs, conv, _ = plans.plan_references(cell.cfgs, cell.q0, hand_b=plan_model)
     if record is None:
         n_steps = E.steps_for(1, setup.gains, cell.env.spec, cell.env.dt)
         run = _recorder(setup, cell.env, cell.axes, n_steps, handover)
@@ -102,19 +102,23 @@ def collect(
     # batched fields, which carry the perturbations, are this batch's).
     mx = jax.tree.unflatten(record.treedef, jax.tree.leaves(cell.mx))
     ctx = contexts(cell.cfgs)
-    xs, ys, oks = [], [], []
     chunk = max(1, min(chunk, n))
+
+    def args(idx: np.ndarray, refs: pd.Reference) -> tuple:
+        pick = lambda tree: jax.tree.map(lambda v: v[idx], tree)  # noqa: E731
+        q0 = jnp.asarray(cell.q0[idx], jnp.float32)
+        return (take(mx, record.axes, idx), q0, net, jnp.asarray(ctx[idx]), pick(refs))
+
+    # the recorder compiles (once) in the background while the plans solve; nominal plans
+    # stand in for them, of the same types
+    stand_in = plans.nominal_references(pd.load_reference(), n)
+    ahead.executable(record.run, args(np.arange(chunk) % n, stand_in), background=True)
+    refs, conv, _ = plans.plan_references(cell.cfgs, cell.q0, hand_b=plan_model)
+    xs, ys, oks = [], [], []
     for start in range(0, n, chunk):
         idx = np.arange(start, start + chunk) % n
         keep = min(chunk, n - start)
-        pick = lambda tree, idx=idx: jax.tree.map(lambda v: v[idx], tree)  # noqa: E731
-        stats, x, y, live = record.run(
-            take(mx, record.axes, idx),
-            jnp.asarray(cell.q0[idx], jnp.float32),
-            net,
-            jnp.asarray(ctx[idx]),
-            pick(refs),
-        )
+        stats, x, y, live = ahead.call(record.run, *args(idx, refs))
         ok = np.asarray(conv.all(axis=1)[idx][:keep])  # robots without a plan give no labels
         live = np.asarray(live)[:keep] & ok[:, None]
         xs.append(np.asarray(x)[:keep][live])
