@@ -264,24 +264,30 @@ def test_sweep_on_ray_matches_the_local_runs(tmp_path):
     (joined by address, as a cluster is): each run's folder and summary row as the local
     backend writes them, with the same metrics (timings aside) and the same weights."""
     pytest.importorskip("ray")
+    import os
+    import secrets
+
     ray = Path(sys.executable).with_name("ray")
     port = 6391
     cmd = [sys.executable, "train.py", "--config=configs/grasp.py", *GRASP_TINY]
     spec = "--sweep=seed=0,1"
+    # Ray starts a cluster with token authentication: the head and every client that joins
+    # it share one token (here through the environment, as on a cluster's nodes)
+    env = {**os.environ, "RAY_AUTH_TOKEN": secrets.token_hex(32)}
     started = subprocess.run(
         [str(ray), "start", "--head", f"--port={port}", "--num-cpus=2",
          "--include-dashboard=false"],
-        capture_output=True, text=True, timeout=300,
+        capture_output=True, text=True, timeout=300, env=env,
     )  # fmt: skip
     assert started.returncode == 0, started.stderr[-2000:]
     try:
         out = subprocess.run(
             [*cmd, f"--workdir={tmp_path / 'ray'}", spec, "--sweep_backend=ray",
              f"--ray_address=127.0.0.1:{port}"],
-            capture_output=True, text=True, timeout=900,
+            capture_output=True, text=True, timeout=900, env=env,
         )  # fmt: skip
     finally:
-        subprocess.run([str(ray), "stop", "--force"], capture_output=True, timeout=120)
+        subprocess.run([str(ray), "stop", "--force"], capture_output=True, timeout=120, env=env)
     assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-3000:]
     assert "2 runs as Ray tasks on 2 CPUs" in out.stdout, out.stdout[-2000:]
     local = subprocess.run(
