@@ -72,7 +72,7 @@ class Runner:
         listed = [n for n in names(config, "controllers") if n.startswith("gail")]
         self._lead = listed[0] if listed else None
         self._programs: dict[Any, Any] = {}  # network pytree structure -> switched policy
-        self._cells: dict[tuple[float, bool], Any] = {}  # (scale, angles_only) -> robots
+        self._cells: dict[tuple[float, bool], Any] = {}  # prepared (scale, angles_only) -> robots
 
     def check_serves(self, config) -> None:
         """Raise ``ValueError`` unless ``config`` agrees with the runner's own on every field
@@ -128,22 +128,29 @@ class Runner:
         params = (jnp.int32(int(is_gail)), (refs, (net, ctx)))
         return self._programs[group], params, (None, (0, (None, 0)))
 
-    def _cell(self, scale: float, angles_only: bool | None = None):
-        """The robots of the (scale, angles_only) cell, built once."""
+    def _cell(self, scale: float, angles_only: bool | None = None, keep: bool = False):
+        """The robots of the (scale, angles_only) cell: the ones :meth:`prepare` built and
+        kept (handed over once, so a job holds no more cells than before), else new ones."""
         c = self.config
         angles_only = bool(c.angles_only) if angles_only is None else angles_only
         key = (float(scale), angles_only)
-        if key not in self._cells:
-            self._cells[key] = self.setup.cell(int(c.episodes), scale, int(c.seed), angles_only)
-        return self._cells[key]
+        cell = self._cells.pop(key, None)
+        if cell is None:
+            cell = self.setup.cell(int(c.episodes), scale, int(c.seed), angles_only)
+        if keep:
+            self._cells[key] = cell
+        return cell
 
     def prepare(self, controller: str, scale: float, angles_only: bool | None = None) -> None:
         """Start compiling the rollout of a (controller, scale) cell in a background thread
         (:func:`brachx.eval.rollouts.prepare`), with nominal plans standing in for PD's
         per-episode plans: a job then solves those plans, or does anything else, while XLA
         compiles, and :meth:`cell` runs the compiled program."""
+        self._compile_ahead(controller, self._cell(scale, angles_only, keep=True))
+
+    def _compile_ahead(self, controller: str, cell) -> None:
+        """:meth:`prepare` for the robots ``cell``."""
         c = self.config
-        cell = self._cell(scale, angles_only)
         n = len(cell.cfgs)
         if controller.startswith("gail"):
             policy = self.gail(controller) if self._lead is None else None
@@ -168,7 +175,7 @@ class Runner:
         n = len(cell.cfgs)
         if controller in ("pd", "pd_nominal"):
             if controller == "pd":
-                self.prepare(controller, scale, angles_only)  # compiles while the plans solve
+                self._compile_ahead(controller, cell)  # compiles while the plans solve
                 refs, conv, tim = plans.plan_references(cell.cfgs, cell.q0, hand_b=c.plan_model)
                 info["plans_converged"] = int(conv.all(axis=1).sum())
                 info["compute_s_per_trajectory"] = tim["per_trajectory_ms"] / 1e3

@@ -80,3 +80,15 @@ def test_runner_shares_one_program_between_pd_and_gail_networks_of_one_structure
     np.testing.assert_allclose(got, r.gail(f"gail@{pre}")(ctx[0], obs, ctrl), rtol=1e-6)
     alone = Runner(_config("pd"))
     assert alone._one_program("pd", alone._pd, refs, cell)[0] is alone._pd
+
+
+def test_a_prepared_cell_is_handed_over_once():
+    """The robots :meth:`Runner.prepare` builds for a cell are the ones the cell then runs,
+    and the runner keeps none after it: a job holds no more cells than it runs at a time."""
+    c = _config("pd,gail")
+    c.episodes = 3
+    r = Runner(c)
+    kept = r._cell(1.0, False, keep=True)
+    assert len(r._cells) == 1
+    assert r._cell(1.0, False) is kept and not r._cells
+    assert r._cell(1.0, False) is not kept  # not prepared: built anew
