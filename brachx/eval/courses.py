@@ -188,12 +188,14 @@ class CourseRunner(Runner):
         cell = self.setup.course_cell(courses, scale, int(c.seed), angles_only)
         h = int(c.handholds)
         info: dict[str, Any] = {}
+
+        def rollout_args(policy, pp) -> tuple:  # of rollouts.run and rollouts.prepare
+            g, ch = self.gains, int(c.chunk)
+            return (cell.env, policy, pp, 0, g, cell.mx, cell.axes, cell.q0, h, ch)
+
         if controller == "pd":  # the rollout compiles while the plans solve
             stand_in = plans.nominal_references(self.nominal_ref, len(cell.cfgs), h)
-            rollouts.prepare(
-                cell.env, self._course_pd, stand_in, 0, self.gains, cell.mx, cell.axes,
-                cell.q0, h, int(c.chunk),
-            )  # fmt: skip
+            rollouts.prepare(*rollout_args(self._course_pd, stand_in))
         if controller in ("pd", "lqr"):
             with Progress(len(courses) * h, "plan", f"{controller} {scale:g}x plans") as bar:
                 refs, conv, tim = plans.course_references(
@@ -214,10 +216,7 @@ class CourseRunner(Runner):
         else:
             policy, pp = self.gail(controller), gail.contexts(cell.cfgs)
             conv = np.ones((len(cell.cfgs), h), bool)
-        res, timings = rollouts.run(
-            cell.env, policy, pp, 0, self.gains, cell.mx, cell.axes, cell.q0, h, int(c.chunk),
-            progress,
-        )  # fmt: skip
+        res, timings = rollouts.run(*rollout_args(policy, pp), progress)
         # A swing without a converged plan is a failure of that swing ("no plan"); the
         # episode counts as failed there even if the robot got further.
         no_plan = ~conv

@@ -146,19 +146,25 @@ class Runner:
         (:func:`brachx.eval.rollouts.prepare`), with nominal plans standing in for PD's
         per-episode plans: a job then solves those plans, or does anything else, while XLA
         compiles, and :meth:`cell` runs the compiled program."""
-        self._compile_ahead(controller, self._cell(scale, angles_only, keep=True))
+        cell = self._cell(scale, angles_only, keep=True)
+        rollouts.prepare(*self._rollout_args(controller, cell))
 
-    def _compile_ahead(self, controller: str, cell) -> None:
-        """:meth:`prepare` for the robots ``cell``."""
+    def _rollout_args(self, controller: str, cell, refs: Any = None) -> tuple:
+        """The arguments of :func:`brachx.eval.rollouts.run` (and ``prepare``) for a cell:
+        env, policy, its parameters and axes, gains, robots, starts, swings, chunk.  ``refs``
+        are PD's plans; without them the nominal plan (``pd_nominal``'s, and the stand-in for
+        ``pd``'s while they solve)."""
         c = self.config
-        n = len(cell.cfgs)
         if controller.startswith("gail"):
+            # with a GAIL policy listed, _one_program passes the network as a parameter
             policy = self.gail(controller) if self._lead is None else None
             pp = gail.contexts(cell.cfgs)
         else:
-            policy, pp = self._pd, plans.nominal_references(self.nominal_ref, n)
+            n = len(cell.cfgs)
+            policy = self._pd
+            pp = plans.nominal_references(self.nominal_ref, n) if refs is None else refs
         policy, pp, axes = self._one_program(controller, policy, pp, cell)
-        rollouts.prepare(
+        return (
             cell.env, policy, pp, axes, self.gains, cell.mx, cell.axes, cell.q0,
             int(c.swings), int(c.chunk),
         )  # fmt: skip
@@ -173,35 +179,15 @@ class Runner:
         cell = self._cell(scale, angles_only)
         info: dict[str, Any] = {}
         n = len(cell.cfgs)
-        if controller in ("pd", "pd_nominal"):
-            if controller == "pd":
-                self._compile_ahead(controller, cell)  # compiles while the plans solve
-                refs, conv, tim = plans.plan_references(cell.cfgs, cell.q0, hand_b=c.plan_model)
-                info["plans_converged"] = int(conv.all(axis=1).sum())
-                info["compute_s_per_trajectory"] = tim["per_trajectory_ms"] / 1e3
-            else:
-                refs = plans.nominal_references(self.nominal_ref, n)
-                conv = np.ones((n, 2), bool)
-                info["compute_s_per_trajectory"] = float("nan")  # one offline solve for all
-            policy, pp = self._pd, refs
-        else:
-            # with a GAIL policy listed, _one_program passes the network as a parameter
-            policy = self.gail(controller) if self._lead is None else None
-            pp, conv = gail.contexts(cell.cfgs), np.ones((n, 2), bool)
-        policy, pp, axes = self._one_program(controller, policy, pp, cell)
-        res, timings = rollouts.run(
-            cell.env,
-            policy,
-            pp,
-            axes,
-            self.gains,
-            cell.mx,
-            cell.axes,
-            cell.q0,
-            int(c.swings),
-            int(c.chunk),
-            progress,
-        )
+        refs, conv = None, np.ones((n, 2), bool)
+        if controller == "pd":
+            rollouts.prepare(*self._rollout_args(controller, cell))  # compiles while plans solve
+            refs, conv, tim = plans.plan_references(cell.cfgs, cell.q0, hand_b=c.plan_model)
+            info["plans_converged"] = int(conv.all(axis=1).sum())
+            info["compute_s_per_trajectory"] = tim["per_trajectory_ms"] / 1e3
+        elif controller == "pd_nominal":
+            info["compute_s_per_trajectory"] = float("nan")  # one offline solve for all
+        res, timings = rollouts.run(*self._rollout_args(controller, cell, refs), progress)
         # An episode without a converged plan is a failure of its first swing ("no plan").
         no_plan = ~conv.all(axis=1)
         res["success"][no_plan] = False

@@ -93,7 +93,8 @@ def collect(
     """Roll ``net`` out on ``n`` robots drawn at ``scale`` with ``seed``; (Labelled, success
     rate of the first swing, the compiled recorder, to pass back on the next call)."""
     cell = setup.cell(n, scale, seed)
-    if record is None:
+    first = record is None
+    if first:
         n_steps = E.steps_for(1, setup.gains, cell.env.spec, cell.env.dt)
         run = _recorder(setup, cell.env, cell.axes, n_steps, handover)
         record = Recorder(run, jax.tree.structure(cell.mx), cell.axes)
@@ -109,10 +110,10 @@ def collect(
         q0 = jnp.asarray(cell.q0[idx], jnp.float32)
         return (take(mx, record.axes, idx), q0, net, jnp.asarray(ctx[idx]), pick(refs))
 
-    # the recorder compiles (once) in the background while the plans solve; nominal plans
-    # stand in for them, of the same types
-    stand_in = plans.nominal_references(pd.load_reference(), n)
-    ahead.executable(record.run, args(np.arange(chunk) % n, stand_in), background=True)
+    if first:  # the recorder compiles in the background while the plans solve; nominal
+        # plans stand in for them, of the same types (later calls reuse the executable)
+        stand_in = plans.nominal_references(pd.load_reference(), n)
+        ahead.executable(record.run, args(np.arange(chunk) % n, stand_in), background=True)
     refs, conv, _ = plans.plan_references(cell.cfgs, cell.q0, hand_b=plan_model)
     xs, ys, oks = [], [], []
     for start in range(0, n, chunk):
