@@ -24,6 +24,38 @@ from brachx.trajopt.problem import (
 )
 from brachx.trajopt.solver import initial_guess
 
+_FUNCTIONS: dict[int, dict] = {}
+
+
+def _functions(n: int) -> dict:
+    """The NLP's objective, constraints and derivatives for ``n`` nodes as ``f(z, problem)``,
+    jitted once per node count (the problem is an argument, not a constant baked into each
+    program, so that a comparison over many problems compiles them once)."""
+    if n not in _FUNCTIONS:
+
+        def split(z):
+            w = z.reshape(n, NODE_DIM)
+            return w[:, :STATE_DIM], w[:, STATE_DIM:]
+
+        def obj(z, pr):
+            return objective(*split(z), pr)
+
+        def con(z, pr):
+            return equality_constraints(*split(z), pr)
+
+        def app(z, pr):
+            return approach_constraints(split(z)[0], pr)
+
+        _FUNCTIONS[n] = {
+            "obj": jax.jit(obj),
+            "grad": jax.jit(jax.grad(obj)),
+            "con": jax.jit(con),
+            "jac": jax.jit(jax.jacfwd(con)),
+            "app": jax.jit(app),
+            "app_jac": jax.jit(jax.jacfwd(app)),
+        }
+    return _FUNCTIONS[n]
+
 
 def solve_reference(
     problem: Problem,
@@ -43,27 +75,22 @@ def solve_reference(
 
     n = num_nodes
     pr = jax.tree.map(lambda v: jnp.asarray(v, jnp.float64), problem)
-
-    def split(z):
-        w = z.reshape(n, NODE_DIM)
-        return w[:, :STATE_DIM], w[:, STATE_DIM:]
-
-    obj = jax.jit(lambda z: objective(*split(z), pr))
-    grad = jax.jit(jax.grad(lambda z: objective(*split(z), pr)))
-    con = jax.jit(lambda z: equality_constraints(*split(z), pr))
-    jac = jax.jit(jax.jacfwd(lambda z: equality_constraints(*split(z), pr)))
+    f = _functions(n)
+    obj, grad, con, jac = (
+        lambda z, g=g: g(z, pr) for g in (f["obj"], f["grad"], f["con"], f["jac"])
+    )
     x_init, u_init = initial_guess(pr, n) if init is None else init
     z0 = np.asarray(np.concatenate([np.asarray(x_init), np.asarray(u_init)], 1).ravel())
     lo, hi = np.asarray(lower_bounds(pr, n)), float(pr.u_max)
     bounds = [b for k in range(n) for b in [(None, None)] * STATE_DIM + [(float(lo[k]), hi)]]
-    for f in (obj, grad, con, jac):  # compile outside the timed region
-        jax.block_until_ready(f(z0))
+    for g in (obj, grad, con, jac):  # compile outside the timed region
+        jax.block_until_ready(g(z0))
     eq = {"type": "eq", "fun": lambda z: np.asarray(con(z)), "jac": lambda z: np.asarray(jac(z))}
     window = np.asarray(approach_window(pr, n))
-    app = jax.jit(lambda z: -approach_constraints(split(z)[0], pr)[window])  # scipy: >= 0
-    app_jac = jax.jit(jax.jacfwd(lambda z: -approach_constraints(split(z)[0], pr)[window]))
-    ineq = {"type": "ineq", "fun": lambda z: np.asarray(app(z))}
-    ineq["jac"] = lambda z: np.asarray(app_jac(z))
+    # scipy wants the window's constraints only (>= 0); its rows are taken outside the jit
+    app = lambda z: -np.asarray(f["app"](z, pr))[window]  # noqa: E731
+    ineq = {"type": "ineq", "fun": app}
+    ineq["jac"] = lambda z: -np.asarray(f["app_jac"](z, pr))[window]
     extra = [ineq] if window.any() else []
     t0 = time.perf_counter()
     if method == "SLSQP":
@@ -83,11 +110,7 @@ def solve_reference(
             )
         ]
         if window.any():
-            nlc.append(
-                scipy.optimize.NonlinearConstraint(
-                    lambda z: np.asarray(app(z)), 0.0, np.inf, jac=lambda z: np.asarray(app_jac(z))
-                )
-            )
+            nlc.append(scipy.optimize.NonlinearConstraint(app, 0.0, np.inf, jac=ineq["jac"]))
         res = scipy.optimize.minimize(
             lambda z: float(obj(z)),
             z0,
@@ -101,7 +124,8 @@ def solve_reference(
             options={"maxiter": maxiter, "gtol": 1e-10, "xtol": 1e-12},
         )
     seconds = time.perf_counter() - t0
-    x, u = (np.asarray(a) for a in split(jnp.asarray(res.x)))
+    w = np.asarray(res.x).reshape(n, NODE_DIM)
+    x, u = w[:, :STATE_DIM], w[:, STATE_DIM:]
     c = np.asarray(con(res.x))
     return {
         "x": x,
@@ -109,7 +133,7 @@ def solve_reference(
         "objective": float(obj(res.x)),
         "max_defect": float(np.abs(c[: 4 * (n - 1)]).max()),
         "max_boundary": float(np.abs(c[4 * (n - 1) :]).max()),
-        "max_path_violation": float(max(0.0, -np.asarray(app(res.x)).min(initial=0.0))),
+        "max_path_violation": float(max(0.0, -app(res.x).min(initial=0.0))),
         "success": bool(res.success),
         "message": str(res.message),
         "iterations": int(getattr(res, "nit", -1)),
