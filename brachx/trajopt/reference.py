@@ -6,7 +6,10 @@ two on small problems).
 
 from __future__ import annotations
 
+import functools
 import time
+from collections.abc import Callable
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -24,37 +27,39 @@ from brachx.trajopt.problem import (
 )
 from brachx.trajopt.solver import initial_guess
 
-_FUNCTIONS: dict[int, dict] = {}
+
+class _Functions(NamedTuple):
+    """The NLP's objective, constraints and derivatives as jitted ``f(z, pr)``."""
+
+    obj: Callable
+    grad: Callable
+    con: Callable
+    jac: Callable
+    app: Callable  # the approach constraints of every node (scipy takes the window's)
+    app_jac: Callable
 
 
-def _functions(n: int) -> dict:
-    """The NLP's objective, constraints and derivatives for ``n`` nodes as ``f(z, problem)``,
-    jitted once per node count (the problem is an argument, not a constant baked into each
-    program, so that a comparison over many problems compiles them once)."""
-    if n not in _FUNCTIONS:
+@functools.cache
+def _functions(n: int) -> _Functions:
+    """:class:`_Functions` for ``n`` nodes, jitted once per node count (the problem is an
+    argument, not a constant baked into each program, so that a comparison over many
+    problems compiles them once)."""
 
-        def split(z):
-            w = z.reshape(n, NODE_DIM)
-            return w[:, :STATE_DIM], w[:, STATE_DIM:]
+    def split(z):
+        w = z.reshape(n, NODE_DIM)
+        return w[:, :STATE_DIM], w[:, STATE_DIM:]
 
-        def obj(z, pr):
-            return objective(*split(z), pr)
+    def obj(z, pr):
+        return objective(*split(z), pr)
 
-        def con(z, pr):
-            return equality_constraints(*split(z), pr)
+    def con(z, pr):
+        return equality_constraints(*split(z), pr)
 
-        def app(z, pr):
-            return approach_constraints(split(z)[0], pr)
+    def app(z, pr):
+        return approach_constraints(split(z)[0], pr)
 
-        _FUNCTIONS[n] = {
-            "obj": jax.jit(obj),
-            "grad": jax.jit(jax.grad(obj)),
-            "con": jax.jit(con),
-            "jac": jax.jit(jax.jacfwd(con)),
-            "app": jax.jit(app),
-            "app_jac": jax.jit(jax.jacfwd(app)),
-        }
-    return _FUNCTIONS[n]
+    fns = (obj, jax.grad(obj), con, jax.jacfwd(con), app, jax.jacfwd(app))
+    return _Functions(*map(jax.jit, fns))
 
 
 def solve_reference(
@@ -76,9 +81,7 @@ def solve_reference(
     n = num_nodes
     pr = jax.tree.map(lambda v: jnp.asarray(v, jnp.float64), problem)
     f = _functions(n)
-    obj, grad, con, jac = (
-        lambda z, g=g: g(z, pr) for g in (f["obj"], f["grad"], f["con"], f["jac"])
-    )
+    obj, grad, con, jac = (functools.partial(g, pr=pr) for g in (f.obj, f.grad, f.con, f.jac))
     x_init, u_init = initial_guess(pr, n) if init is None else init
     z0 = np.asarray(np.concatenate([np.asarray(x_init), np.asarray(u_init)], 1).ravel())
     lo, hi = np.asarray(lower_bounds(pr, n)), float(pr.u_max)
@@ -88,9 +91,9 @@ def solve_reference(
     eq = {"type": "eq", "fun": lambda z: np.asarray(con(z)), "jac": lambda z: np.asarray(jac(z))}
     window = np.asarray(approach_window(pr, n))
     # scipy wants the window's constraints only (>= 0); its rows are taken outside the jit
-    app = lambda z: -np.asarray(f["app"](z, pr))[window]  # noqa: E731
+    app = lambda z: -np.asarray(f.app(z, pr))[window]  # noqa: E731
     ineq = {"type": "ineq", "fun": app}
-    ineq["jac"] = lambda z: -np.asarray(f["app_jac"](z, pr))[window]
+    ineq["jac"] = lambda z: -np.asarray(f.app_jac(z, pr))[window]
     extra = [ineq] if window.any() else []
     t0 = time.perf_counter()
     if method == "SLSQP":
