@@ -118,7 +118,7 @@ def solve_reference(
             lambda z: float(obj(z)),
             z0,
             jac=lambda z: np.asarray(grad(z)),
-            constraints=[nlc],
+            constraints=nlc,
             bounds=scipy.optimize.Bounds(
                 [-np.inf if b[0] is None else b[0] for b in bounds],
                 [np.inf if b[1] is None else b[1] for b in bounds],

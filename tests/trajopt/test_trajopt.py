@@ -319,6 +319,17 @@ def test_the_stiff_penalty_stage_rescues_what_the_line_does_not_solve():
     assert np.abs(np.asarray(sol.x) - np.asarray(line.x)).max() > 1e-3
 
 
+def test_trust_constr_reference_finds_slsqps_optimum():
+    """The second scipy method of the reference solver converges on the nominal problem to
+    SLSQP's optimum (it handed scipy a list inside a list of constraints, which scipy refuses)."""
+    pr = _nominal()
+    a = trajopt.solve_reference(pr, N, method="SLSQP")
+    b = trajopt.solve_reference(pr, N, method="trust-constr")
+    assert a["success"] and b["success"], (a["message"], b["message"])
+    assert b["max_defect"] <= 1e-6 and b["max_boundary"] <= 1e-6
+    assert abs(b["objective"] - a["objective"]) <= 1e-6 * abs(a["objective"])
+
+
 def test_release_floor_holds_and_matches_slsqp():
     """The release floor is a per-node lower bound: it binds at the release nodes only,
     costs torque (J rises) and the solution equals SLSQP's with the same bounds."""
