@@ -131,7 +131,9 @@ def solve_plans(
     timed = (n_chunks - 1) * size if n_chunks > 1 else size
     t_solve = (t_rest if m > size else t_first) / timed
     t1 = time.perf_counter()
-    sol, stage = trajopt.retry_failures(batch, sol, options) if retry else (sol, None)
+    sol, stage = (
+        trajopt.retry_failures(batch, sol, options, first_size=size) if retry else (sol, None)
+    )
     t_retry = time.perf_counter() - t1
     t_solve += t_retry / m  # the retries' time is spread over all plans
     timings = {

@@ -253,7 +253,9 @@ def build_dataset(
     with Progress(n_chunks, "chunk", "experts: solve", initial=done, enabled=progress) as bar:
         sol = _solve_chunks(solver, problems, guess or (), k, size, store, bar)
     if settings.retry:
-        sol, stage = trajopt.retry_failures(problems, sol, options, retry_line=guess is not None)
+        sol, stage = trajopt.retry_failures(
+            problems, sol, options, retry_line=guess is not None, first_size=size
+        )
     else:
         stage = np.where(np.asarray(sol.converged), 0, -1)
     sol = jax.block_until_ready(sol)

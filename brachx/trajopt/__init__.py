@@ -15,6 +15,7 @@ The names below are the public API, importable from ``brachx.trajopt`` directly.
 from brachx.trajopt.batch import (
     RETRY_STAGES,
     STIFF_PENALTY,
+    batch_program,
     batch_solver,
     batch_solver_guesses,
     batch_solver_warm,
@@ -87,6 +88,7 @@ __all__ = [
     "approach_side",
     "approach_window",
     "augmented_lagrangian",
+    "batch_program",
     "batch_solver",
     "batch_solver_guesses",
     "batch_solver_warm",

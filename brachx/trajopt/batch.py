@@ -1,5 +1,14 @@
-"""Batches of swing NLPs: one compiled ``jit(vmap(solve))`` per options and batch shape, and
-the retries that solve the problems a first attempt left unconverged.
+"""Batches of swing NLPs: one compiled ``jit(vmap(solve))`` per batch shape and structural
+options, and the retries that solve the problems a first attempt left unconverged.
+
+Every batched solve goes through one program per (structural options, batch shape):
+the warm start is a per-problem argument and ``SolverOptions.max_iterations`` and
+``penalty_init`` are traced scalars, so the first attempt (from the straight line or a shared
+warm start) and the three retry stages (more iterations, another start, a stiffer penalty)
+run the same compiled program; a retry of few failures is padded to the first attempt's
+batch size when that is no larger than the padded retry would be.  Compiling one batched
+solver takes 15-70 s on the 2-core CPU, so a job whose retries reach the last stage compiles
+one program instead of four.
 """
 
 from __future__ import annotations
@@ -13,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from brachx.trajopt.problem import Problem
-from brachx.trajopt.solver import Solution, SolverOptions, solve
+from brachx.trajopt.solver import Solution, SolverOptions, initial_guess, solve
 
 
 def stack_problems(problems: list[Problem]) -> Problem:
@@ -21,25 +30,73 @@ def stack_problems(problems: list[Problem]) -> Problem:
     return jax.tree.map(lambda *xs: jnp.stack(xs), *problems)
 
 
+# The options that change the compiled program; the others are traced arguments.
+_TRACED = {"max_iterations": 0, "penalty_init": 0.0}
+
+
+def batch_program(options: SolverOptions) -> Callable[..., Solution]:
+    """The compiled program behind every batched solve with the structure of ``options``:
+    ``jit(vmap(solve))`` over (problems, X (B, N, 4), U (B, N, 1), max_iterations,
+    penalty_init), the last two traced and shared by the batch.  Its ``_cache_size()``
+    counts the batch shapes compiled."""
+    return _program(dataclasses.replace(options, **_TRACED))
+
+
 @functools.lru_cache(maxsize=16)
+def _program(structure: SolverOptions) -> Callable[..., Solution]:
+    def one(problem, x, u, max_iterations, penalty_init):
+        options = dataclasses.replace(
+            structure, max_iterations=max_iterations, penalty_init=penalty_init
+        )
+        return solve(problem, options, (x, u))
+
+    return jax.jit(jax.vmap(one, in_axes=(0, 0, 0, None, None)))
+
+
+@functools.lru_cache(maxsize=16)
+def _line_guesses(num_nodes: int, velocity: bool) -> Callable[[Problem], tuple]:
+    return jax.jit(jax.vmap(lambda p: initial_guess(p, num_nodes, velocity)))
+
+
+def _run(options: SolverOptions, problems: Problem, x: jax.Array, u: jax.Array) -> Solution:
+    dtype = problems.x0.dtype
+    return batch_program(options)(
+        problems,
+        jnp.asarray(x, dtype),
+        jnp.asarray(u, dtype),
+        jnp.asarray(options.max_iterations, jnp.int32),
+        jnp.asarray(options.penalty_init, dtype),
+    )
+
+
 def batch_solver(options: SolverOptions) -> Callable[[Problem], Solution]:
-    """``jit(vmap(solve))`` for ``options`` (cached: one compile per options and batch shape)."""
-    return jax.jit(jax.vmap(functools.partial(solve, options=options)))
+    """Batched :func:`solve` from the straight line (:func:`initial_guess`) of each problem."""
+
+    def run(problems: Problem) -> Solution:
+        x, u = _line_guesses(options.num_nodes, options.velocity_guess)(problems)
+        return _run(options, problems, x, u)
+
+    return run
 
 
 def batch_solver_warm(
     options: SolverOptions,
 ) -> Callable[[Problem, jax.Array, jax.Array], Solution]:
-    """``jit(vmap(solve))`` with one warm start (X (N, 4), U (N, 1)) shared by the batch."""
-    return jax.jit(jax.vmap(lambda p, x, u: solve(p, options, (x, u)), in_axes=(0, None, None)))
+    """Batched :func:`solve` from one warm start (X (N, 4), U (N, 1)) shared by the batch."""
+
+    def run(problems: Problem, x: jax.Array, u: jax.Array) -> Solution:
+        b = problems.x0.shape[0]
+        xs, us = jnp.broadcast_to(x, (b, *x.shape)), jnp.broadcast_to(u, (b, *u.shape))
+        return _run(options, problems, xs, us)
+
+    return run
 
 
-@functools.lru_cache(maxsize=16)
 def batch_solver_guesses(
     options: SolverOptions,
 ) -> Callable[[Problem, jax.Array, jax.Array], Solution]:
-    """``jit(vmap(solve))`` with one warm start per problem (X (B, N, 4), U (B, N, 1))."""
-    return jax.jit(jax.vmap(lambda p, x, u: solve(p, options, (x, u))))
+    """Batched :func:`solve` from one warm start per problem (X (B, N, 4), U (B, N, 1))."""
+    return functools.partial(_run, options)
 
 
 RETRY_STAGES = (
@@ -51,9 +108,12 @@ RETRY_STAGES = (
 STIFF_PENALTY = 1e4  # rho_0 of the last retry stage [-]
 
 
-def _bucket(n: int) -> int:
-    """Padded batch size for a retry of ``n`` problems (few distinct shapes, few compiles)."""
-    return max(8, 1 << (n - 1).bit_length())
+def _bucket(n: int, first: int) -> int:
+    """Padded batch size for a retry of ``n`` problems: a power of two (few distinct shapes,
+    few compiles), or ``first``, the first attempt's batch size, when that is no larger and
+    holds them (the retry then runs the first attempt's compiled program)."""
+    size = max(8, 1 << (n - 1).bit_length())
+    return first if n <= first <= size else size
 
 
 def _take_padded(tree, idx: np.ndarray, size: int):
@@ -111,8 +171,14 @@ def retry_failures(
     options: SolverOptions,
     retry_line: bool = True,
     retry_iterations: int = 1000,
+    first_size: int | None = None,
 ) -> tuple[Solution, np.ndarray]:
-    """Stages 2-4 of :func:`solve_batch_with_retries` for an already solved batch."""
+    """Stages 2-4 of :func:`solve_batch_with_retries` for an already solved batch.
+
+    ``first_size`` is the batch size the first attempt was solved in (default: the whole
+    batch); the retries are padded to it where that is no larger than their own padded size,
+    and every stage is padded to the size of the first, so that they share one program.
+    """
     conv = np.asarray(sol.converged)
     stage = np.where(conv, 0, -1)
     retry = dataclasses.replace(
@@ -130,8 +196,11 @@ def retry_failures(
         return sol, stage
 
     failed = np.flatnonzero(stage < 0)
-    if failed.size and (retry_line or retry != options):
-        sub = _take_padded(problems, failed, _bucket(failed.size))
+    if not failed.size:
+        return sol, stage
+    size = _bucket(failed.size, int(problems.x0.shape[0]) if first_size is None else first_size)
+    if retry_line or retry != options:
+        sub = _take_padded(problems, failed, size)
         sol, stage = merge(sol, batch_solver(retry)(sub), failed, stage, 1)
     failed = np.flatnonzero(stage < 0)
     solved = np.flatnonzero(stage >= 0)
@@ -139,7 +208,6 @@ def retry_failures(
         feats = _problem_features(problems)
         dist = np.linalg.norm(feats[failed, None, :] - feats[None, solved, :], axis=-1)
         donor = solved[np.argmin(dist, axis=1)]
-        size = _bucket(failed.size)
         sub = _take_padded(problems, failed, size)
         donor = np.concatenate([donor, np.full(size - donor.size, donor[0])])
         again = batch_solver_guesses(retry)(sub, sol.x[donor], sol.u[donor])
@@ -147,6 +215,6 @@ def retry_failures(
     failed = np.flatnonzero(stage < 0)
     if failed.size:
         stiff = dataclasses.replace(retry, penalty_init=max(STIFF_PENALTY, options.penalty_init))
-        sub = _take_padded(problems, failed, _bucket(failed.size))
+        sub = _take_padded(problems, failed, size)
         sol, stage = merge(sol, batch_solver(stiff)(sub), failed, stage, 3)
     return sol, stage

@@ -152,7 +152,7 @@ def test_batch_is_per_problem_and_does_not_recompile():
     nominal = _nominal()
     weak = nominal._replace(u_max=jnp.asarray(0.05), u_min=jnp.asarray(-0.05))
     far = nominal._replace(xf=jnp.asarray([np.pi, 0.0, 30.0, 0.0]))
-    solver = trajopt.batch_solver(OPTS)
+    solver = trajopt.batch_program(OPTS)
     sol = _solve([nominal, weak, far])
     size = solver._cache_size()
     # Other robots, starts and bounds in a batch of the same shape: the same program.
@@ -285,9 +285,13 @@ def test_failed_problems_are_retried_and_true_failures_kept():
     )
     line = trajopt.batch_solver(options)(batch)
     assert np.asarray(line.converged).tolist() == [True, False, False]
+    compiled = trajopt.batch_program(options)._cache_size()
     useless = (jnp.full((21, 4), 3.0), jnp.full((21, 1), 10.0))
     sol, stage = trajopt.solve_batch_with_retries(batch, options, useless, retry_iterations=150)
     assert stage.tolist() == [1, 2, -1]
+    # all four attempts (another start, more iterations, a stiffer penalty) ran the program
+    # the straight-line batch compiled: the retries are padded to its batch of 3
+    assert trajopt.batch_program(options)._cache_size() == compiled
     assert np.asarray(sol.converged).tolist() == [True, True, False]
     assert float(sol.max_defect[0]) <= 1e-9 and float(sol.max_defect[1]) <= 1e-9
     np.testing.assert_allclose(sol.objective[0], line.objective[0], rtol=1e-8)
@@ -309,10 +313,12 @@ def test_the_stiff_penalty_stage_rescues_what_the_line_does_not_solve():
     options = trajopt.SolverOptions(num_nodes=21, max_iterations=100)
     line = trajopt.batch_solver(options)(batch)
     assert not np.asarray(line.converged).any()
+    compiled = trajopt.batch_program(options)._cache_size()
     sol, stage = trajopt.retry_failures(
         batch, line, options, retry_line=False, retry_iterations=100
     )
     assert stage.tolist() == [3, 3] and bool(np.asarray(sol.converged).all())
+    assert trajopt.batch_program(options)._cache_size() == compiled  # no new program
     assert float(np.max(sol.iterations)) <= 100 and float(np.max(sol.max_defect)) <= 1e-6
     assert float(np.max(sol.max_bound_violation)) <= 1e-9
     # the rescued plans replace the failed attempts: these are other trajectories
