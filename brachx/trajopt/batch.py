@@ -22,7 +22,15 @@ import jax.numpy as jnp
 import numpy as np
 
 from brachx.trajopt.problem import Problem
-from brachx.trajopt.solver import Solution, SolverOptions, initial_guess, solve
+from brachx.trajopt.solver import (
+    Solution,
+    SolverOptions,
+    initial_guess,
+    program_structure,
+    solve,
+    traced_limits,
+    with_limits,
+)
 
 
 def stack_problems(problems: list[Problem]) -> Problem:
@@ -30,25 +38,18 @@ def stack_problems(problems: list[Problem]) -> Problem:
     return jax.tree.map(lambda *xs: jnp.stack(xs), *problems)
 
 
-# The options that change the compiled program; the others are traced arguments.
-_TRACED = {"max_iterations": 0, "penalty_init": 0.0}
-
-
 def batch_program(options: SolverOptions) -> Callable[..., Solution]:
-    """The compiled program behind every batched solve with the structure of ``options``:
-    ``jit(vmap(solve))`` over (problems, X (B, N, 4), U (B, N, 1), max_iterations,
-    penalty_init), the last two traced and shared by the batch.  Its ``_cache_size()``
-    counts the batch shapes compiled."""
-    return _program(dataclasses.replace(options, **_TRACED))
+    """The compiled program behind every batched solve with the structure of ``options``
+    (:func:`brachx.trajopt.solver.program_structure`): ``jit(vmap(solve))`` over (problems,
+    X (B, N, 4), U (B, N, 1), max_iterations, penalty_init), the last two traced and shared
+    by the batch.  Its ``_cache_size()`` counts the batch shapes compiled."""
+    return _program(program_structure(options))
 
 
 @functools.lru_cache(maxsize=16)
 def _program(structure: SolverOptions) -> Callable[..., Solution]:
     def one(problem, x, u, max_iterations, penalty_init):
-        options = dataclasses.replace(
-            structure, max_iterations=max_iterations, penalty_init=penalty_init
-        )
-        return solve(problem, options, (x, u))
+        return solve(problem, with_limits(structure, max_iterations, penalty_init), (x, u))
 
     return jax.jit(jax.vmap(one, in_axes=(0, 0, 0, None, None)))
 
@@ -61,11 +62,7 @@ def _line_guesses(num_nodes: int, velocity: bool) -> Callable[[Problem], tuple]:
 def _run(options: SolverOptions, problems: Problem, x: jax.Array, u: jax.Array) -> Solution:
     dtype = problems.x0.dtype
     return batch_program(options)(
-        problems,
-        jnp.asarray(x, dtype),
-        jnp.asarray(u, dtype),
-        jnp.asarray(options.max_iterations, jnp.int32),
-        jnp.asarray(options.penalty_init, dtype),
+        problems, jnp.asarray(x, dtype), jnp.asarray(u, dtype), *traced_limits(options, dtype)
     )
 
 

@@ -401,10 +401,38 @@ def _summarise(s: _State, problem: Problem, n: int, tol_c: float) -> Solution:
     )
 
 
+def program_structure(options: SolverOptions) -> SolverOptions:
+    """``options`` with the fields that compiled programs take as traced arguments
+    (``max_iterations``, ``penalty_init``) zeroed: the key of one compiled program."""
+    return dataclasses.replace(options, max_iterations=0, penalty_init=0.0)
+
+
+def traced_limits(options: SolverOptions, dtype: jnp.dtype) -> tuple[jax.Array, jax.Array]:
+    """(max_iterations, penalty_init) of ``options`` as the traced arguments of a program."""
+    return (
+        jnp.asarray(options.max_iterations, jnp.int32),
+        jnp.asarray(options.penalty_init, dtype),
+    )
+
+
+def with_limits(
+    structure: SolverOptions, max_iterations: jax.Array, penalty_init: jax.Array
+) -> SolverOptions:
+    """The options of a solve inside a program: ``structure`` with the traced limits."""
+    return dataclasses.replace(structure, max_iterations=max_iterations, penalty_init=penalty_init)
+
+
 @functools.lru_cache(maxsize=16)
+def _single_program(structure: SolverOptions) -> Callable[..., Solution]:
+    return jax.jit(lambda problem, it, rho: solve(problem, with_limits(structure, it, rho)))
+
+
 def single_solver(options: SolverOptions) -> Callable[[Problem], Solution]:
-    """``jit(solve)`` for ``options`` (cached)."""
-    return jax.jit(functools.partial(solve, options=options))
+    """Jitted :func:`solve` of one problem from the straight line; every ``options`` with the
+    same :func:`program_structure` runs one compiled program (``max_iterations`` and
+    ``penalty_init`` are traced)."""
+    program = _single_program(program_structure(options))
+    return lambda problem: program(problem, *traced_limits(options, problem.x0.dtype))
 
 
 def solve_checked(problem: Problem, options: SolverOptions = DEFAULT_OPTIONS) -> Solution:
