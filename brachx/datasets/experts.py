@@ -136,7 +136,8 @@ def track(
     target_xz: jax.Array,
 ) -> dict[str, jax.Array]:
     """PD rollout of one robot (pure; vmap it): states (S+1, 5), torques (S, 1), errors."""
-    d0 = make_data(mx, *servo.full_state(mx.nq, x0[:2], x0[2:]))
+    # poses only: the rollout's first mjx.step computes the rest (the same to the bit)
+    d0 = make_data(mx, *servo.full_state(mx.nq, x0[:2], x0[2:]), kinematics_only=True)
 
     def policy(m, d):
         tau = pd.elbow_command(ref, gains, limit, d.time, d.qpos[:2], d.qvel[:2])

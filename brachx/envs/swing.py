@@ -203,9 +203,13 @@ def start_states(
     return jnp.concatenate([q0, jnp.zeros_like(q0)], axis=-1)
 
 
-def initial_data(mx: mjx.Model, x0: jax.Array) -> mjx.Data:
-    """The swing model's data at x0 (4,) [q1, q2, dq1, dq2], hand B upright, time 0."""
-    return make_data(mx, *servo.full_state(mx.nq, x0[:2], x0[2:]))
+def initial_data(mx: mjx.Model, x0: jax.Array, kinematics_only: bool = False) -> mjx.Data:
+    """The swing model's data at x0 (4,) [q1, q2, dq1, dq2], hand B upright, time 0.
+
+    ``kinematics_only``: poses only (:func:`brachx.robot.sim.make_data`), for a state whose
+    next use is ``mjx.step``; the rollout after it is the same to the bit.
+    """
+    return make_data(mx, *servo.full_state(mx.nq, x0[:2], x0[2:]), kinematics_only=kinematics_only)
 
 
 def observation(d: mjx.Data, t: jax.Array, context: jax.Array) -> jax.Array:
@@ -256,7 +260,7 @@ def rollout(
     ``hand`` (S, 2) grasp-point x-z after the step [m], ``work`` (S,) |tau dq2| dt [J],
     ``hand0`` (2,) grasp-point x-z at the start, ``finite`` () no NaN anywhere.
     """
-    d0 = initial_data(mx, x0)
+    d0 = initial_data(mx, x0, kinematics_only=True)  # the scan's mjx.step does the rest
     dt = s.control_dt
     ctx = jnp.zeros((0,), jnp.float32) if context is None else jnp.asarray(context, jnp.float32)
 

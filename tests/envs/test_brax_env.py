@@ -63,7 +63,14 @@ def swing_run():
             jnp.moveaxis(taus[:HORIZON_STEPS], 0, 1),
             pool.context[jnp.asarray(IDX)],
         )
-        return s0, rec, ref
+        # One control period from the reset's full forward pass and from poses only (what
+        # the rollout starts from): mjx.step recomputes everything else, to the bit.
+        mxs = swing.select(pool, jnp.asarray(IDX))
+        poses = jax.vmap(lambda m, x: swing.initial_data(m, x, kinematics_only=True),
+                         in_axes=(pool.in_axes, 0))(mxs, x0)  # fmt: skip
+        period = jax.vmap(lambda m, d: swing.control_step(m, d, jnp.ones(1), s)[0],
+                          in_axes=(pool.in_axes, 0))  # fmt: skip
+        return s0, rec, ref | {"from_forward": period(mxs, d0), "from_poses": period(mxs, poses)}
 
     s0, rec, ref = jax.jit(run, compiler_options=QUICK)(jax.random.PRNGKey(0))
     return env, pool, s, jax.device_get((s0, rec, ref))
@@ -81,6 +88,13 @@ def test_wrap_with_domain_randomization_runs_four_robots(swing_run):
     assert np.all(np.abs(s0.obs[:, 1:3] - q_start) <= np.radians(10.0) + 1e-6)
     assert len({tuple(np.round(c, 6)) for c in s0.obs[:, 5:]}) == 4  # four different robots
     assert np.all(reward[:HORIZON_STEPS] < 0) and not done[: HORIZON_STEPS - 1].any()
+
+
+def test_a_step_from_poses_only_equals_one_from_the_full_forward_pass(swing_run):
+    *_, (_, _, ref) = swing_run
+    a, b = ref["from_forward"], ref["from_poses"]
+    for name in ("qpos", "qvel", "qacc", "site_xpos", "time"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
 
 
 def test_steps_are_the_rollouts_physics(swing_run):
