@@ -4,15 +4,16 @@ from __future__ import annotations
 
 import json
 import re
-import subprocess
-import sys
 
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from brachx.app import cli
 from brachx.control import pd
 from brachx.datasets import experts
+from brachx.utils.configs import load_config
+from brachx.utils.paths import CONFIGS_DIR
 
 pytestmark = pytest.mark.usefixtures("float64_module")
 
@@ -46,13 +47,20 @@ def _experts_cli(workdir) -> list[str]:
     ]
 
 
+def _tiny_config():
+    """The config of :func:`_experts_cli` with ``solve_chunk=2``, for a run in this process."""
+    c = load_config(CONFIGS_DIR / "experts.py")
+    c.update(dict(num_experts=3, num_nodes=11, solve_chunk=2))
+    return c
+
+
 @pytest.mark.slow
-def test_experts_job_tiny_and_resumed_after_a_kill(tmp_path, kill_when):
-    cmd = [sys.executable, *_experts_cli(tmp_path), "--config.solve_chunk=2"]
-    out = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
-    assert out.returncode == 0, out.stderr[-3000:]
-    printed = re.search(r"experts: (\d+) / 3 converged", out.stdout)
-    assert printed, out.stdout[-2000:]
+def test_experts_job_tiny_and_resumed_after_a_kill(tmp_path, kill_when, capsys):
+    # run here, through train.py's entry: the resume below reuses its compiled solver
+    assert cli.train(_tiny_config(), tmp_path) == 0
+    out = capsys.readouterr().out
+    printed = re.search(r"experts: (\d+) / 3 converged", out)
+    assert printed, out[-2000:]
     cfg = json.loads((tmp_path / "config.json").read_text())
     assert cfg["job"] == "experts" and cfg["num_experts"] == 3
     nominal = np.load(tmp_path / "nominal.npz")
@@ -80,18 +88,20 @@ def test_experts_job_tiny_and_resumed_after_a_kill(tmp_path, kill_when):
     assert sorted(p.name for p in (tmp_path / "chunks").iterdir()) == [
         "solve_0.npz", "solve_1.npz", "store.json"
     ]  # fmt: skip
-    assert re.search(r"experts: solve: chunk 2/2 done", out.stdout), out.stdout[-2000:]
+    assert re.search(r"experts: solve: chunk 2/2 done", out), out[-2000:]
 
-    # Killed (SIGKILL) once its first chunk is solved, then restarted with the same command:
-    # the second run solves only the rest and writes the same experts.npz, to the bit.
+    # train.py killed (SIGKILL) once its first chunk is solved, then the same config resumed
+    # here: the run solves only the rest and writes the same experts.npz, to the bit (the
+    # killed process's chunk included).
     from brachx.utils.paths import REPO_ROOT
 
     again = tmp_path / "killed"
     cmd = [*_experts_cli(again), "--config.solve_chunk=2"]
     printed = kill_when(cmd, (again / "chunks" / "solve_0.npz").exists, cwd=REPO_ROOT)
     assert not (again / "experts.npz").exists(), printed
-    out = subprocess.run([sys.executable, *cmd], capture_output=True, text=True, timeout=900)
-    assert out.returncode == 0, out.stderr[-3000:]
+    first = (again / "chunks" / "solve_0.npz").stat().st_mtime_ns
+    assert cli.train(_tiny_config(), again) == 0
+    assert (again / "chunks" / "solve_0.npz").stat().st_mtime_ns == first  # read, not re-solved
     resumed = experts.load_experts(again / "experts.npz", converged_only=False)
     assert resumed.config == data.config
     for key, v in data.arrays.items():
