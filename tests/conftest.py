@@ -30,6 +30,14 @@ def closed_qpos(cfg):
     return grasp.closed_start_qpos(cfg)
 
 
+@pytest.fixture(scope="session")
+def quick_compile():
+    """XLA compiler options for a test's own program that runs a few steps once: LLVM's
+    optimisation off (compile time is such a program's cost; the full model's compile about
+    110 s -> 70 s on 2 cores). Never for the jobs' programs, which the tests run as shipped."""
+    return {"xla_backend_optimization_level": 0, "xla_llvm_disable_expensive_passes": True}
+
+
 @pytest.fixture(scope="module")
 def float64_module():
     """Float64 for one test module (a module-level switch would leak into every later test)."""

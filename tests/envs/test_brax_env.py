@@ -24,13 +24,11 @@ from brachx.envs import swing
 HORIZON_STEPS = 6  # control steps per swing episode
 N_STEPS = 8  # the episode, then two steps of the next one
 IDX = np.array([1, 2, 3, 4])  # the pool robots of the four environments
-# The programs here run a few dozen steps: compile time is their cost, so XLA's backend
-# (LLVM) optimisation is off (the full model's compile: about 110 s -> 70 s on 2 cores).
-QUICK = {"xla_backend_optimization_level": 0, "xla_llvm_disable_expensive_passes": True}
+# The programs here run a few dozen steps, so they are compiled with ``quick_compile``.
 
 
 @pytest.fixture(scope="module")
-def swing_run():
+def swing_run(quick_compile):
     s = swing.EnvSettings(horizon=HORIZON_STEPS * swing.EnvSettings().control_dt)
     assert s.num_steps == HORIZON_STEPS
     pool = swing.build_pool(5, 0, s.sim_dt)
@@ -72,7 +70,7 @@ def swing_run():
                           in_axes=(pool.in_axes, 0))  # fmt: skip
         return s0, rec, ref | {"from_forward": period(mxs, d0), "from_poses": period(mxs, poses)}
 
-    s0, rec, ref = jax.jit(run, compiler_options=QUICK)(jax.random.PRNGKey(0))
+    s0, rec, ref = jax.jit(run, compiler_options=quick_compile)(jax.random.PRNGKey(0))
     return env, pool, s, jax.device_get((s0, rec, ref))
 
 
@@ -146,7 +144,7 @@ def test_randomization_fn_draws_robots_as_brax_training_passes_its_keys(swing_ru
 
 
 @pytest.mark.slow
-def test_full_model_under_vmap_and_episode_wrappers():
+def test_full_model_under_vmap_and_episode_wrappers(quick_compile):
     from brachx.control import brachiation as br
     from brachx.control import pd
     from brachx.envs import brachiation as E
@@ -176,7 +174,7 @@ def test_full_model_under_vmap_and_episode_wrappers():
         step = lambda st, _: (wrapped.step(st, jnp.zeros((batch, 1))), None)  # noqa: E731
         return s0, jax.lax.scan(step, s0, None, length=n)[0]
 
-    s0, sn = jax.device_get(jax.jit(run, compiler_options=QUICK)(jax.random.PRNGKey(0)))
+    s0, sn = jax.device_get(jax.jit(run, compiler_options=quick_compile)(jax.random.PRNGKey(0)))
     assert sn.obs.shape == (batch, 5) and np.all(np.isfinite(sn.obs))
     assert np.all(sn.obs[:, 0] == pytest.approx(n * env.dt, rel=1e-4))  # t of swing 0
     np.testing.assert_array_equal(sn.pipeline_state.steps, n)  # the brachx state is carried

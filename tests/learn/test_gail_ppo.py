@@ -158,7 +158,7 @@ def test_ppo_state_holds_the_value_net_and_statistics(ppo_parts):
     np.testing.assert_array_equal(np.asarray(pol.obs_std), np.full(9, 2.0))
 
 
-def test_gradient_penalty_flattens_the_discriminator_on_expert_pairs():
+def test_gradient_penalty_flattens_the_discriminator_on_expert_pairs(quick_compile):
     """Twenty discriminator steps of one epoch with and without the R1 penalty, from the same
     start: the penalty is logged only when on, and it leaves the logit's gradient on expert
     pairs several times smaller."""
@@ -170,7 +170,8 @@ def test_gradient_penalty_flattens_the_discriminator_on_expert_pairs():
         )
         expert = gail.expert_pairs(data, s.robot_inputs)
         tr = gail.make_trainer(s, gail.build_pool(s), expert)
-        state, m = jax.jit(tr.epoch)(tr.init(jax.random.key(0)), jax.random.key(1))
+        init, epoch = (jax.jit(f, compiler_options=quick_compile) for f in (tr.init, tr.epoch))
+        state, m = epoch(init(jax.random.key(0)), jax.random.key(1))  # each run once
         assert ("disc/grad_penalty" in m) == (w > 0)
         obs, tau = expert.obs[:512], expert.torque[:512]
         one = lambda o, t, dp=state.disc, tr=tr: tr.disc_logit(dp, o, t)  # noqa: E731
