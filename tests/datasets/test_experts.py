@@ -13,7 +13,7 @@ from brachx.app import cli
 from brachx.control import pd
 from brachx.datasets import experts
 from brachx.utils.configs import load_config
-from brachx.utils.paths import CONFIGS_DIR
+from brachx.utils.paths import CONFIGS_DIR, REPO_ROOT
 
 pytestmark = pytest.mark.usefixtures("float64_module")
 
@@ -35,22 +35,20 @@ def test_reference_interpolation_and_pd_law():
     assert float(pd.pd_torque(g, 0.0, 0.0, -5.0, 0.0, 12.0)) == -12.0
 
 
+# the experts job on 3 small problems in two chunks, the second padded
+TINY = dict(num_experts=3, num_nodes=11, solve_chunk=2)
+
+
 def _experts_cli(workdir) -> list[str]:
-    """The experts job on 3 small problems (with ``--config.solve_chunk=2``: two chunks,
-    the second padded)."""
-    return [
-        "train.py",
-        "--config=configs/experts.py",
-        f"--workdir={workdir}",
-        "--config.num_experts=3",
-        "--config.num_nodes=11",
-    ]
+    """``train.py`` running the job with the fields of :data:`TINY`."""
+    flags = [f"--config.{k}={v}" for k, v in TINY.items()]
+    return ["train.py", "--config=configs/experts.py", f"--workdir={workdir}", *flags]
 
 
 def _tiny_config():
-    """The config of :func:`_experts_cli` with ``solve_chunk=2``, for a run in this process."""
+    """The config of :func:`_experts_cli`, for a run in this process."""
     c = load_config(CONFIGS_DIR / "experts.py")
-    c.update(dict(num_experts=3, num_nodes=11, solve_chunk=2))
+    c.update(TINY)
     return c
 
 
@@ -93,10 +91,8 @@ def test_experts_job_tiny_and_resumed_after_a_kill(tmp_path, kill_when, capsys):
     # train.py killed (SIGKILL) once its first chunk is solved, then the same config resumed
     # here: the run solves only the rest and writes the same experts.npz, to the bit (the
     # killed process's chunk included).
-    from brachx.utils.paths import REPO_ROOT
-
     again = tmp_path / "killed"
-    cmd = [*_experts_cli(again), "--config.solve_chunk=2"]
+    cmd = _experts_cli(again)
     printed = kill_when(cmd, (again / "chunks" / "solve_0.npz").exists, cwd=REPO_ROOT)
     assert not (again / "experts.npz").exists(), printed
     first = (again / "chunks" / "solve_0.npz").stat().st_mtime_ns
