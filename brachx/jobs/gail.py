@@ -42,6 +42,7 @@ from brachx.learn.gail import (
 from brachx.learn.gail.checkpoint import REMAKE, manager, policy_arrays
 from brachx.learn.gail.settings import GENERATOR_FIELDS, REWARD_TYPES
 from brachx.robot.perturb import PAPER_RANGES
+from brachx.utils.checkpoints import committed
 from brachx.utils.checks import (
     MAX_SEED,
     MAX_TORQUE,
@@ -261,9 +262,9 @@ def run(config: Any, workdir: str | os.PathLike) -> dict[str, Any]:
 
     mgr = manager(workdir / "checkpoints")
     ckpt_cfg = {k: v for k, v in cfg_dict.items() if k not in RESUMABLE_FIELDS}
-    abstract = jax.eval_shape(tr.init, rng)
     step = mgr.latest_step()
     if step is not None:
+        abstract = compiled.init.eval_shape(rng)  # the jit's own trace, when it has one
         meta = mgr.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))["meta"]
         old = {k: v for k, v in meta["info"]["config"].items() if k not in RESUMABLE_FIELDS}
         if old != ckpt_cfg:
@@ -272,13 +273,15 @@ def run(config: Any, workdir: str | os.PathLike) -> dict[str, Any]:
                 f"{workdir / 'checkpoints'} holds a run with a different config ({diff});"
                 " use another workdir"
             )
-        state = mgr.restore(
-            step, args=ocp.args.Composite(state=ocp.args.StandardRestore(abstract))
-        )["state"]
+        state = committed(
+            mgr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(abstract)))[
+                "state"
+            ]
+        )
         print(f"gail: resumed from epoch {int(state.epoch)}", flush=True)
     else:
         t0 = time.perf_counter()
-        state = jax.block_until_ready(compiled.init(rng))
+        state = jax.block_until_ready(committed(compiled.init(rng)))
         dag = f", DAgger {s.dagger_rounds} rounds x {s.dagger_envs} swings" * (s.dagger_rounds > 0)
         took = time.perf_counter() - t0
         print(f"gail: init (behaviour cloning {s.bc_steps} steps{dag}) {took:.1f} s")

@@ -75,6 +75,31 @@ def orbax_reason(err: BaseException) -> str:
     return f"{type(err).__name__}: {first[:200]}"
 
 
+def committed(tree: Any) -> Any:
+    """``tree`` with every array leaf strongly typed and committed to the default device, as
+    Orbax restores arrays.
+
+    A jitted program is lowered for its arguments' types and placement: a fresh state (the
+    uncommitted, partly weakly typed output of a jitted init) and the same state restored
+    from a checkpoint (committed, strongly typed) get two different programs, each traced,
+    lowered and compiled, and the persistent compilation cache cannot serve one with the
+    other.  A job passes both kinds through this before the first call, so that a resumed run
+    reuses the program of the run it resumes (in the same process or from the cache)."""
+    import jax
+    import jax.numpy as jnp
+
+    dev = jax.devices()[0]
+
+    def one(a):
+        if not isinstance(a, jax.Array):
+            return a
+        if not jax.dtypes.issubdtype(a.dtype, jax.dtypes.prng_key):
+            a = jnp.asarray(a, dtype=a.dtype)  # an explicit dtype drops the weak type
+        return jax.device_put(a, dev)
+
+    return jax.tree.map(one, tree)
+
+
 def restore_state(path: Path, target: Any, kind: str, hidden: list[int]) -> Any:
     """The arrays of ``path/state`` restored into the abstract pytree ``target``."""
     import orbax.checkpoint as ocp

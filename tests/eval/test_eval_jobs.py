@@ -163,14 +163,13 @@ def _eval_cli(workdir) -> list[str]:
 
 
 def test_killed_eval_resumes_and_ends_bit_identical(
-    evaluated, kill_when, without_timings, tmp_path
+    evaluated, runner, kill_when, without_timings, tmp_path, capsys
 ):
-    """eval.py killed (SIGKILL) once its first cell is stored, then restarted with the same
-    command: it runs only the second cell, and its metrics.json equals the uninterrupted
-    in-process run's to the bit (timings aside), in another process."""
-    import subprocess
-    import sys
-
+    """eval.py killed (SIGKILL) once its first cell is stored, then resumed in the same
+    workdir with the same config: it runs only the second cell, and its metrics.json equals
+    the uninterrupted in-process run's to the bit (timings aside).  The resume goes through
+    the job in this process, on this file's runner (whose rollout is compiled already); the
+    cell it reads back is the killed process's, as that process stored it."""
     from brachx.utils.paths import REPO_ROOT
 
     work = tmp_path / "run"
@@ -180,12 +179,12 @@ def test_killed_eval_resumes_and_ends_bit_identical(
         not (work / "metrics.json").exists()
         and not (work / "cells" / "gail_robots_2x.json").exists()
     ), printed
-    again = subprocess.run(
-        [sys.executable, *_eval_cli(work)], cwd=REPO_ROOT, capture_output=True, text=True,
-        timeout=900,
-    )  # fmt: skip
-    assert again.returncode == 0, again.stdout[-2000:] + again.stderr[-2000:]
-    assert "1 of 2 cells done before" in again.stdout, again.stdout
+    stored = first.read_bytes()
+    c = _config("eval.py")
+    c.scales = "1,2"
+    eval_job.run(c, work, runner)
+    assert "1 of 2 cells done before" in capsys.readouterr().out
+    assert first.read_bytes() == stored  # read back, not run again
     resumed = json.loads((work / "metrics.json").read_text())
     uninterrupted = json.loads((evaluated[2] / "metrics.json").read_text())
     assert without_timings(resumed) == without_timings(uninterrupted)
