@@ -248,6 +248,20 @@ def run(config: Any, workdir: str | os.PathLike) -> dict[str, Any]:
     cfg_dict = config_dict(config)
     every = max(1, int(config.checkpoint_every))
 
+    # a checkpoint of another config is refused before anything is built
+    mgr = manager(workdir / "checkpoints")
+    ckpt_cfg = {k: v for k, v in cfg_dict.items() if k not in RESUMABLE_FIELDS}
+    step = mgr.latest_step()
+    if step is not None:
+        meta = mgr.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))["meta"]
+        old = {k: v for k, v in meta["info"]["config"].items() if k not in RESUMABLE_FIELDS}
+        if old != ckpt_cfg:
+            diff = sorted(k for k in set(old) | set(ckpt_cfg) if old.get(k) != ckpt_cfg.get(k))
+            raise CheckpointError(
+                f"{workdir / 'checkpoints'} holds a run with a different config ({diff});"
+                " use another workdir"
+            )
+
     t0 = time.perf_counter()
     compiled = _compiled_run(s, str(experts_path(config)), every)
     pool, expert, tr = compiled.pool, compiled.expert, compiled.trainer
@@ -260,19 +274,8 @@ def run(config: Any, workdir: str | os.PathLike) -> dict[str, Any]:
     )
     rng = jax.random.key(s.seed)
 
-    mgr = manager(workdir / "checkpoints")
-    ckpt_cfg = {k: v for k, v in cfg_dict.items() if k not in RESUMABLE_FIELDS}
-    step = mgr.latest_step()
     if step is not None:
         abstract = compiled.init.eval_shape(rng)  # the jit's own trace, when it has one
-        meta = mgr.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))["meta"]
-        old = {k: v for k, v in meta["info"]["config"].items() if k not in RESUMABLE_FIELDS}
-        if old != ckpt_cfg:
-            diff = sorted(k for k in set(old) | set(ckpt_cfg) if old.get(k) != ckpt_cfg.get(k))
-            raise CheckpointError(
-                f"{workdir / 'checkpoints'} holds a run with a different config ({diff});"
-                " use another workdir"
-            )
         state = committed(
             mgr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(abstract)))[
                 "state"
