@@ -1,6 +1,11 @@
-"""Shared fixtures: models are built once per session (they are pure functions of the config)."""
+"""Shared fixtures: models are built once per session (they are pure functions of the config).
+And ``--compile-log=DIR``: where the suite's time goes, per test and program."""
 
 from __future__ import annotations
+
+import logging
+import os
+import re
 
 import jax
 import pytest
@@ -103,3 +108,66 @@ def _without_timings(doc):
 @pytest.fixture(scope="session")
 def without_timings():
     return _without_timings
+
+
+# -- where the suite's time goes: ``pytest --compile-log=DIR`` ---------------------------------
+
+_COMPILE_STEP = re.compile(
+    r"Finished (tracing \+ transforming|jaxpr to MLIR module conversion|XLA compilation)"
+    r" (?:of )?(\S+).* in ([0-9.]+) sec"
+)
+_JAX_LOGGERS = ("jax._src.dispatch", "jax._src.compiler", "jax._src.interpreters.pxla")
+
+
+class _CompileLog(logging.Handler):
+    """Writes ``test <TAB> step <TAB> program <TAB> seconds`` for every trace, lowering and XLA
+    compilation of at least 1 s, and ``test <TAB> cache hit <TAB> program`` for every program
+    the persistent cache served, to ``DIR/<worker>.tsv``."""
+
+    def __init__(self, path):
+        super().__init__()
+        self.test = "(collection)"
+        self.file = open(path, "a", buffering=1)  # noqa: SIM115 (open for the session)
+
+    def emit(self, record):
+        msg = record.getMessage()
+        m = _COMPILE_STEP.search(msg)
+        if m and float(m.group(3)) >= 1.0:
+            self.file.write(f"{self.test}\t{m.group(1)}\t{m.group(2)}\t{m.group(3)}\n")
+        elif msg.startswith("Persistent compilation cache hit"):
+            self.file.write(f"{self.test}\tcache hit\t{msg.split(chr(39))[1]}\n")
+
+    def arm(self):
+        """(Re-)attach: a test may reconfigure logging (Ray does)."""
+        jax.config.update("jax_log_compiles", True)
+        for name in _JAX_LOGGERS:
+            lg = logging.getLogger(name)
+            lg.disabled = False
+            lg.setLevel(logging.DEBUG)
+            if self not in lg.handlers:
+                lg.addHandler(self)
+
+
+def pytest_addoption(parser):
+    parser.addoption(
+        "--compile-log",
+        metavar="DIR",
+        help="log every JAX trace, lowering and XLA compilation of >= 1 s, and every"
+        " persistent-cache hit, with its test, to DIR/<worker>.tsv",
+    )
+
+
+def pytest_configure(config):
+    where = config.getoption("--compile-log")
+    if where:
+        os.makedirs(where, exist_ok=True)
+        worker = os.environ.get("PYTEST_XDIST_WORKER", "main")
+        config._compile_log = _CompileLog(os.path.join(where, f"{worker}.tsv"))
+        config._compile_log.arm()
+
+
+def pytest_runtest_setup(item):
+    log = getattr(item.config, "_compile_log", None)
+    if log is not None:
+        log.test = item.nodeid
+        log.arm()
