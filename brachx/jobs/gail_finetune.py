@@ -17,6 +17,7 @@ round's fit draws from the key the uninterrupted run would have at that round.
 from __future__ import annotations
 
 import csv
+import json
 import time
 from pathlib import Path
 from typing import Any
@@ -92,22 +93,37 @@ def _resume(store: UnitStore, net, rounds: int) -> tuple[list[dict], list[Labell
     return rows, [data], load_policy(last / "policy")
 
 
+_EPISODES: dict[str, dict[str, Any]] = {}  # the last config's setup and recorder
+
+
+def _episodes(config) -> dict[str, Any]:
+    """``{"setup": EpisodeSetup, "record": Recorder | None}`` of ``config``, kept for the last
+    config run in this process: a run of the same config again (a resume) rolls out on the
+    recorder compiled by the run before, instead of tracing and compiling it again."""
+    key = json.dumps(config_dict(config), sort_keys=True, default=str)
+    if key not in _EPISODES:
+        grasp_fn = grasp_controller(
+            str(config.grasp), RobotConfig.finger_torque_limit, config.grasp_checkpoint or None
+        )
+        _EPISODES.clear()
+        _EPISODES[key] = {"setup": EpisodeSetup.from_config(config, grasp_fn), "record": None}
+    return _EPISODES[key]
+
+
 def run(config, workdir: str | Path) -> dict[str, Any]:
     """The job: ``rounds`` of roll out, label, aggregate, refit; then export the policy."""
     settings = validate(config)
     workdir = Path(workdir)
     workdir.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
-    grasp_fn = grasp_controller(
-        str(config.grasp), RobotConfig.finger_torque_limit, config.grasp_checkpoint or None
-    )
-    setup = EpisodeSetup.from_config(config, grasp_fn)
+    episodes = _episodes(config)
+    setup = episodes["setup"]
     net = load_policy(config.gail_checkpoint)
     scales = settings["scales"]
     n = int(config.episodes)
     store = UnitStore(workdir / ROUNDS, config_dict(config))
     rows, agg, net = _resume(store, net, int(config.rounds))
-    record = None
+    record = episodes["record"]
     key = jax.random.key(int(config.seed))
     for _ in rows:  # the key the uninterrupted run has after these rounds
         key, _ = jax.random.split(key)
@@ -133,6 +149,7 @@ def run(config, workdir: str | Path) -> dict[str, Any]:
                 int(config.chunk),
                 record,
             )
+            episodes["record"] = record
             agg.append(data)
             succ[f"success_{scale:g}x"] = rate
         t_roll = time.perf_counter() - t0

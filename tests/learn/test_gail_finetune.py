@@ -141,22 +141,26 @@ def test_job_rolls_out_on_the_full_model_labels_both_hands_and_exports(finetuned
     np.testing.assert_allclose(y0, y_hat, atol=2e-4)
 
 
-def test_killed_job_resumes_from_its_last_round_and_ends_the_same(finetuned, kill_when, tmp_path):
-    """train.py killed (SIGKILL) once its first round is stored, then restarted with the same
-    command: it runs the second round only and ends with the uninterrupted run's policy,
-    labels and rounds.csv (times aside), bit for bit."""
-    import subprocess
-    import sys
-
+def test_killed_job_resumes_from_its_last_round_and_ends_the_same(
+    finetuned, kill_when, tmp_path, capsys
+):
+    """train.py killed (SIGKILL) once its first round is stored, then resumed with the same
+    config: it runs the second round only and ends with the uninterrupted run's policy,
+    labels and rounds.csv (times aside), bit for bit.  The resume goes through the job's
+    entry in this process, whose uninterrupted run compiled the recorder it reuses; the
+    round it reads back is the killed process's, as that process stored it."""
     _, _, straight = finetuned
     work = tmp_path / "run"
     cmd = ["train.py", "--config=configs/gail_finetune.py", f"--workdir={work}"]
     cmd += [f"--config.{k}={v}" for k, v in TINY.items()]
     kill_when(cmd, (work / "rounds" / "round_0.json").exists, cwd=REPO)
     assert not (work / "rounds" / "round_1.json").exists() and not (work / "policy").exists()
-    out = subprocess.run([sys.executable, *cmd], cwd=REPO, capture_output=True, text=True)
-    assert out.returncode == 0, out.stderr[-3000:]
-    assert "1 rounds done before" in out.stdout, out.stdout[-2000:]
+    stored = (work / "rounds" / "round_0.json").read_bytes()
+    capsys.readouterr()
+    assert cli.train(_config(**TINY), work) == 0
+    printed = capsys.readouterr().out
+    assert "1 rounds done before" in printed, printed[-2000:]
+    assert (work / "rounds" / "round_0.json").read_bytes() == stored  # read back, not re-run
     times = ("rollout_s", "round_s")
 
     def rows(d):
