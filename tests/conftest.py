@@ -116,7 +116,8 @@ _COMPILE_STEP = re.compile(
     r"Finished (tracing \+ transforming|jaxpr to MLIR module conversion|XLA compilation)"
     r" (?:of )?(\S+).* in ([0-9.]+) sec"
 )
-_JAX_LOGGERS = ("jax._src.dispatch", "jax._src.compiler", "jax._src.interpreters.pxla")
+# the "Finished ..." lines and the cache hits, both at WARNING with jax_log_compiles on
+_JAX_LOGGERS = ("jax._src.dispatch", "jax._src.compiler")
 
 
 class _CompileLog(logging.Handler):
@@ -135,7 +136,8 @@ class _CompileLog(logging.Handler):
         if m and float(m.group(3)) >= 1.0:
             self.file.write(f"{self.test}\t{m.group(1)}\t{m.group(2)}\t{m.group(3)}\n")
         elif msg.startswith("Persistent compilation cache hit"):
-            self.file.write(f"{self.test}\tcache hit\t{msg.split(chr(39))[1]}\n")
+            program = msg.split("'")[1]  # ... hit for 'jit_name' with key ...
+            self.file.write(f"{self.test}\tcache hit\t{program}\n")
 
     def arm(self):
         """(Re-)attach: a test may reconfigure logging (Ray does)."""
@@ -143,7 +145,7 @@ class _CompileLog(logging.Handler):
         for name in _JAX_LOGGERS:
             lg = logging.getLogger(name)
             lg.disabled = False
-            lg.setLevel(logging.DEBUG)
+            lg.setLevel(logging.WARNING)
             if self not in lg.handlers:
                 lg.addHandler(self)
 

@@ -276,11 +276,8 @@ def run(config: Any, workdir: str | os.PathLike) -> dict[str, Any]:
 
     if step is not None:
         abstract = compiled.init.eval_shape(rng)  # the jit's own trace, when it has one
-        state = committed(
-            mgr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(abstract)))[
-                "state"
-            ]
-        )
+        restore = ocp.args.Composite(state=ocp.args.StandardRestore(abstract))
+        state = committed(mgr.restore(step, args=restore)["state"])
         print(f"gail: resumed from epoch {int(state.epoch)}", flush=True)
     else:
         t0 = time.perf_counter()

@@ -180,9 +180,7 @@ def test_killed_eval_resumes_and_ends_bit_identical(
         and not (work / "cells" / "gail_robots_2x.json").exists()
     ), printed
     stored = first.read_bytes()
-    c = _config("eval.py")
-    c.scales = "1,2"
-    eval_job.run(c, work, runner)
+    eval_job.run(evaluated[0], work, runner)  # the uninterrupted run's config
     assert "1 of 2 cells done before" in capsys.readouterr().out
     assert first.read_bytes() == stored  # read back, not run again
     resumed = json.loads((work / "metrics.json").read_text())

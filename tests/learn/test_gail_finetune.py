@@ -149,7 +149,7 @@ def test_killed_job_resumes_from_its_last_round_and_ends_the_same(
     labels and rounds.csv (times aside), bit for bit.  The resume goes through the job's
     entry in this process, whose uninterrupted run compiled the recorder it reuses; the
     round it reads back is the killed process's, as that process stored it."""
-    _, _, straight = finetuned
+    config, _, straight = finetuned
     work = tmp_path / "run"
     cmd = ["train.py", "--config=configs/gail_finetune.py", f"--workdir={work}"]
     cmd += [f"--config.{k}={v}" for k, v in TINY.items()]
@@ -157,7 +157,7 @@ def test_killed_job_resumes_from_its_last_round_and_ends_the_same(
     assert not (work / "rounds" / "round_1.json").exists() and not (work / "policy").exists()
     stored = (work / "rounds" / "round_0.json").read_bytes()
     capsys.readouterr()
-    assert cli.train(_config(**TINY), work) == 0
+    assert cli.train(config, work) == 0
     printed = capsys.readouterr().out
     assert "1 rounds done before" in printed, printed[-2000:]
     assert (work / "rounds" / "round_0.json").read_bytes() == stored  # read back, not re-run
