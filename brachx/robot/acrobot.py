@@ -74,13 +74,13 @@ class AcrobotParams(NamedTuple):
     hand_offset: jax.Array  # (2,) [m]
 
 
-def _direction(angle: jax.Array) -> jax.Array:
+def link_direction(angle: jax.Array) -> jax.Array:
     """Unit vector (x, z) of a link at ``angle`` [rad] from the downward vertical."""
     return jnp.stack([jnp.sin(angle), -jnp.cos(angle)])
 
 
-def _across(angle: jax.Array) -> jax.Array:
-    """Unit vector (x, z) perpendicular to ``_direction`` (its derivative)."""
+def link_across(angle: jax.Array) -> jax.Array:
+    """Unit vector (x, z) perpendicular to ``link_direction`` (its derivative)."""
     return jnp.stack([jnp.cos(angle), jnp.sin(angle)])
 
 
@@ -88,20 +88,20 @@ def com_positions(p: AcrobotParams, q: jax.Array) -> jax.Array:
     """Centres of mass (2, 2) [m] in the (x, z) plane, relative to the pivot."""
     a1 = q[0]
     a2 = q[0] + q[1]
-    c1 = p.com[0, 0] * _direction(a1) + p.com[0, 1] * _across(a1)
-    elbow = p.length1 * _direction(a1)
-    c2 = elbow + p.com[1, 0] * _direction(a2) + p.com[1, 1] * _across(a2)
+    c1 = p.com[0, 0] * link_direction(a1) + p.com[0, 1] * link_across(a1)
+    elbow = p.length1 * link_direction(a1)
+    c2 = elbow + p.com[1, 0] * link_direction(a2) + p.com[1, 1] * link_across(a2)
     return jnp.stack([c1, c2])
 
 
 def elbow_position(p: AcrobotParams, q: jax.Array) -> jax.Array:
     """Elbow axis (2,) [m] in the (x, z) plane, relative to the pivot."""
-    return p.length1 * _direction(q[0])
+    return p.length1 * link_direction(q[0])
 
 
 def hand_position(p: AcrobotParams, q: jax.Array) -> jax.Array:
     """Grasp point of the swinging hand (2,) [m] in (x, z), relative to the pivot."""
-    return elbow_position(p, q) + p.length2 * _direction(q[0] + q[1])
+    return elbow_position(p, q) + p.length2 * link_direction(q[0] + q[1])
 
 
 def _link_angular_jacobian() -> jax.Array:
@@ -194,7 +194,7 @@ def closed_form_terms(p: AcrobotParams, q: jax.Array, dq: jax.Array) -> ClosedFo
     With ``r_i^2 = a_i^2 + b_i^2`` (``com[i] = (a_i, b_i)``), link angles
     ``phi1 = q1``, ``phi2 = q1 + q2`` and the coupling
     ``h(q2) = l1 (a2 cos q2 - b2 sin q2)`` (from ``e(phi1).e(phi2) = cos q2``,
-    ``e(phi1).d(phi2) = sin q2`` for the unit vectors of ``_direction`` d and
+    ``e(phi1).d(phi2) = sin q2`` for the unit vectors of ``link_direction`` d and
     ``_across`` e):
 
         T = 1/2 (m1 r1^2 + I1) dq1^2

@@ -26,9 +26,10 @@ its fingers into link 2) and keeps the three root joints and the elbow; contacts
 elbow).  The full model's brachiation controller holds the wrists by servos, so the locked
 hands are the rigid-hand limit of that (the swing model's ``"rigid"`` mode, for flight).
 
-Dynamics (:func:`mass_matrix`, :func:`bias_force`, :func:`forward_dynamics`) come from the
-kinetic and potential energy by automatic differentiation, like the acrobot's reference, so
-nothing is derived by hand; ``tests/robot/test_flight.py`` checks M and the bias forces
+Dynamics: :func:`mass_matrix`, :func:`bias_force` and :func:`forward_dynamics_autodiff`
+come from the kinetic and potential energy by automatic differentiation, like the acrobot's
+reference; :func:`forward_dynamics` is the same in closed form (cheaper to differentiate,
+equal to round-off).  ``tests/robot/test_flight.py`` checks M and the bias forces
 against MuJoCo's ``mj_fullM`` and ``qfrc_bias`` of the derived model, a rollout against
 MuJoCo's RK4, and that the centre of mass flies a parabola and the angular momentum about
 it stays constant under any elbow torque.
@@ -218,7 +219,53 @@ def bias_force(p: AcrobotParams, s: jax.Array, ds: jax.Array) -> jax.Array:
 
 
 def forward_dynamics(p: AcrobotParams, y: jax.Array, u: jax.Array) -> jax.Array:
-    """dy/dt (8,) for the state y (8,) and elbow torque u (1,) [N m]."""
+    """dy/dt (8,) for the state y (8,) and elbow torque u (1,) [N m], in closed form.
+
+    Equal to :func:`forward_dynamics_autodiff` to round-off, and about a tenth of its
+    cost to differentiate twice (the collocation solver's Hessians).  With the link unit
+    vectors d(a) = (sin a, -cos a), e(a) = d'(a), a1 = theta, a2 = theta + q2, the centres
+    of mass c1 = base + r1 and c2 = base + l1 d(a1) + r2 have the Jacobians
+    J1 = [I, r1', 0] and J2 = [I, l1 e(a1) + r2', r2'] (r' = dr/da), so
+    M = sum_b m_b J_b^T J_b + I_b w_b w_b^T + diag(0, 0, armature) and the bias is
+    sum_b m_b J_b^T (dJ_b/dt ds + (0, g)) with dJ1/dt ds = -|w1|^2 r1 and
+    dJ2/dt ds = -l1 w1^2 d(a1) - w2^2 r2 (planar links: no rotational Coriolis terms).
+    The base rows are eliminated by the Schur complement of the total mass.
+    """
+    s, ds = y[:4], y[4:]
+    a1, a2 = s[2], s[2] + s[3]
+    w1, w2 = ds[2], ds[2] + ds[3]
+    unit, across = acrobot.link_direction, acrobot.link_across
+    d1, e1, d2, e2 = unit(a1), across(a1), unit(a2), across(a2)
+    r1 = p.com[0, 0] * d1 + p.com[0, 1] * e1
+    r1p = p.com[0, 0] * e1 - p.com[0, 1] * d1
+    r2 = p.com[1, 0] * d2 + p.com[1, 1] * e2
+    r2p = p.com[1, 0] * e2 - p.com[1, 1] * d2
+    m1, m2 = p.mass[0], p.mass[1]
+    j1t = r1p  # d c1 / d theta (d c1 / d q2 = 0)
+    j2t, j2q = p.length1 * e1 + r2p, r2p
+    mt = m1 + m2
+    b = jnp.stack([m1 * j1t + m2 * j2t, m2 * j2q], axis=1)  # (2 xz, 2 [theta, q2])
+    d11 = m1 * j1t @ j1t + m2 * j2t @ j2t + p.inertia[0] + p.inertia[1] + p.armature[0]
+    d12 = m2 * j2t @ j2q + p.inertia[1]
+    d22 = m2 * j2q @ j2q + p.inertia[1] + p.armature[1]
+    g = jnp.stack([jnp.zeros_like(p.gravity), p.gravity])
+    acc1 = -(w1**2) * r1 + g
+    acc2 = -p.length1 * w1**2 * d1 - w2**2 * r2 + g
+    q_t = -(m1 * acc1 + m2 * acc2)
+    q_r = -jnp.stack([m1 * j1t @ acc1 + m2 * j2t @ acc2, m2 * j2q @ acc2])
+    q_r = q_r - p.damping * ds[2:] + jnp.stack([jnp.zeros_like(u[0]), u[0]])
+    s11 = d11 - b[:, 0] @ b[:, 0] / mt
+    s12 = d12 - b[:, 0] @ b[:, 1] / mt
+    s22 = d22 - b[:, 1] @ b[:, 1] / mt
+    rhs = q_r - b.T @ q_t / mt
+    det = s11 * s22 - s12**2
+    ddr = jnp.stack([s22 * rhs[0] - s12 * rhs[1], s11 * rhs[1] - s12 * rhs[0]]) / det
+    dd_base = (q_t - b @ ddr) / mt
+    return jnp.concatenate([ds, dd_base, ddr])
+
+
+def forward_dynamics_autodiff(p: AcrobotParams, y: jax.Array, u: jax.Array) -> jax.Array:
+    """Reference dy/dt (8,) from the autodiff :func:`mass_matrix` and :func:`bias_force`."""
     s, ds = y[:4], y[4:]
     damping = jnp.concatenate([jnp.zeros(2, y.dtype), p.damping])
     tau = jnp.zeros(4, y.dtype).at[3].set(u[0]) - damping * ds - bias_force(p, s, ds)

@@ -56,6 +56,17 @@ def test_mass_matrix_and_bias_match_mujoco(name, locks):
         np.testing.assert_allclose(flight.hand_b_position(p, jnp.asarray(s)), grasp, atol=1e-12)
 
 
+@pytest.mark.parametrize("name", sorted(ROBOTS))
+def test_closed_form_dynamics_equal_the_autodiff_reference(name):
+    _, p = _robot_and_locks(name, "other")
+    rng = np.random.default_rng(5)
+    for _ in range(16):
+        y = jnp.asarray(rng.normal(size=8) * [1, 1, 2, 2, 2, 2, 6, 6])
+        u = jnp.asarray(rng.normal(size=1) * 6.0)
+        ref = flight.forward_dynamics_autodiff(p, y, u)
+        np.testing.assert_allclose(flight.forward_dynamics(p, y, u), ref, rtol=1e-11, atol=1e-11)
+
+
 def test_rollout_matches_mujoco_rk4():
     m, p = _robot_and_locks("nominal", "release")
     m.opt.integrator = mujoco.mjtIntegrator.mjINT_RK4
