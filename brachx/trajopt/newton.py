@@ -259,3 +259,28 @@ def block_tridiag_solve(
         backward, jnp.zeros((nb,), diag.dtype), (chols, ys, upper_ext), reverse=True
     )
     return steps, ok
+
+
+def damped_newton_step(
+    diag: jax.Array, upper: jax.Array, grad: jax.Array, damping: jax.Array, options
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Newton step -(H + d I)^{-1} grad with the smallest d = damping * 8^j that is PD.
+
+    ``options`` gives ``max_damping_tries`` and ``damping_max``
+    (:class:`brachx.trajopt.solver.SolverOptions`).  Returns the step (N, b), whether a PD
+    factorisation was found and the d used.
+    """
+
+    def cond(c):
+        _, ok, d, j = c
+        return ~ok & (j < options.max_damping_tries)
+
+    def body(c):
+        _, _, d, j = c
+        d = jnp.where(j == 0, d, jnp.minimum(d * 8.0, options.damping_max))
+        step, ok = block_tridiag_solve(diag, upper, -grad, d)
+        return step, ok, d, j + 1
+
+    init = (jnp.zeros_like(grad), jnp.zeros((), bool), damping, jnp.zeros((), jnp.int32))
+    step, ok, d, _ = jax.lax.while_loop(cond, body, init)
+    return jnp.where(ok, step, 0.0), ok, d

@@ -51,8 +51,8 @@ import jax
 import jax.numpy as jnp
 
 from brachx.trajopt.newton import (
-    block_tridiag_solve,
     constraints_from,
+    damped_newton_step,
     defect_jacobians,
     gradient,
     hessian_blocks,
@@ -133,31 +133,96 @@ class Solution(NamedTuple):
     penalty: jax.Array  # () final rho [-]
 
 
-def _damped_newton_step(
-    diag: jax.Array,
-    upper: jax.Array,
-    grad: jax.Array,
-    damping: jax.Array,
-    options: SolverOptions,
-) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """Newton step -(H + d I)^{-1} grad with the smallest d = damping * 8^j that is PD.
+def outer_update(s, c, nu_t, viol, inner, converged, options: SolverOptions, tol_s: float):
+    """The method of multipliers' update, taken once the inner problem is solved (or after
+    ``max_inner`` steps) and not at a converged iterate: ``lam += rho c``, ``y = lam``,
+    ``nu = nu_t``, the inner tolerance tightened, and rho grown only when a solved inner
+    problem left the violation above ``violation_decrease`` of the last one.  ``s`` is a
+    solver state with ``lam, y, nu, rho, inner_tol, inner_count, last_violation``.
 
-    Returns the step (N, 5), whether a PD factorisation was found and the d used.
+    Returns (update, rho, lam, y, nu, inner_tol, last_violation).
     """
+    solved = inner <= s.inner_tol
+    update = (solved | (s.inner_count >= options.max_inner)) & ~converged
+    stalled = solved & (viol > options.violation_decrease * s.last_violation)
+    rho_up = jnp.minimum(s.rho * options.penalty_growth, options.penalty_max)
+    rho = jnp.where(update & stalled, rho_up, s.rho)
+    lam = jnp.where(update, s.lam + s.rho * c, s.lam)
+    y = jnp.where(update, lam, s.y)
+    nu = jnp.where(update, nu_t, s.nu)
+    tol_next = jnp.maximum(tol_s, options.inner_tol_decrease * s.inner_tol)
+    inner_tol = jnp.where(update, tol_next, s.inner_tol)
+    last_violation = jnp.where(update, viol, s.last_violation)
+    return update, rho, lam, y, nu, inner_tol, last_violation
 
-    def cond(c):
-        _, ok, d, j = c
-        return ~ok & (j < options.max_damping_tries)
 
-    def body(c):
-        _, _, d, j = c
-        d = jnp.where(j == 0, d, jnp.minimum(d * 8.0, options.damping_max))
-        step, ok = block_tridiag_solve(diag, upper, -grad, d)
-        return step, ok, d, j + 1
+def armijo_pick(m0, m1, alphas, slope, ok, eps) -> tuple[jax.Array, jax.Array]:
+    """(index of the longest acceptable step length, whether there is one): Armijo on the
+    merit (m1 at every trial length ``alphas``), or a change at rounding level near a
+    minimum; nothing is accepted unless ``ok``."""
+    good = m1 <= m0 + 1e-4 * alphas * slope + 16 * eps * jnp.abs(m0)
+    good &= jnp.isfinite(m1) & ok
+    pick = jnp.argmax(good)
+    return pick, good[pick]
 
-    init = (jnp.zeros_like(grad), jnp.zeros((), bool), damping, jnp.zeros((), jnp.int32))
-    step, ok, d, _ = jax.lax.while_loop(cond, body, init)
-    return jnp.where(ok, step, 0.0), ok, d
+
+def print_iteration(it, outer, search, damping, ok, objective) -> None:
+    """One line per Newton step (``verbose``; ``jax.debug.print``, for debugging only):
+    ``outer`` = (update, rho, viol, kkt, inner, merit), ``search`` = (alphas, pick, accept).
+    """
+    update, rho, viol, kkt, inner, merit = outer
+    alphas, pick, accept = search
+    jax.debug.print(
+        "it {i} upd {u} rho {r:.1e} viol {v:.2e} kkt {g:.2e} inner {h:.2e} M {f:.6e} "
+        "alpha {al:.3f} damp {d:.1e} ok {o} J {j:.5f}",
+        i=it,
+        u=update,
+        r=rho,
+        v=viol,
+        g=kkt,
+        h=inner,
+        f=merit,
+        al=jnp.where(accept, alphas[pick], 0.0),
+        d=damping,
+        o=ok,
+        j=objective,
+    )
+
+
+def carried(s, converged, update, multipliers, damping, inner_tol, last_violation, kkt, finite):
+    """The solver state's fields other than the iterate after a Newton step (a dict): the
+    multipliers ``(lam, nu, rho)`` frozen once converged, the counters advanced."""
+    lam, nu, rho = multipliers
+    return {
+        "lam": jnp.where(converged, s.lam, lam),
+        "nu": jnp.where(converged, s.nu, nu),
+        "rho": jnp.where(converged, s.rho, rho),
+        "damping": damping,
+        "inner_tol": inner_tol,
+        "inner_count": jnp.where(update, 0, s.inner_count) + 1,
+        "last_violation": last_violation,
+        "kkt": kkt,
+        "iterations": s.iterations + jnp.where(converged, 0, 1),
+        "outer": s.outer + update.astype(s.outer.dtype),
+        "done": converged,
+        "failed": ~finite,
+    }
+
+
+def next_damping(
+    damping: jax.Array, accept: jax.Array, pick: jax.Array, options: SolverOptions
+) -> jax.Array:
+    """The Levenberg damping after a line search: a full step (``pick`` 0) relaxes it by 4,
+    steps of length 1/2 or 1/4 keep it, shorter or rejected steps raise it by 8."""
+    return jnp.where(
+        accept & (pick == 0),
+        jnp.maximum(damping / 4.0, options.damping_min),
+        jnp.where(
+            accept & (pick <= 2),
+            damping,
+            jnp.minimum(jnp.maximum(damping, 1e-4) * 8.0, options.damping_max),
+        ),
+    )
 
 
 class _State(NamedTuple):
@@ -258,18 +323,9 @@ def solve(
         grad_m = gradient(s.w, a, b, problem, 2 * s.lam - s.y + 2 * s.rho * c, nu_t)
         inner = jnp.maximum(jnp.max(jnp.abs(grad_m)), s.rho * jnp.max(jnp.abs(r_y)))
         # Outer update (method of multipliers) once the inner problem is solved.
-        solved = inner <= s.inner_tol
-        update = (solved | (s.inner_count >= options.max_inner)) & ~converged
-        # The penalty grows only when a solved inner problem left the violation high.
-        stalled = solved & (viol > options.violation_decrease * s.last_violation)
-        rho_up = jnp.minimum(s.rho * options.penalty_growth, options.penalty_max)
-        rho = jnp.where(update & stalled, rho_up, s.rho)
-        lam = jnp.where(update, s.lam + s.rho * c, s.lam)
-        y = jnp.where(update, lam, s.y)
-        nu = jnp.where(update, nu_t, s.nu)
-        tol_next = jnp.maximum(tol_s, options.inner_tol_decrease * s.inner_tol)
-        inner_tol = jnp.where(update, tol_next, s.inner_tol)
-        last_violation = jnp.where(update, viol, s.last_violation)
+        update, rho, lam, y, nu, inner_tol, last_violation = outer_update(
+            s, c, nu_t, viol, inner, converged, options, tol_s
+        )
         # Primal-dual Newton step on M: (H(y) + rho Jc^T Jc + d I) dw = -grad_w L_A,
         # dy = rho (c + Jc dw) + lam - y.
         nu_t = jnp.maximum(0.0, nu + rho * g_b)
@@ -281,7 +337,7 @@ def solve(
         curv = node_curvature(s.w, node_weights(y, n), problem)
         path = path_hessian(s.w, problem, nu, rho)
         diag, upper = hessian_blocks(a, b, curv, problem, active, rho, path)
-        dw, ok, damping = _damped_newton_step(diag, upper, grad_la, s.damping, options)
+        dw, ok, damping = damped_newton_step(diag, upper, grad_la, s.damping, options)
         dy = rho * (c + _constraint_jvp(a, b, dw)) + lam - y
         # Directional derivative of M along (dw, dy).
         grad_mw = gradient(s.w, a, b, problem, 2 * lam - y + 2 * rho * c, nu_t)
@@ -296,54 +352,34 @@ def solve(
         m1 = jax.vmap(lambda wt, ft, yt: _merit(wt, ft, yt, problem, lam, nu, rho))(
             w_try, f_try, y_try
         )
-        # Armijo, or a change at rounding level near a minimum.
-        good = m1 <= m0 + 1e-4 * alphas * slope + 16 * eps * jnp.abs(m0)
-        good &= jnp.isfinite(m1) & ok & ~converged
-        pick = jnp.argmax(good)  # the longest acceptable step
-        accept = good[pick]
+        pick, accept = armijo_pick(m0, m1, alphas, slope, ok & ~converged, eps)
         if options.verbose:
-            jax.debug.print(
-                "it {i} upd {u} rho {r:.1e} viol {v:.2e} kkt {g:.2e} inner {h:.2e} M {f:.6e} "
-                "alpha {al:.3f} damp {d:.1e} ok {o} J {j:.4f}",
-                i=s.iterations,
-                u=update,
-                r=rho,
-                v=viol,
-                g=kkt,
-                h=inner,
-                f=m0,
-                al=jnp.where(accept, alphas[pick], 0.0),
-                d=damping,
-                o=ok,
-                j=jnp.sum(s.w[:, 4] ** 2) * problem.horizon / (n - 1),
-            )
-        # Full steps relax the damping; short or failed ones raise it.
-        damping = jnp.where(
-            accept & (pick == 0),
-            jnp.maximum(damping / 4.0, options.damping_min),
-            jnp.where(
-                accept & (pick <= 2),
+            objective_now = jnp.sum(s.w[:, 4] ** 2) * problem.horizon / (n - 1)
+            print_iteration(
+                s.iterations,
+                (update, rho, viol, kkt, inner, m0),
+                (alphas, pick, accept),
                 damping,
-                jnp.minimum(jnp.maximum(damping, 1e-4) * 8.0, options.damping_max),
-            ),
-        )
+                ok,
+                objective_now,
+            )
+        damping = next_damping(damping, accept, pick, options)
         keep = ~accept
         return _State(
             w=jnp.where(keep, s.w, w_try[pick]),
             y=jnp.where(keep, y, y_try[pick]),
             fw=jnp.where(keep, f_w, f_try[pick]),
-            lam=jnp.where(converged, s.lam, lam),
-            nu=jnp.where(converged, s.nu, nu),
-            rho=jnp.where(converged, s.rho, rho),
-            damping=damping,
-            inner_tol=inner_tol,
-            inner_count=jnp.where(update, 0, s.inner_count) + 1,
-            last_violation=last_violation,
-            kkt=kkt,
-            iterations=s.iterations + jnp.where(converged, 0, 1),
-            outer=s.outer + update.astype(s.outer.dtype),
-            done=converged,
-            failed=~finite,
+            **carried(
+                s,
+                converged,
+                update,
+                (lam, nu, rho),
+                damping,
+                inner_tol,
+                last_violation,
+                kkt,
+                finite,
+            ),
         )
 
     def cond(s: _State) -> jax.Array:
