@@ -81,12 +81,22 @@ from brachx.trajopt.ipopt import (
 )
 from brachx.trajopt.ipopt import forward_dynamics as swing_dynamics
 from brachx.trajopt.problem import trapezoid_weights
+from brachx.trajopt.ricochet import (
+    RELEASE_GUESS,
+    T1_BOUNDS,
+    T1_GUESSES,
+    T2_BOUNDS,
+    T2_GUESS,
+    V_CATCH,
+    default_locks,
+    guess_nodes,
+    half_swings_for,
+)
 
 # p = (swing robot (18,), flight robot (18,), x0 (4,), target (2,), v_catch, time_weight)
 NUM_PARAMETERS = 2 * NUM_ROBOT + 4 + 2 + 2
 SWING_NODE = 5  # (x (4,), u)
 FLIGHT_NODE = 9  # (y (8,), u)
-HALF_PERIOD = 0.6  # about the hanging robot's half period of swing [s], for the guesses
 
 
 def _direction(ca, a):
@@ -215,45 +225,17 @@ def _guess(
     target: np.ndarray,
     t1: float,
     t2: float,
-    half_swings: int,
     n1: int,
     n2: int,
     release: tuple[float, float],
     pflight: AcrobotParams,
 ) -> np.ndarray:
-    """Initial z (module docstring): a growing oscillation, then a straight-line flight."""
-    q1r, q2r = release
-    t = np.linspace(0.0, t1, n1)
-    sgn = float(np.sign(x0[0])) if x0[0] != 0 else -1.0  # the side the swing starts on
-    phi_end = half_swings * math.pi - math.pi / 3  # still rising towards +x at the release
-    omega = phi_end / t1
-    phi = omega * t
-    a0, a1 = abs(float(x0[0])), q1r / (sgn * math.cos(phi_end))
-    amp = a0 + (a1 - a0) * t / t1
-    q1 = sgn * amp * np.cos(phi)
-    dq1 = sgn * ((a1 - a0) / t1 * np.cos(phi) - amp * omega * np.sin(phi))
-    q2 = x0[1] + (q2r - x0[1]) * t / t1
-    dq2 = np.full(n1, (q2r - x0[1]) / t1)
-    x = np.stack([q1, q2, dq1, dq2], 1)
-    x[0] = x0
-    w1 = np.concatenate([x, np.zeros((n1, 1))], 1)
-    # flight: from the release pose to the one with hand B on the bar, same posture
-    s0 = np.array([0.0, 0.0, x[-1, 0], x[-1, 1]])
-    a, b = s0[2], s0[2] + s0[3]
-    l1, l2 = float(pflight.length1), float(pflight.length2)
-    hand = np.array([l1 * math.sin(a) + l2 * math.sin(b), -l1 * math.cos(a) - l2 * math.cos(b)])
-    s1 = s0.copy()
-    s1[:2] = target - hand
-    tau = np.linspace(0.0, 1.0, n2)[:, None]
-    s = s0 + (s1 - s0) * tau
-    ds = np.broadcast_to((s1 - s0) / t2, (n2, 4))
-    w2 = np.concatenate([s, ds, np.zeros((n2, 1))], 1)
+    """Initial z: :func:`brachx.trajopt.ricochet.guess_nodes` in this NLP's layout."""
+    w1, w2 = guess_nodes(
+        np.asarray(x0), np.asarray(target), t1, t2, half_swings_for(t1), n1, n2, pflight, release
+    )
+    w1, w2 = np.asarray(w1, np.float64), np.asarray(w2, np.float64)
     return np.concatenate([w1.ravel(), [t1], w2.ravel(), [t2]])
-
-
-def default_locks(cfg: RobotConfig) -> flight.FlightLocks:
-    """The wrist locks of the flight: the start posture's release (flight's own default)."""
-    return flight.FlightLocks.at_release(*mjcf.start_posture(cfg))
 
 
 def solve_ricochet(
@@ -261,14 +243,14 @@ def solve_ricochet(
     gap: float = 0.75,
     height: float = 0.0,
     x0: np.ndarray | None = None,
-    v_catch: float = 1.0,
+    v_catch: float = V_CATCH,
     n1: int = 100,
     n2: int = 30,
-    t1_bounds: tuple[float, float] = (0.2, 1.5),
-    t2_bounds: tuple[float, float] = (0.05, 1.0),
+    t1_bounds: tuple[float, float] = T1_BOUNDS,
+    t2_bounds: tuple[float, float] = T2_BOUNDS,
     t1_guesses: tuple[float, ...] | None = None,
-    t2_guess: float = 0.25,
-    release_guess: tuple[float, float] = (math.pi / 4, 0.0),
+    t2_guess: float = T2_GUESS,
+    release_guess: tuple[float, float] = RELEASE_GUESS,
     approach: bool = True,
     time_weight: float = 0.0,
     u_max: float | None = None,
@@ -342,12 +324,11 @@ def solve_ricochet(
     ubg = np.r_[np.zeros(neq), 0.0, (0.0, 0.0) if approach else (np.inf, np.inf)]
     p = np.r_[robot_vector(ps), robot_vector(pf), x0, target, v_catch, time_weight]
     if t1_guesses is None:
-        t1_guesses = tuple(float(np.clip(t, *t1_bounds)) for t in (0.6, 1.0, 1.5))
+        t1_guesses = tuple(float(np.clip(t, *t1_bounds)) for t in T1_GUESSES)
     t2_0 = float(np.clip(t2_guess, *t2_bounds))
     tries, best, seconds, iterations = [], None, 0.0, 0
     for t1_0 in t1_guesses:
-        half_swings = 2 * max(0, round((t1_0 / HALF_PERIOD - 1) / 2)) + 1
-        z0 = _guess(x0, target, t1_0, t2_0, half_swings, n1, n2, release_guess, pf)
+        z0 = _guess(x0, target, t1_0, t2_0, n1, n2, release_guess, pf)
         z0 = np.clip(z0, lbx, ubx)
         t0 = time.perf_counter()
         out = solver(x0=z0, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)

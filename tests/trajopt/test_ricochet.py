@@ -1,0 +1,159 @@
+"""The multi-phase ricochetal NLP in JAX (``brachx.trajopt.ricochet`` on ``trajopt.chain``):
+its Newton system against autodiff, its optimum against CasADi + IPOPT, failures reported."""
+
+from __future__ import annotations
+
+import importlib.util
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from brachx.robot import flight
+from brachx.trajopt import chain, ricochet
+from brachx.utils.errors import InputError
+
+pytestmark = pytest.mark.usefixtures("float64_module")
+
+N1, N2 = 40, 20
+GUESSES = (0.6,)  # one T1 guess: one compiled program for the module
+HAS_CASADI = importlib.util.find_spec("casadi") is not None
+
+
+@pytest.fixture(scope="module")
+def solved(cfg):
+    """A gap of 0.5 m from the start posture, and 10 m in at most 0.3 s of flight (the
+    centre of mass would need 30 m/s), solved in one batch."""
+    probs = [
+        ricochet.make_problem(cfg, gap=0.5),
+        ricochet.make_problem(cfg, gap=10.0, t2_bounds=(0.05, 0.3)),
+    ]
+    sol = ricochet.solve_ricochet(ricochet.stack(probs), N1, N2, t1_guesses=GUESSES)
+    return probs, jax.tree.map(np.asarray, sol)
+
+
+def test_newton_system_equals_autodiff_of_the_lagrangian(cfg):
+    """The chain's gradient and block-tridiagonal Hessian (curvature weighted by y, the
+    inequalities by nu, plus rho J^T J) equal jax.hessian of the assembled Lagrangian."""
+    n1, n2 = 6, 4
+    ch = ricochet.ricochet_chain(n1, n2)
+    p = ricochet.make_problem(cfg, gap=0.7)
+    rng = np.random.default_rng(1)
+    w = ricochet.initial_nodes(p, 0.6, 0.25, n1, n2)
+    w = w + jnp.asarray(rng.normal(size=w.shape)) * 0.05
+    w = w.at[:n1, 4:8].set(0.0)
+    mc, mg = chain._sizes(ch, p, w)
+    c0, g0, _ = chain._values(ch, p, w, mc, mg)
+    y = jnp.asarray(rng.normal(size=c0.shape))
+    nu = jnp.asarray(np.abs(rng.normal(size=g0.shape)))
+    active = jnp.asarray(rng.integers(0, 2, g0.shape), w.dtype)
+    rho = 10.0
+
+    @jax.jit
+    def both(w):
+        e, phases = chain._evaluate(ch, p, w, mc, mg)
+        diag, upper = chain._hessian(ch, p, w, e, phases, y, nu, active, rho, mc, mg)
+
+        def lag(wf):
+            cc, gg, obj = chain._values(ch, p, wf.reshape(w.shape), mc, mg)
+            return obj + y @ cc + nu @ gg
+
+        def cg(wf):
+            return chain._values(ch, p, wf.reshape(w.shape), mc, mg)[:2]
+
+        jc, jg = jax.jacfwd(cg)(w.ravel())
+        ref = jax.hessian(lag)(w.ravel()) + rho * jc.T @ jc + rho * jg.T @ (active[:, None] * jg)
+        grad_ref = jax.grad(lag)(w.ravel()).reshape(w.shape)
+        return diag, upper, ref, chain._gradient(e, y, nu), grad_ref, chain._flat(e), cg(w.ravel())
+
+    diag, upper, ref, grad, grad_ref, (c, g), (c2, g2) = both(w)
+    n, b = w.shape
+    full = np.zeros((n * b, n * b))
+    for k in range(n):
+        full[k * b : (k + 1) * b, k * b : (k + 1) * b] = diag[k]
+    for k in range(n - 1):
+        full[k * b : (k + 1) * b, (k + 1) * b : (k + 2) * b] = upper[k]
+        full[(k + 1) * b : (k + 2) * b, k * b : (k + 1) * b] = upper[k].T
+    np.testing.assert_allclose(full, ref, atol=1e-9 * float(jnp.abs(ref).max()))
+    np.testing.assert_allclose(grad, grad_ref, atol=1e-10)
+    # the evaluation's c and g are the values' (one layout for both)
+    np.testing.assert_allclose(c, c2, atol=1e-14)
+    np.testing.assert_allclose(g, g2, atol=1e-14)
+
+
+def test_a_small_ricochet_converges_and_catches(cfg, solved):
+    probs, sol = solved
+    assert bool(sol.converged[0]), float(sol.max_violation[0])
+    assert sol.max_violation[0] <= 1e-9
+    pf = jax.tree.map(lambda a: a, probs[0].flight)
+    hand = flight.hand_b_position(pf, jnp.asarray(sol.y2[0, -1, :4]))
+    np.testing.assert_allclose(hand, [0.5, 0.0], atol=1e-9)
+    v = sol.catch_velocity[0]
+    assert np.hypot(*v) <= ricochet.V_CATCH + 1e-9 and v[0] >= -1e-9 and v[1] >= -1e-9
+    release = flight.from_swing(jnp.asarray(sol.x1[0, -1]), jnp.zeros(2))
+    np.testing.assert_allclose(sol.y2[0, 0], release, atol=1e-9)
+    np.testing.assert_allclose(sol.x1[0, 0], probs[0].x0, atol=1e-9)
+    assert ricochet.T1_BOUNDS[0] - 1e-9 <= sol.t1[0] <= ricochet.T1_BOUNDS[1] + 1e-9
+    u = np.concatenate([sol.u1[0], sol.u2[0]])
+    assert np.abs(u).max() <= cfg.elbow_torque_limit + 1e-9
+    q2 = np.concatenate([sol.x1[0, :, 1], sol.y2[0, :, 3]])
+    assert np.abs(q2).max() <= math.radians(cfg.elbow_range_deg) + 1e-9
+
+
+@pytest.mark.skipif(not HAS_CASADI, reason="needs casadi (pip install brachx[bench])")
+def test_the_optimum_is_ipopts(cfg, solved):
+    from brachx.trajopt import ricochet_ipopt
+
+    _, sol = solved
+    r = ricochet_ipopt.solve_ricochet(
+        cfg, gap=0.5, n1=N1, n2=N2, t1_guesses=GUESSES, simulate_check=False
+    )
+    assert r["success"]
+    assert abs(float(sol.objective[0]) - r["objective"]) <= 1e-6 * r["objective"]
+    assert abs(float(sol.t1[0]) - r["T1"]) < 1e-5 and abs(float(sol.t2[0]) - r["T2"]) < 1e-5
+    np.testing.assert_allclose(sol.u1[0], r["u1"], atol=1e-4)
+
+
+def test_an_impossible_ricochet_is_reported_as_failed(solved):
+    _, sol = solved
+    assert not bool(sol.converged[1])
+    assert int(sol.guesses_converged[1]) == 0
+    assert sol.max_violation[1] > 1e-6  # the violation is reported, not hidden
+    assert np.isfinite(sol.objective[1])
+
+
+@settings(max_examples=20, deadline=None)
+@given(
+    field=st.sampled_from(["gap", "height", "v_catch"]),
+    value=st.sampled_from([math.nan, math.inf, -math.inf]),
+)
+def test_non_finite_requests_are_refused_by_name(cfg, field, value):
+    with pytest.raises(InputError, match=f"^{field}="):
+        ricochet.make_problem(cfg, **{field: value})
+
+
+@pytest.mark.parametrize(
+    "kwargs, field",
+    [
+        ({"gap": -0.1}, "gap"),
+        ({"v_catch": -1.0}, "v_catch"),
+        ({"t1_bounds": (1.0, 0.5)}, "t1_bounds"),
+        ({"t2_bounds": (0.0, 0.5)}, "t2_bounds"),
+        ({"t2_bounds": (0.1, math.nan)}, "t2_bounds"),
+        ({"x0": np.array([0.0, math.nan, 0.0, 0.0])}, "x0"),
+    ],
+)
+def test_bad_requests_are_refused_by_name(cfg, kwargs, field):
+    with pytest.raises(InputError, match=f"^{field}="):
+        ricochet.make_problem(cfg, **kwargs)
+
+
+def test_too_few_nodes_or_no_guess_are_refused():
+    with pytest.raises(InputError, match="^n2=2"):
+        ricochet.solve_ricochet(None, N1, 2)
+    with pytest.raises(InputError, match="^t1_guesses="):
+        ricochet.solve_ricochet(None, N1, N2, t1_guesses=())
