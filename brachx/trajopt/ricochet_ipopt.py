@@ -256,6 +256,7 @@ def solve_ricochet(
     u_max: float | None = None,
     locks: flight.FlightLocks | None = None,
     max_iter: int = 1000,
+    start: dict | None = None,
     simulate_check: bool = True,
     ipopt_options: dict[str, Any] | None = None,
 ) -> dict:
@@ -276,6 +277,8 @@ def solve_ricochet(
       u_max: elbow torque bound [N m]; default ``cfg.elbow_torque_limit``.
       locks: flight wrist locks; default :func:`default_locks`.
       simulate_check: also run :func:`simulate` on the kept solution.
+      start: one solve from this trajectory (x1 (N1, 4), u1 (N1,), y2 (N2, 8), u2 (N2,),
+        T1, T2: a JAX solution, say) instead of the T1 guesses.
 
     Returns:
       dict with x1 (N1, 4), u1 (N1,), y2 (N2, 8), u2 (N2,), T1, T2 [s], objective,
@@ -327,8 +330,15 @@ def solve_ricochet(
         t1_guesses = tuple(float(np.clip(t, *t1_bounds)) for t in T1_GUESSES)
     t2_0 = float(np.clip(t2_guess, *t2_bounds))
     tries, best, seconds, iterations = [], None, 0.0, 0
+    if start is not None:  # one solve from a given trajectory instead of the guesses
+        t1_guesses = (float(start["T1"]),)
     for t1_0 in t1_guesses:
-        z0 = _guess(x0, target, t1_0, t2_0, n1, n2, release_guess, pf)
+        if start is None:
+            z0 = _guess(x0, target, t1_0, t2_0, n1, n2, release_guess, pf)
+        else:
+            w1 = np.column_stack([start["x1"], start["u1"]])
+            w2 = np.column_stack([start["y2"], start["u2"]])
+            z0 = np.concatenate([w1.ravel(), [start["T1"]], w2.ravel(), [start["T2"]]])
         z0 = np.clip(z0, lbx, ubx)
         t0 = time.perf_counter()
         out = solver(x0=z0, p=p, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)

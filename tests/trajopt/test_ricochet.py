@@ -116,6 +116,14 @@ def test_the_optimum_is_ipopts(cfg, solved):
     assert abs(float(sol.objective[0]) - r["objective"]) <= 1e-6 * r["objective"]
     assert abs(float(sol.t1[0]) - r["T1"]) < 1e-5 and abs(float(sol.t2[0]) - r["T2"]) < 1e-5
     np.testing.assert_allclose(sol.u1[0], r["u1"], atol=1e-4)
+    # IPOPT started from the JAX trajectory stays there: a KKT point of the reference NLP
+    start = {"x1": sol.x1[0], "u1": sol.u1[0], "y2": sol.y2[0], "u2": sol.u2[0]}
+    start |= {"T1": float(sol.t1[0]), "T2": float(sol.t2[0])}
+    again = ricochet_ipopt.solve_ricochet(
+        cfg, gap=0.5, n1=N1, n2=N2, start=start, simulate_check=False
+    )
+    assert again["success"] and again["iterations"] <= 30
+    assert abs(again["objective"] - float(sol.objective[0])) <= 1e-6 * again["objective"]
 
 
 def test_an_impossible_ricochet_is_reported_as_failed(solved):
