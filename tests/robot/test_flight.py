@@ -60,11 +60,18 @@ def test_mass_matrix_and_bias_match_mujoco(name, locks):
 def test_closed_form_dynamics_equal_the_autodiff_reference(name):
     _, p = _robot_and_locks(name, "other")
     rng = np.random.default_rng(5)
-    for _ in range(16):
-        y = jnp.asarray(rng.normal(size=8) * [1, 1, 2, 2, 2, 2, 6, 6])
-        u = jnp.asarray(rng.normal(size=1) * 6.0)
-        ref = flight.forward_dynamics_autodiff(p, y, u)
-        np.testing.assert_allclose(flight.forward_dynamics(p, y, u), ref, rtol=1e-11, atol=1e-11)
+    y = jnp.asarray(rng.normal(size=(16, 8)) * [1, 1, 2, 2, 2, 2, 6, 6])
+    u = jnp.asarray(rng.normal(size=(16, 1)) * 6.0)
+    both = jax.jit(
+        jax.vmap(
+            lambda yy, uu: (
+                flight.forward_dynamics(p, yy, uu),
+                flight.forward_dynamics_autodiff(p, yy, uu),
+            )
+        )
+    )
+    got, ref = both(y, u)
+    np.testing.assert_allclose(got, ref, rtol=1e-11, atol=1e-11)
 
 
 def test_rollout_matches_mujoco_rk4():
