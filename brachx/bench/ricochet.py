@@ -40,6 +40,22 @@ def draw(k: int, seed: int) -> tuple[list, np.ndarray, np.ndarray]:
     return cfgs, x0, targets
 
 
+def _check(args: argparse.Namespace) -> str:
+    """One line naming the first bad argument, or "" (before anything is drawn or compiled)."""
+    for name in ("problems", "chunk"):
+        if getattr(args, name) < 1:
+            return f"--{name}={getattr(args, name)} must be >= 1"
+    for name in ("n1", "n2"):
+        if getattr(args, name) < 3:
+            return f"--{name}={getattr(args, name)} must be >= 3 nodes"
+    if args.ipopt < 0:
+        return f"--ipopt={args.ipopt} must be >= 0"
+    chunk = min(args.chunk, args.problems)
+    if args.problems % chunk:
+        return f"--problems={args.problems} must be a multiple of --chunk={chunk}"
+    return ""
+
+
 def main(argv: list[str]) -> int:
     ap = argparse.ArgumentParser(prog="python -m brachx.bench ricochet")
     ap.add_argument("--problems", type=int, default=256)
@@ -49,6 +65,10 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--n2", type=int, default=20)
     ap.add_argument("--chunk", type=int, default=64, help="problems per compiled call")
     args = ap.parse_args(argv)
+    bad = _check(args)
+    if bad:
+        print(bad, file=sys.stderr)
+        return 2
     jax.config.update("jax_enable_x64", True)
     cfgs, x0, targets = draw(args.problems, args.seed)
     probs = ricochet.stack(
@@ -63,9 +83,6 @@ def main(argv: list[str]) -> int:
         f"N2 = {args.n2}, T1 guesses {ricochet.T1_GUESSES} s, float64, {jax.devices()[0]}"
     )
     chunk = min(args.chunk, k)
-    if k % chunk:
-        print(f"--problems={k} must be a multiple of --chunk={chunk}", file=sys.stderr)
-        return 2
     part = lambda a, i: a[i * chunk : (i + 1) * chunk]  # noqa: E731
     t0 = time.perf_counter()
     compiled = jax.jit(lambda pr: ricochet.solve_ricochet(pr, args.n1, args.n2))

@@ -65,6 +65,24 @@ def test_sim_benchmark_smoke():
     assert "| swing | 2 | MJX | 2 |" in out.stdout and "MJX/C" in out.stdout
 
 
+@pytest.mark.parametrize(
+    "args, line",
+    [
+        (["--problems", "6", "--chunk", "4"], "--problems=6 must be a multiple of --chunk=4"),
+        (["--problems", "0"], "--problems=0 must be >= 1"),
+        (["--n2", "2"], "--n2=2 must be >= 3 nodes"),
+        (["--ipopt", "-1"], "--ipopt=-1 must be >= 0"),
+    ],
+)
+def test_ricochet_bench_refuses_bad_sizes_before_it_compiles(args, line, capsys):
+    from brachx.bench import ricochet as bench
+
+    assert bench.main(args) == 2
+    out = capsys.readouterr()
+    assert out.err.strip().splitlines() == [line]
+    assert out.out == ""  # nothing drawn, nothing compiled
+
+
 def test_bench_rejects_unknown_name_and_field():
     out = _run(["-m", "brachx.bench", "nosuch"])
     assert out.returncode == 2 and "nosuch" in out.stderr
