@@ -195,7 +195,7 @@ def closed_form_terms(p: AcrobotParams, q: jax.Array, dq: jax.Array) -> ClosedFo
     ``phi1 = q1``, ``phi2 = q1 + q2`` and the coupling
     ``h(q2) = l1 (a2 cos q2 - b2 sin q2)`` (from ``e(phi1).e(phi2) = cos q2``,
     ``e(phi1).d(phi2) = sin q2`` for the unit vectors of ``link_direction`` d and
-    ``_across`` e):
+    ``link_across`` e):
 
         T = 1/2 (m1 r1^2 + I1) dq1^2
             + 1/2 m2 (l1^2 dq1^2 + r2^2 w^2 + 2 h dq1 w) + 1/2 I2 w^2,   w = dq1 + dq2

@@ -9,11 +9,13 @@ neighbouring nodes::
          T_{k+1} - T_k = 0                         links inside phase p
          j_p(w_last of p, w_first of p+1) = 0      joints between phases
          g_p(k, w_k) <= 0                          node inequalities (bounds)
-         e_0(w_0) = 0, e_N(w_{N-1}) = 0, h_N(w_{N-1}) <= 0
+         e_0(w_0) = 0, e_N(w_{N-1}) = 0
 
 A free phase duration T is carried by every node of its phase with the links
 ``T_{k+1} = T_k``, which keeps the Newton system block tridiagonal instead of bordering it
-with dense rows.
+with dense rows.  An inequality at an end node is posed as an equality of ``e_N`` with a
+slack of that node bounded by its ``g`` (what :mod:`brachx.trajopt.ricochet` does at the
+catch).
 
 The method is :func:`brachx.trajopt.solver.solve`'s (primal-dual augmented Lagrangian, the
 bounds in the PHR term, Levenberg-Marquardt-damped Newton steps on the merit
@@ -61,8 +63,8 @@ Array = jax.Array
 class Phase:
     """``nodes`` nodes of one phase of trapezoidal collocation with a free duration.
 
-    A node's state is ``w[:state_dim]``, its control ``w[control]`` and its copy of the
-    phase's duration T [s] ``w[duration]``; the chain links consecutive nodes by the
+    A node's state is ``w[:state_dim]`` and its copy of the phase's duration T [s]
+    ``w[duration]``; the chain links consecutive nodes by the
     trapezoid defects ``x_{k+1} - x_k - T_k / (2 (n - 1)) (f_k + f_{k+1})`` and
     ``T_{k+1} - T_k``.  ``dynamics(data, w) -> (state_dim,)`` must not read the duration;
     ``objective(data, k, w) -> ()`` and ``inequalities(data, k, w) -> (m,)`` (``<= 0``),
@@ -71,7 +73,6 @@ class Phase:
 
     nodes: int
     state_dim: int
-    control: int
     duration: int
     dynamics: Callable[[Any, Array], Array]
     objective: Callable[[Any, Array, Array], Array]
@@ -82,18 +83,13 @@ class Phase:
 class Chain:
     """The NLP's structure (module docstring): phases, the joints between them
     (``joint(data, w_a, w_b) -> (m,)``, one fewer than the phases; derivatives by
-    autodiff) and the equalities and inequalities of the first and the last node."""
+    autodiff) and the equalities of the first and the last node."""
 
     node_dim: int
     phases: tuple[Phase, ...]
     joints: tuple[Callable[[Any, Array, Array], Array], ...]
     first: Callable[[Any, Array], Array]
     last: Callable[[Any, Array], Array]
-    last_inequalities: Callable[[Any, Array], Array]
-
-    @property
-    def num_nodes(self) -> int:
-        return sum(s.nodes for s in self.phases)
 
 
 class ChainSolution(NamedTuple):
@@ -108,7 +104,7 @@ class ChainSolution(NamedTuple):
     outer_iterations: Array  # () int: multiplier updates
     converged: Array  # () bool
     lam: Array  # (L*mc + m0 + mN,) equality multipliers
-    nu: Array  # (N*mg + mh,) inequality multipliers >= 0
+    nu: Array  # (N*mg,) inequality multipliers >= 0
     penalty: Array  # () final rho
 
 
@@ -124,8 +120,7 @@ class _Eval(NamedTuple):
     j_last: Array  # (mN, b)
     g_node: Array  # (N, mg)
     jg: Array  # (N, mg, b)
-    h_last: Array  # (mh,)
-    jh: Array  # (mh, b)
+    objective: Array  # ()
     grad_obj: Array  # (N, b)
 
 
@@ -199,7 +194,7 @@ def _links(chain: Chain, data: Any, w: Array, fs: list[Array], mc: int) -> Array
 
 
 def _values(chain: Chain, data: Any, w: Array, mc: int, mg: int) -> tuple[Array, Array, Array]:
-    """(c (L*mc + m0 + mN,), g (N*mg + mh,), objective ()) at w (N, b) (no derivatives)."""
+    """(c (L*mc + m0 + mN,), g (N*mg,), objective ()) at w (N, b) (no derivatives)."""
     fs = [
         jax.vmap(lambda ww, ph=ph: ph.dynamics(data, ww))(w[start : start + ph.nodes])
         for start, ph in zip(_starts(chain), chain.phases, strict=True)
@@ -208,8 +203,7 @@ def _values(chain: Chain, data: Any, w: Array, mc: int, mg: int) -> tuple[Array,
     c = jnp.concatenate(
         [_links(chain, data, w, fs, mc).ravel(), chain.first(data, w[0]), chain.last(data, w[-1])]
     )
-    g = jnp.concatenate([gn.ravel(), chain.last_inequalities(data, w[-1])])
-    return c, g, obj
+    return c, gn.ravel(), obj
 
 
 class _Phase(NamedTuple):
@@ -248,7 +242,7 @@ def _evaluate(chain: Chain, data: Any, w: Array, mc: int, mg: int) -> tuple[_Eva
             _, jj = _value_and_jac(lambda q, fn=fn: _pad(fn(data, q[:b], q[b:]), mc), z)
             ja.append(jj[None, :, :b])
             jb.append(jj[None, :, b:])
-    gn, jg, go = [], [], []
+    gn, jg, obj, go = [], [], jnp.zeros((), w.dtype), []
     for start, ph in zip(starts, chain.phases, strict=True):
         k, ws = jnp.arange(ph.nodes), w[start : start + ph.nodes]
 
@@ -258,19 +252,22 @@ def _evaluate(chain: Chain, data: Any, w: Array, mc: int, mg: int) -> tuple[_Eva
         v, j = jax.vmap(lambda kk, ww, fg=fg: _value_and_jac(lambda q: fg(kk, q), ww))(k, ws)
         gn.append(v)
         jg.append(j)
-        go.append(jax.vmap(jax.grad(lambda kk, q, ph=ph: ph.objective(data, kk, q), 1))(k, ws))
+        o, grad = jax.vmap(jax.value_and_grad(lambda kk, q, ph=ph: ph.objective(data, kk, q), 1))(
+            k, ws
+        )
+        obj = obj + jnp.sum(o)
+        go.append(grad)
     c0, j0 = _value_and_jac(lambda q: chain.first(data, q), w[0])
     cn, jn = _value_and_jac(lambda q: chain.last(data, q), w[-1])
-    hn, jh = _value_and_jac(lambda q: chain.last_inequalities(data, q), w[-1])
     cat = jnp.concatenate
-    e = _Eval(c_link, cat(ja), cat(jb), c0, j0, cn, jn, cat(gn), cat(jg), hn, jh, cat(go))
+    e = _Eval(c_link, cat(ja), cat(jb), c0, j0, cn, jn, cat(gn), cat(jg), obj, cat(go))
     return e, phases
 
 
 def _flat(e: _Eval) -> tuple[Array, Array]:
     """(c, g) flat from an evaluation, in :func:`_values`' order."""
     c = jnp.concatenate([e.c_link.ravel(), e.c_first, e.c_last])
-    return c, jnp.concatenate([e.g_node.ravel(), e.h_last])
+    return c, e.g_node.ravel()
 
 
 def _split_eq(v: Array, e: _Eval) -> tuple[Array, Array, Array]:
@@ -283,20 +280,14 @@ def _split_eq(v: Array, e: _Eval) -> tuple[Array, Array, Array]:
     )
 
 
-def _split_ineq(v: Array, e: _Eval) -> tuple[Array, Array]:
-    n = e.g_node.size
-    return v[:n].reshape(e.g_node.shape), v[n:]
-
-
 def _gradient(e: _Eval, lam_t: Array, nu_t: Array) -> Array:
     """grad_w (N, b) of objective + lam_t . c + nu_t . g."""
     ll, l0, ln = _split_eq(lam_t, e)
-    nn, nh = _split_ineq(nu_t, e)
-    grad = e.grad_obj + jnp.einsum("kij,ki->kj", e.jg, nn)
+    grad = e.grad_obj + jnp.einsum("kij,ki->kj", e.jg, nu_t.reshape(e.g_node.shape))
     grad = grad.at[:-1].add(jnp.einsum("kij,ki->kj", e.ja, ll))
     grad = grad.at[1:].add(jnp.einsum("kij,ki->kj", e.jb, ll))
     grad = grad.at[0].add(e.j_first.T @ l0)
-    return grad.at[-1].add(e.j_last.T @ ln + e.jh.T @ nh)
+    return grad.at[-1].add(e.j_last.T @ ln)
 
 
 def _jvp(e: _Eval, dw: Array) -> Array:
@@ -329,8 +320,7 @@ def _hessian(
     """
     b = chain.node_dim
     yl, y0, yn = _split_eq(y, e)
-    nn, nh = _split_ineq(nu_t, e)
-    an, ah = _split_ineq(active, e)
+    nn, an = nu_t.reshape(e.g_node.shape), active.reshape(e.g_node.shape)
     diag = jnp.zeros((w.shape[0], b, b), w.dtype)
     upper = jnp.zeros((w.shape[0] - 1, b, b), w.dtype)
     for i, (start, ph) in enumerate(zip(_starts(chain), chain.phases, strict=True)):
@@ -373,8 +363,6 @@ def _hessian(
 
     diag = diag.at[0].add(end_hess(chain.first, w[0], y0) + rho * e.j_first.T @ e.j_first)
     last = end_hess(chain.last, w[-1], yn) + rho * e.j_last.T @ e.j_last
-    last = last + end_hess(chain.last_inequalities, w[-1], nh)
-    last = last + rho * jnp.einsum("i,ij,il->jl", ah, e.jh, e.jh)
     return diag.at[-1].add(last), upper
 
 
@@ -420,7 +408,7 @@ def solve_chain(
     def body(s: _State) -> _State:
         e, phases = _evaluate(chain, data, s.w, mc, mg)
         c, g = _flat(e)
-        obj = _values(chain, data, s.w, mc, mg)[2]
+        obj = e.objective
         nu_t = jnp.maximum(0.0, s.nu + s.rho * g)
         kkt = jnp.max(jnp.abs(_gradient(e, s.y, nu_t)))
         viol = jnp.maximum(jnp.max(jnp.abs(c)), jnp.max(jnp.maximum(0.0, g)))

@@ -89,8 +89,6 @@ def check_ricochet_request(
     v_catch: float,
     t1_bounds: tuple[float, float],
     t2_bounds: tuple[float, float],
-    n1: int,
-    n2: int,
 ) -> None:
     """Refuse a request that cannot be posed, naming the field and value (InputError).
 
@@ -107,6 +105,10 @@ def check_ricochet_request(
     for name, (lo, hi) in (("t1_bounds", t1_bounds), ("t2_bounds", t2_bounds)):
         if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo <= hi):
             raise InputError(f"{name}=({lo}, {hi}) must be finite with 0 < min <= max [s]")
+
+
+def check_nodes(n1: int, n2: int) -> None:
+    """Refuse fewer than 3 collocation nodes in either phase (InputError, naming it)."""
     for name, n in (("n1", n1), ("n2", n2)):
         if n < 3:
             raise InputError(f"{name}={n} must be >= 3 nodes")
@@ -135,7 +137,7 @@ def make_problem(
     the start posture at rest, ``u_max`` to ``cfg.elbow_torque_limit``, ``locks`` to
     :func:`default_locks`.  Float64 needs ``jax_enable_x64``."""
     cfg = cfg or default_robot()
-    check_ricochet_request(gap, height, v_catch, t1_bounds, t2_bounds, 3, 3)
+    check_ricochet_request(gap, height, v_catch, t1_bounds, t2_bounds)
     if x0 is None:
         x0 = np.array([*mjcf.start_posture(cfg), 0.0, 0.0])
     x0 = np.asarray(x0, np.float64)
@@ -256,7 +258,6 @@ def ricochet_chain(n1: int, n2: int) -> Chain:
     swing = Phase(
         n1,
         4,
-        U,
         T,
         swing_dynamics,
         swing_objective,
@@ -265,7 +266,6 @@ def ricochet_chain(n1: int, n2: int) -> Chain:
     fly = Phase(
         n2,
         8,
-        U,
         T,
         flight_dynamics,
         flight_objective,
@@ -277,7 +277,6 @@ def ricochet_chain(n1: int, n2: int) -> Chain:
         joints=(release,),
         first=lambda p, w: w[:4] - p.x0,
         last=catch,
-        last_inequalities=lambda p, w: jnp.zeros((0,), w.dtype),
     )
 
 
@@ -290,7 +289,7 @@ def initial_nodes(p: RicochetProblem, t1: float, t2: float, n1: int, n2: int) ->
     w1, w2 = guess_nodes(p.x0, p.target, t1c, t2c, half_swings_for(t1), n1, n2, p.flight)
     dtype = p.x0.dtype
     sw = jnp.zeros((n1, NODE), dtype)
-    sw = sw.at[:, :4].set(w1[:, :4]).at[:, U].set(0.0).at[:, T].set(t1c)
+    sw = sw.at[:, :4].set(w1[:, :4]).at[:, T].set(t1c)
     fl = jnp.zeros((n2, NODE), dtype).at[:, :8].set(w2[:, :8]).at[:, T].set(t2c)
     w = jnp.concatenate([sw, fl])
     q2max = p.q2_max
@@ -371,7 +370,7 @@ def solve_ricochet(
     """Solve a batch of problems (every leaf with a leading axis B) from each T1 guess, in
     one compiled program per (n1, n2, guesses, options); returns the batch of kept guesses.
     Only ``converged`` ones may be used."""
-    check_ricochet_request(1.0, 0.0, 1.0, T1_BOUNDS, T2_BOUNDS, n1, n2)
+    check_nodes(n1, n2)
     if not t1_guesses:
         raise InputError("t1_guesses=() must name at least one T1 guess [s]")
     return _program(n1, n2, tuple(float(g) for g in t1_guesses), float(t2_guess), options)(problems)

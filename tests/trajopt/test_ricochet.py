@@ -89,8 +89,7 @@ def test_a_small_ricochet_converges_and_catches(cfg, solved):
     probs, sol = solved
     assert bool(sol.converged[0]), float(sol.max_violation[0])
     assert sol.max_violation[0] <= 1e-9
-    pf = jax.tree.map(lambda a: a, probs[0].flight)
-    hand = flight.hand_b_position(pf, jnp.asarray(sol.y2[0, -1, :4]))
+    hand = flight.hand_b_position(probs[0].flight, jnp.asarray(sol.y2[0, -1, :4]))
     np.testing.assert_allclose(hand, [0.5, 0.0], atol=1e-9)
     v = sol.catch_velocity[0]
     assert np.hypot(*v) <= ricochet.V_CATCH + 1e-9 and v[0] >= -1e-9 and v[1] >= -1e-9
