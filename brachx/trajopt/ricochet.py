@@ -9,8 +9,9 @@ compiled call and keeps each problem's best converged guess.
 The NLP is the reference's, term by term (so the two agree to the tolerances; checked in
 ``tests/trajopt/test_ricochet.py``):
 
-1. swing on the holding bar at (0, 0): the acrobot with the swing parameters
-   (``swing_model.params_for(cfg, hand_b="rigid")``), N1 nodes, x_1 = x0, T1 in bounds;
+1. swing on the holding bar at (0, 0): the swing model as the full model's controller
+   moves it (``swing_model.params_for(cfg)``, hand B servoed upright), N1 nodes,
+   x_1 = x0, T1 in bounds;
 2. release: y_1 = ``flight.from_swing(x_N1, (0, 0))`` (the pivot at rest, theta = q1);
 3. flight: the flight model (``flight.params_for(cfg, locks)``), N2 nodes, T2 in bounds;
 4. catch at the last flight node: hand B's grasp point at the target (gap, height),
@@ -60,11 +61,14 @@ T1_GUESSES = (0.6, 1.0, 1.5)  # [s], clipped into the T1 bounds
 T2_GUESS = 0.25  # [s]
 RELEASE_GUESS = (math.pi / 4, 0.0)  # (q1, q2) [rad] at the release, for the guesses
 V_CATCH = 1.0  # bound on hand B's speed at the catch [m/s]
+LOCK_ITERATIONS = 2  # re-solves with the flight's wrists locked at the release (plan_flights)
 
 # rho_0 = 100: from the guess, 1000 (the swing solver's) stalls at a violation of 1e-4 on
 # the gap of 0.5 m (400 steps) where 100 converges; 60 inner steps per multiplier update
 # converged 7 of 8 tuning problems (600 steps per guess) against 6 with 30, 0 with 10 or 5.
-DEFAULT_OPTIONS = SolverOptions(max_iterations=1000, max_inner=60, penalty_init=100.0)
+# 2000 steps: with the servo swing phase the nominal gaps of 0.45-0.7 m from T1 = 0.6 s
+# converge 6 of 6 (in 502-1607 steps) against 3 of 6 with 1000.
+DEFAULT_OPTIONS = SolverOptions(max_iterations=2000, max_inner=60, penalty_init=100.0)
 
 
 class RicochetProblem(NamedTuple):
@@ -145,7 +149,7 @@ def make_problem(
         raise InputError(f"x0={x0.tolist()} must be 4 finite numbers [rad, rad/s]")
     a = lambda v: jnp.asarray(v, dtype)  # noqa: E731
     return RicochetProblem(
-        swing=jax.tree.map(a, swing_model.params_for(cfg, hand_b="rigid")),
+        swing=jax.tree.map(a, swing_model.params_for(cfg)),
         flight=jax.tree.map(a, flight.params_for(cfg, locks or default_locks(cfg))),
         x0=a(x0),
         target=a([gap, height]),
@@ -347,12 +351,28 @@ def _keep_best(p: RicochetProblem, sols: ChainSolution, n1: int) -> RicochetSolu
     )
 
 
+def start_nodes(p: RicochetProblem, sol: RicochetSolution) -> jax.Array:
+    """The chain's nodes (N1 + N2, 13) of one solution, to start a solve from (its catch
+    slacks where its catch puts them for ``p``)."""
+    n1, n2 = sol.x1.shape[0], sol.y2.shape[0]
+    dtype = p.x0.dtype
+    sw = jnp.zeros((n1, NODE), dtype).at[:, :4].set(sol.x1).at[:, U].set(sol.u1)
+    fl = jnp.zeros((n2, NODE), dtype).at[:, :8].set(sol.y2).at[:, U].set(sol.u2)
+    w = jnp.concatenate([sw.at[:, T].set(sol.t1), fl.at[:, T].set(sol.t2)])
+    return w.at[-1, S].set(jnp.maximum(0.0, -catch_inequalities(p, w[-1])))
+
+
 @functools.lru_cache(maxsize=8)
-def _program(n1: int, n2: int, guesses: tuple[float, ...], t2: float, options: SolverOptions):
+def _program(
+    n1: int, n2: int, guesses: tuple[float, ...], t2: float, options: SolverOptions, warm: bool
+):
     chain = ricochet_chain(n1, n2)
 
-    def one(p: RicochetProblem) -> RicochetSolution:
-        w0 = jnp.stack([initial_nodes(p, g, t2, n1, n2) for g in guesses])
+    def one(p: RicochetProblem, start: RicochetSolution | None) -> RicochetSolution:
+        if warm:
+            w0 = start_nodes(p, start)[None]
+        else:
+            w0 = jnp.stack([initial_nodes(p, g, t2, n1, n2) for g in guesses])
         sols = jax.vmap(lambda w: solve_chain(chain, p, w, options))(w0)
         return _keep_best(p, sols, n1)
 
@@ -366,14 +386,92 @@ def solve_ricochet(
     t1_guesses: tuple[float, ...] = T1_GUESSES,
     t2_guess: float = T2_GUESS,
     options: SolverOptions = DEFAULT_OPTIONS,
+    start: RicochetSolution | None = None,
 ) -> RicochetSolution:
-    """Solve a batch of problems (every leaf with a leading axis B) from each T1 guess, in
-    one compiled program per (n1, n2, guesses, options); returns the batch of kept guesses.
-    Only ``converged`` ones may be used."""
+    """Solve a batch of problems (every leaf with a leading axis B) from each T1 guess, or
+    each from its solution in ``start`` (a batch of B, N1 and N2 nodes), in one compiled
+    program per (n1, n2, guesses, options, start or not); returns the batch of kept
+    guesses.  Only ``converged`` ones may be used."""
     check_nodes(n1, n2)
-    if not t1_guesses:
+    if start is not None:
+        got = (start.x1.shape[-2], start.y2.shape[-2])
+        if got != (n1, n2):
+            raise InputError(f"start has (n1, n2)={got}, the solve asks for {(n1, n2)}")
+        t1_guesses = ()
+    elif not t1_guesses:
         raise InputError("t1_guesses=() must name at least one T1 guess [s]")
-    return _program(n1, n2, tuple(float(g) for g in t1_guesses), float(t2_guess), options)(problems)
+    key = (n1, n2, tuple(float(g) for g in t1_guesses), float(t2_guess), options)
+    return _program(*key, start is not None)(problems, start)
+
+
+def release_locks(sol: RicochetSolution) -> list[flight.FlightLocks]:
+    """The wrist locks of each solution's release posture (a batch gives a list)."""
+    x = np.asarray(sol.x1, np.float64)[..., -1, :2].reshape(-1, 2)
+    return [flight.FlightLocks.at_release(float(q1), float(q2)) for q1, q2 in x]
+
+
+def plan_flights(
+    cfgs: list[RobotConfig],
+    gap: float,
+    height: float = 0.0,
+    x0s: np.ndarray | None = None,
+    start: RicochetSolution | None = None,
+    iterations: int = LOCK_ITERATIONS,
+    n1: int = 40,
+    n2: int = 20,
+    options: SolverOptions = DEFAULT_OPTIONS,
+) -> tuple[RicochetProblem, RicochetSolution]:
+    """Ricochetal moves of the robots ``cfgs`` over one gap, with the flight model's wrists
+    locked where the planned swing leaves them; returns (problems, solutions), batches of
+    ``len(cfgs)``.  Float64 needs ``jax_enable_x64``.
+
+    The flight model fuses each hand into its link at a lock angle, and the full model
+    releases its bar at the plan's release posture, not at the start posture of
+    :func:`default_locks`: on the nominal robot at 0.75 m those locks put the flight's
+    centre of mass 3.1 cm ahead of the full model's and its velocity 10 % high, and the
+    released hand falls 5-15 cm short of the bar.  So the moves are solved (from the T1
+    guesses with :func:`default_locks`, or from ``start``, a batch of one solution per
+    robot, with that solution's release locks; a warm start that fails is solved again from
+    the guesses), and then ``iterations`` times again from their own solutions with the locks
+    of their own release (:func:`release_locks`); on the
+    nominal robot at 0.75 m the release angle moves by 0.12, then 0.017, then 0.001 rad.
+    ``x0s`` (B, 4) are the start states (default each robot's start posture at rest).
+    """
+    if iterations < 0:
+        raise InputError(f"iterations={iterations} must be >= 0")
+    if start is None:
+        locks = [default_locks(c) for c in cfgs]
+    else:
+        locks = release_locks(start)
+        if len(locks) != len(cfgs):
+            raise InputError(f"start has {len(locks)} solutions for {len(cfgs)} robots")
+
+    def problems(locks):
+        x0 = [None] * len(cfgs) if x0s is None else list(np.asarray(x0s, np.float64))
+        return stack(
+            [
+                make_problem(c, gap=gap, height=height, x0=x, locks=k)
+                for c, x, k in zip(cfgs, x0, locks, strict=True)
+            ]
+        )
+
+    probs = problems(locks)
+    sol = solve_ricochet(probs, n1, n2, options=options, start=start)
+    if start is not None and not bool(np.all(np.asarray(sol.converged))):
+        # a warm start that failed is solved again from the T1 guesses
+        fresh = solve_ricochet(probs, n1, n2, options=options)
+        sol = merge(sol, fresh, np.asarray(fresh.converged) & ~np.asarray(sol.converged))
+    for _ in range(iterations):
+        probs = problems(release_locks(sol))
+        sol = solve_ricochet(probs, n1, n2, options=options, start=sol)
+    return probs, sol
+
+
+def merge(a: RicochetSolution, b: RicochetSolution, take_b: np.ndarray) -> RicochetSolution:
+    """The batch of ``a`` with ``b``'s solutions where ``take_b`` (B,) is true."""
+    take = jnp.asarray(take_b)
+    pick = lambda x, y: jnp.where(take.reshape(take.shape + (1,) * (x.ndim - 1)), y, x)  # noqa: E731
+    return jax.tree.map(pick, a, b)
 
 
 def stack(problems: list[RicochetProblem]) -> RicochetProblem:

@@ -9,7 +9,7 @@ Phases, all in the world frame with the holding bar's grasp point at the origin:
 
     1  swing    x (N1, 4) [q1, q2, dq1, dq2], u1 (N1,), duration T1 in [T1_min, T1_max]:
                 the acrobot of :func:`brachx.trajopt.ipopt.forward_dynamics` with the
-                swing parameters (``swing_model.params_for(cfg, hand_b="rigid")``),
+                swing model the full model's controller moves (``swing_model.params_for(cfg)``),
                 x_1 = x0 (e.g. the start posture at rest, hand B leaving its bar).
     2  release  y_1 = from_swing(x_N1, pivot = (0, 0)): the pivot at rest, theta = q1,
                 the joint rates carried over (state continuity; no impulse).
@@ -49,7 +49,8 @@ distance of hand B's simulated grasp point from the bar at t = T1 + T2 (the coll
 error; it shrinks as N grows).
 
 Left out: the wrists are locked for the whole flight (at ``FlightLocks.at_release`` of a
-nominal posture, the start posture by default, not of the solution's release); hand A is
+nominal posture, the start posture by default; :func:`plan_flight` re-solves with the
+locks of the solution's release); hand A is
 not part of link 1 in the swing and is in the flight (its kinetic energy at the release,
 small, is not accounted for); no contacts (links or hands against the bars), no grip
 (release and catch are instantaneous, the catch has no impact model) and no floor.
@@ -82,12 +83,14 @@ from brachx.trajopt.ipopt import (
 from brachx.trajopt.ipopt import forward_dynamics as swing_dynamics
 from brachx.trajopt.problem import trapezoid_weights
 from brachx.trajopt.ricochet import (
+    LOCK_ITERATIONS,
     RELEASE_GUESS,
     T1_BOUNDS,
     T1_GUESSES,
     T2_BOUNDS,
     T2_GUESS,
     V_CATCH,
+    RicochetSolution,
     default_locks,
     guess_nodes,
     half_swings_for,
@@ -290,7 +293,7 @@ def solve_ricochet(
       the converged guesses, else the one with the smallest violation.
     """
     cfg = cfg or default_robot()
-    ps = swing_model.params_for(cfg, hand_b="rigid")
+    ps = swing_model.params_for(cfg)
     pf = flight.params_for(cfg, locks or default_locks(cfg))
     if x0 is None:
         x0 = np.array([*mjcf.start_posture(cfg), 0.0, 0.0])
@@ -394,6 +397,51 @@ def solve_ricochet(
     if simulate_check:
         result.update(simulate(result, ps, pf, target))
     return result
+
+
+def plan_flight(
+    cfg: RobotConfig,
+    gap: float,
+    height: float = 0.0,
+    x0: np.ndarray | None = None,
+    start: dict | None = None,
+    iterations: int = LOCK_ITERATIONS,
+    n1: int = 40,
+    n2: int = 20,
+) -> dict:
+    """One robot's move as :func:`brachx.trajopt.ricochet.plan_flights` plans it (the flight's
+    wrists locked at the planned release), by IPOPT: from the T1 guesses with the start
+    posture's locks, or from ``start`` (a result of this function) with its release locks
+    (a failed warm start is solved again from the guesses), then ``iterations`` re-solves
+    with the locks of its own release.  The result of :func:`solve_ricochet`, with the
+    ``locks`` of its problem."""
+
+    def solve(locks, start):
+        return solve_ricochet(
+            cfg, gap, height, x0, n1=n1, n2=n2, locks=locks, start=start, simulate_check=False
+        )
+
+    locks = default_locks(cfg)
+    if start is not None:
+        locks = flight.FlightLocks.at_release(*start["x1"][-1, :2])
+    r = solve(locks, start)
+    if start is not None and not r["success"]:
+        r = solve(locks, None)
+    for _ in range(iterations):
+        locks = flight.FlightLocks.at_release(*r["x1"][-1, :2])
+        r = solve(locks, r)
+    return r | {"locks": locks}
+
+
+def as_solution(r: dict) -> RicochetSolution:
+    """A result of :func:`solve_ricochet` as the JAX solver's solution (NumPy leaves)."""
+    f = lambda a: np.asarray(a, np.float64)  # noqa: E731
+    return RicochetSolution(
+        x1=f(r["x1"]), u1=f(r["u1"]), y2=f(r["y2"]), u2=f(r["u2"]), t1=f(r["T1"]),
+        t2=f(r["T2"]), objective=f(r["objective"]), max_violation=f(r["max_violation"]),
+        converged=np.asarray(r["success"]), guesses_converged=np.asarray(r["converged"]),
+        iterations=np.asarray(r["iterations"]), catch_velocity=f(r["catch_velocity"]),
+    )  # fmt: skip
 
 
 def simulate(result: dict, ps: AcrobotParams, pf: AcrobotParams, target, substeps: int = 20):
