@@ -36,6 +36,9 @@ from brachx.robot.config import ConfigError, RobotConfig, default_robot
 # longer rise to the bar from below, and the inverse kinematics is near its singularity.
 REACH_FRACTION = 0.97  # [-]
 FLOOR_CLEARANCE = 0.3  # the bar axis must be this far above the hanging robot's length [m]
+# A flight gap (crossed by a ricochetal move, brachx.trajopt.ricochet) may put its bar up to
+# this many times l1 + l2 from the one before; whether a move crosses it is the NLP's to say.
+FLIGHT_REACH = 2.0  # [-]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -168,9 +171,12 @@ def gaps(bars: np.ndarray) -> np.ndarray:
     return bars[1:] - bars[:-1]
 
 
-def check_course(bars: np.ndarray, cfg: RobotConfig | None = None, name: str = "course"):
+def check_course(
+    bars: np.ndarray, cfg: RobotConfig | None = None, name: str = "course", flight: bool = False
+):
     """``bars`` (B, 2) as float64 if ``cfg`` can brachiate along them, else a ConfigError
-    naming the first bad bar (index and values) of ``name``."""
+    naming the first bad bar (index and values) of ``name``.  With ``flight``, bars beyond
+    reach are flight gaps, refused only past ``FLIGHT_REACH`` x (l1 + l2)."""
     cfg = cfg or default_robot()
     b = np.asarray(bars, np.float64)
     if b.ndim != 2 or b.shape[1] != 2 or b.shape[0] < 3:
@@ -194,10 +200,16 @@ def check_course(bars: np.ndarray, cfg: RobotConfig | None = None, name: str = "
             raise ConfigError(
                 f"{where} is too close: {gap}, the elbow folds to {closest:.4f} m at most"
             )
-        if d > reach:
+        if d > reach and not flight:
             raise ConfigError(
                 f"{where} is out of reach: {gap}, more than {REACH_FRACTION} x (l1 + l2)"
                 f" = {reach:.4f} m"
+            )
+        far = FLIGHT_REACH * (cfg.link_length1 + cfg.link_length2)
+        if flight and d > far:
+            raise ConfigError(
+                f"{where} is beyond any flight: {gap}, more than {FLIGHT_REACH} x (l1 + l2)"
+                f" = {far:.4f} m"
             )
     low = np.flatnonzero(b[:, 1] <= lowest)
     if low.size:

@@ -94,10 +94,13 @@ def _finger_actuators(cfg: RobotConfig, prefix: str) -> str:
     )
 
 
-def mjcf_xml(cfg: RobotConfig | None = None, bars: np.ndarray | None = None) -> str:
+def mjcf_xml(
+    cfg: RobotConfig | None = None, bars: np.ndarray | None = None, flight: bool = False
+) -> str:
     """MJCF text of the full model for ``cfg`` (validated), on its bar row or on the course
-    ``bars`` (B, 2) (checked by :func:`brachx.robot.course.check_course`; hand A starts on
-    bar ``first_bar``, the floor and the camera span the course)."""
+    ``bars`` (B, 2) (checked by :func:`brachx.robot.course.check_course`, with ``flight``
+    gaps beyond reach allowed; hand A starts on bar ``first_bar``, the floor and the camera
+    span the course)."""
     cfg = validate(cfg or default_robot())
     l1, l2, r = cfg.link_length1, cfg.link_length2, cfg.link_radius
     if bars is None:
@@ -105,7 +108,7 @@ def mjcf_xml(cfg: RobotConfig | None = None, bars: np.ndarray | None = None) -> 
         span = (cfg.bar_count - 1) * cfg.spacing
         centre_x = (cfg.bar_count - 1) / 2 * cfg.spacing - cfg.first_bar * cfg.spacing
     else:
-        bars = course.check_course(bars, cfg)
+        bars = course.check_course(bars, cfg, flight=flight)
         span = float(bars[-1, 0] - bars[0, 0])
         centre_x = float(bars[-1, 0] + bars[0, 0]) / 2
     hl = cfg.bar_half_length
@@ -209,10 +212,11 @@ def mjcf_xml(cfg: RobotConfig | None = None, bars: np.ndarray | None = None) -> 
 
 
 def build_full_model(
-    cfg: RobotConfig | None = None, bars: np.ndarray | None = None
+    cfg: RobotConfig | None = None, bars: np.ndarray | None = None, flight: bool = False
 ) -> mujoco.MjModel:
-    """Compiled full model (38 DOF, 35 actuators) for ``cfg`` (on the course ``bars``)."""
-    return mujoco.MjModel.from_xml_string(mjcf_xml(cfg, bars))
+    """Compiled full model (38 DOF, 35 actuators) for ``cfg`` (on the course ``bars``, with
+    ``flight`` gaps allowed, see :func:`mjcf_xml`)."""
+    return mujoco.MjModel.from_xml_string(mjcf_xml(cfg, bars, flight))
 
 
 def write_default_mjcf(path: Path = DEFAULT_MJCF) -> Path:

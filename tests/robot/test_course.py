@@ -98,3 +98,16 @@ def test_the_mjcf_on_a_course_puts_every_bar_where_the_course_says():
         bad = bars.copy()
         bad[3] = bad[2]
         mjcf.mjcf_xml(default_robot(), bad)
+
+
+def test_a_flight_gap_is_refused_unless_flights_are_allowed():
+    cfg = default_robot()
+    h, s = cfg.bar_height, cfg.spacing
+    bars = np.array([[-s, h], [0.0, h], [0.75, h], [0.75 + s, h]])
+    with pytest.raises(ConfigError, match="bar 2 at .* is out of reach"):
+        course.check_course(bars, cfg)
+    np.testing.assert_array_equal(course.check_course(bars, cfg, flight=True), bars)
+    far = course.FLIGHT_REACH * (cfg.link_length1 + cfg.link_length2)
+    bars[2:, 0] += far - 0.75 + 0.01
+    with pytest.raises(ConfigError, match=f"bar 2 at .* is beyond any flight.* = {far:.4f} m"):
+        course.check_course(bars, cfg, flight=True)
