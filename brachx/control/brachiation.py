@@ -11,7 +11,11 @@ Phases of one swing (``phase``):
            reference (paper Eq. 7) in the holding frame; the swinging hand's
            wrist keeps that hand upright; once the swinging grasp point is
            within ``trigger_radius`` of the target bar, its fingers switch
-           from opening to the grasp controller.
+           from opening to the grasp controller.  A ricochetal move (``let_go``
+           finite) opens the holding hand that long into the swing: the robot flies,
+           the let-go hand's wrist holds the angle it had (the flight model's lock),
+           the elbow goes on tracking the reference, and the catch is the same
+           trigger on the target bar.
 1. HOLD    entered when the reference has ended and the grasp is triggered:
            both hands grip for ``hold_time``; the elbow holds the final pose.  With a
            secure handover (``secure_offset`` > 0) the old hand waits, past
@@ -56,6 +60,9 @@ HOLD_TIME = 1.0  # both hands hold this long before the old hand lets go [s]
 SECURE_OFFSET = 0.0  # [m]
 SECURE_TIME = 0.1  # [s]
 SECURE_WAIT = 0.5  # [s]
+# Flight (Gains.let_go): the holding hand never lets go in a swing, the default (every bar
+# within reach, the paper); a ricochetal move sets the plan's release time.
+LET_GO = float("inf")  # [s]
 
 
 class Gains(NamedTuple):
@@ -77,6 +84,9 @@ class Gains(NamedTuple):
     secure_offset: jax.Array  # () new grip secure: grasp point this close to its bar; 0 off [m]
     secure_time: jax.Array  # () ... for this long before the old hand lets go [s]
     secure_wait: jax.Array  # () longest wait past hold_time for a secure grip [s]
+    # The holding hand lets go this long into a swing and the robot flies; inf: never [s].
+    # () for every swing, or (S,) swing by swing (the last entry for the swings after).
+    let_go: jax.Array
 
 
 class CtrlState(NamedTuple):
@@ -91,6 +101,8 @@ class CtrlState(NamedTuple):
     swing: jax.Array  # () int32: index of the current swing
     target_bar: jax.Array  # () int32: bar the swinging hand must catch
     t_secure: jax.Array  # () time the new grip has been secure without a break [s]
+    flying: jax.Array  # () bool: the holding hand has let go in this swing (``Gains.let_go``)
+    wrist_lock: jax.Array  # () the let-go hand's wrist angle, held through the flight [rad]
 
 
 class Layout(NamedTuple):
@@ -164,6 +176,8 @@ def initial_state(first_target_bar: int) -> CtrlState:
         swing=jnp.array(0, i32),
         target_bar=jnp.array(first_target_bar, i32),
         t_secure=jnp.array(0.0, f),
+        flying=jnp.array(False),
+        wrist_lock=jnp.array(0.0, f),
     )
 
 
@@ -230,8 +244,22 @@ def control(
     # holding wrist is passive.
     target = jnp.where(cs.phase == SWING, servo.release_tilt(cs.t_swing, g.release_tilt), 0.0)
     tau_servo = servo.wrist_servo(tilt[s], dtilt[s], target, g.wrist_kp, g.wrist_kd)
+    # Flight: from g.let_go into the swing the holding hand is open and its wrist holds the
+    # angle it had at the let-go (the flight model's lock, brachx.robot.flight.FlightLocks).
+    lets = jnp.atleast_1d(g.let_go)
+    let_go_at = lets[jnp.clip(cs.swing, 0, lets.shape[0] - 1)]
+    let_go = (cs.phase == SWING) & ~cs.flying & (cs.t_swing >= let_go_at)
+    flying = cs.flying | let_go
+    in_flight = flying & (cs.phase == SWING)
+    wrist_h = qpos[jnp.asarray(lay.wrist)[h]]
+    wrist_lock = jnp.where(let_go, wrist_h, cs.wrist_lock).astype(cs.wrist_lock.dtype)
+    dwrist_h = qvel[jnp.asarray(lay.wrist_d)[h]]
+    tau_lock = servo.pd_law(
+        g.wrist_kp, g.wrist_kd, wrist_lock, wrist_h, 0.0, dwrist_h, servo.WRIST_LIMIT
+    )
     # Torque on wrist_a turns link 1 against hand A, so hand A's tilt needs the opposite sign.
     tau_wrist = jnp.zeros(2).at[s].set(jnp.where(s == 0, -tau_servo, tau_servo))
+    tau_wrist = tau_wrist.at[h].set(jnp.where(in_flight, tau_lock, 0.0))
 
     fq = qpos[lay.finger_q]
     fd = qvel[lay.finger_d]
@@ -240,7 +268,7 @@ def control(
     close_s = grasp_fn(fq[s], fd[s])
     open_h = grasp.open_torques(fq[h], fd[h], g.finger_limit)
     releasing = cs.phase == RELEASE
-    tau_h = jnp.where(releasing, open_h, grip_h)
+    tau_h = jnp.where(releasing | in_flight, open_h, grip_h)
     tau_s = jnp.where(cs.triggered, close_s, open_s)
     tau_fingers = jnp.zeros((2, 16)).at[h].set(tau_h).at[s].set(tau_s)
     tau_fingers = jnp.clip(tau_fingers, -g.finger_limit, g.finger_limit)
@@ -274,6 +302,8 @@ def control(
         swing=jnp.where(to_swing, cs.swing + 1, cs.swing).astype(jnp.int32),
         target_bar=jnp.where(to_swing, cs.target_bar + 1, cs.target_bar).astype(jnp.int32),
         t_secure=jnp.where(to_release, 0.0, t_secure),
+        flying=jnp.where(to_swing, False, flying),
+        wrist_lock=wrist_lock,
     )
     return ctrl, nxt
 
@@ -358,4 +388,5 @@ def default_gains(
         secure_offset=f(SECURE_OFFSET),
         secure_time=f(SECURE_TIME),
         secure_wait=f(SECURE_WAIT),
+        let_go=f(LET_GO),
     )

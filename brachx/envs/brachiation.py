@@ -29,8 +29,8 @@ start of swing k+1 (swing + hold + release).  It succeeds when
    world tilt) less than ``max_slip_roll``.  The model is planar (root
    joints x, z and rotation about y), so slip along the bar (y) is zero by
    construction and is not measured;
-4. the old hand did not drop its bar during the swing and the state stayed
-   finite and bounded.
+4. the old hand did not drop its bar during the swing (before it let go, in a
+   ricochetal move) and the state stayed finite and bounded.
 
 A fault (NaN or |qvel| above ``max_speed``) freezes that environment's
 physics state, ends its episode and is counted with its cause; it cannot
@@ -380,9 +380,9 @@ class BrachiationEnv:
 
         # Failures of the current swing: the holding hand fell off, a timeout, a fault.
         holder_bar = jnp.where(to_swing, cs.target_bar, state.holder_bar)
-        fell = (
-            live & (cs.phase == br.SWING) & (dist(cs.holding, state.holder_bar) > sp.fall_distance)
-        )
+        # A hand that let go for a flight (Gains.let_go) is away from its bar on purpose.
+        holding_on = (cs.phase == br.SWING) & ~cs.flying
+        fell = live & holding_on & (dist(cs.holding, state.holder_bar) > sp.fall_distance)
         fell = fell & ~to_swing
         missed = live & (cs.phase == br.SWING) & (cs.t_swing > sp.swing_timeout)
         fault_now = live & new_fault
@@ -510,16 +510,18 @@ def robot_batch(
     always: tuple[str, ...] = (),
     q0: np.ndarray | None = None,
     courses: np.ndarray | None = None,
+    flight: bool = False,
 ) -> tuple[mjx.Model, mjx.Model, mujoco.MjModel]:
     """(batched mjx.Model, its vmap in_axes, the first robot's MjModel) of full models, on
-    their bar rows or, robot i, on the course ``courses[i]`` (n, B, 2).
+    their bar rows or, robot i, on the course ``courses[i]`` (n, B, 2) (with ``flight``
+    gaps allowed, :func:`brachx.robot.course.check_course`).
 
     Pass ``always = brachx.robot.batch.perturbed_fields()`` to give every perturbation size
     the same in_axes, so that one compiled rollout serves them all.  With the start angles
     ``q0`` (n, 2) each robot's old bar is seated in its hand B (:func:`seat_old_bar`).
     """
     bars = [None] * len(cfgs) if courses is None else list(courses)
-    models = [mjcf.build_full_model(c, b) for c, b in zip(cfgs, bars, strict=True)]
+    models = [mjcf.build_full_model(c, b, flight) for c, b in zip(cfgs, bars, strict=True)]
     if q0 is not None:
         for m, c, q in zip(models, cfgs, q0, strict=True):
             seat_old_bar(m, c, q)
