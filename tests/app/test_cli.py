@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib
 import re
 import subprocess
 import sys
@@ -66,21 +67,36 @@ def test_sim_benchmark_smoke():
 
 
 @pytest.mark.parametrize(
-    "args, line",
+    "name, args, line",
     [
-        (["--problems", "6", "--chunk", "4"], "--problems=6 must be a multiple of --chunk=4"),
-        (["--problems", "0"], "--problems=0 must be >= 1"),
-        (["--n2", "2"], "--n2=2 must be >= 3 nodes"),
-        (["--ipopt", "-1"], "--ipopt=-1 must be >= 0"),
+        (
+            "ricochet",
+            ["--problems", "6", "--chunk", "4"],
+            "--problems=6 must be a multiple of --chunk=4",
+        ),
+        ("ricochet", ["--problems", "0"], "--problems=0 must be >= 1"),
+        ("ricochet", ["--n2", "2"], "--n2=2 must be >= 3 nodes"),
+        ("ricochet", ["--ipopt", "-1"], "--ipopt=-1 must be >= 0"),
+        ("flight", ["--episodes", "0"], "--episodes=0 must be >= 1"),
+        (
+            "flight",
+            ["--episodes", "6", "--chunk", "4"],
+            "--chunk=4 must be >= 1 and divide --episodes=6",
+        ),
+        ("flight", ["--scale", "nan"], "--scale=nan must be finite and >= 0"),
+        ("flight", ["--lock-iterations", "-1"], "--lock-iterations=-1 must be >= 0"),
+        ("flight", ["--trigger-radius", "0"], "--trigger-radius=0.0 must be in (0, 1) m"),
+        ("flight", ["--lead", "0.7"], "--lead=0.7 must be in [0, 0.5) s"),
+        ("flight", ["--gaps", "0.75,x"], "--gaps='0.75,x' must be comma-separated numbers [m]"),
+        ("flight", ["--gaps", "0.75,-1"], "--gaps: -1.0 must be finite and > 0 m"),
     ],
 )
-def test_ricochet_bench_refuses_bad_sizes_before_it_compiles(args, line, capsys):
-    from brachx.bench import ricochet as bench
-
+def test_benches_refuse_bad_arguments_before_they_solve_or_compile(name, args, line, capsys):
+    bench = importlib.import_module(f"brachx.bench.{name}")
     assert bench.main(args) == 2
     out = capsys.readouterr()
     assert out.err.strip().splitlines() == [line]
-    assert out.out == ""  # nothing drawn, nothing compiled
+    assert out.out == ""  # nothing drawn, solved or compiled
 
 
 def test_bench_rejects_unknown_name_and_field():
