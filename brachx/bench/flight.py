@@ -81,10 +81,10 @@ def plan_jax(cfgs, x0: np.ndarray, gap: float, args, base) -> tuple:
     compiled call, each warm-started from the nominal robot ``base``'s move."""
     _, nominal = ricochet.plan_flights([base], gap, iterations=0)  # a start only
     k = min(args.chunk, len(cfgs))
+    start = jax.tree.map(lambda a: jnp.repeat(a, k, 0), nominal)  # every chunk's start
     parts = []
     with Progress(len(cfgs), "moves", f"planning gap {gap} m (JAX)") as prog:
         for i in range(0, len(cfgs), k):
-            start = jax.tree.map(lambda a: jnp.repeat(a, k, 0), nominal)
             parts.append(
                 ricochet.plan_flights(
                     cfgs[i : i + k], gap, x0s=x0[i : i + k], start=start,
@@ -151,7 +151,7 @@ def run_gap(gap: float, args, grasp_fn) -> dict:
             return jnp.where(ctrl.swing == 0, move(obs, ctrl), damp)
 
         s, _ = env.rollout(policy, E.EnvParams(mx_i, q), gi, n_steps)
-        return s.stats, s.fault
+        return s.stats
 
     roll = jax.jit(jax.vmap(one, in_axes=(axes, 0, 0, 0)))
     args_ = (mx, f32(q0), refs, g)
@@ -159,7 +159,7 @@ def run_gap(gap: float, args, grasp_fn) -> dict:
     compiled = roll.lower(*args_).compile()
     t_compile = time.perf_counter() - t0
     t0 = time.perf_counter()
-    stats, fault = jax.block_until_ready(compiled(*args_))
+    stats = jax.block_until_ready(compiled(*args_))
     t_run = time.perf_counter() - t0
     ok = np.asarray(stats.success)[:, 0] & planned
     cause = np.asarray(stats.cause)[:, 0]
@@ -169,18 +169,15 @@ def run_gap(gap: float, args, grasp_fn) -> dict:
         causes["unplanned"] = int(np.sum(~planned))
     speed = np.linalg.norm(np.asarray(sols.catch_velocity), axis=-1)
     return {
-        "gap": gap,
         "planned": int(planned.sum()),
         "ok": int(ok.sum()),
-        "causes": causes,
-        "faults": int(np.asarray(fault).sum()),
+        "causes": causes,  # faults among them (the environment's cause "fault")
         "slip_mm": 1000 * np.asarray(stats.slip)[:, 0][ok],
         "offset_mm": 1000 * np.asarray(stats.offset)[:, 0][ok],
         "catch_speed": speed[planned],
         "t_plan": t_plan,
         "t_compile": t_compile,
         "t_run": t_run,
-        "steps": n_steps,
     }
 
 

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from brachx.control import brachiation as br
 from brachx.control import pd
@@ -41,7 +42,7 @@ LET_GO_LEAD = 0.03  # the holding hand opens this long before the planned releas
 # of the bar (measured below).
 TRIGGER_RADIUS = 0.06
 REFERENCE_NODES = 401  # samples of a move's reference, uniform over T1 + T2 [-]
-FLIGHT_ANGLES = jnp.array([2, 3, 6, 7])  # (theta, q2, dtheta, dq2) of a flight state y (8,)
+FLIGHT_ANGLES = np.array([2, 3, 6, 7])  # (theta, q2, dtheta, dq2) of a flight state y (8,)
 
 
 def _phase_reference(t_end, x, u, derivative) -> pd.Reference:
