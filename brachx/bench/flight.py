@@ -1,6 +1,7 @@
 """Ricochetal moves on the full model in MJX: ``python -m brachx.bench flight``.
 
-``python -m brachx.bench flight [--episodes 64] [--gaps 0.75] [--scale 1] [--seed 11]``
+``python -m brachx.bench flight [--episodes 64] [--gaps 0.75] [--scale 1] [--seed 11]
+[--flights 1] [--hold 1] [--wait 1]``
 
 Per gap: ``--episodes`` robots, the nominal robot with its start angles drawn over the
 expert ranges (``--scale 0``) or robots perturbed at ``--scale`` x the expert ranges (link
@@ -18,6 +19,12 @@ seated, held, slip under 3 cm).  Prints per gap: plans converged, success with i
 Wilson interval, failures by cause (a move whose plan did not converge counts as failed,
 cause "unplanned"), slip and offset of the held grip, the planned catch speed, and the
 times of planning and of the rollout.
+
+With ``--flights N`` an episode crosses N equal gaps, one move each (:func:`run_gap`): after
+a catch, the ``--hold`` and the release, the robot waits on the bar it caught (the elbow held
+where it is, at most ``--wait``) for the back swing's turning point, and the next move is
+planned from that state.  Success is then every move caught and held; the table adds the moves
+caught and held before the first failure, and a line per move the episodes still going.
 """
 
 from __future__ import annotations
@@ -44,6 +51,7 @@ from brachx.utils.progress import Progress
 from brachx.utils.stats import mean_ci, wilson
 
 MARGIN = 0.3  # rollout time past the move, its hold, the release and the hold check [s]
+TURN_ANGLE = 0.3  # a later move starts at a back swing's turning point behind this [rad]
 
 
 def _check(args: argparse.Namespace) -> str:
@@ -54,6 +62,12 @@ def _check(args: argparse.Namespace) -> str:
         return f"--chunk={args.chunk} must be >= 1 and divide --episodes={args.episodes}"
     if not (args.scale >= 0 and np.isfinite(args.scale)):
         return f"--scale={args.scale} must be finite and >= 0"
+    if not 1 <= args.flights <= 10:
+        return f"--flights={args.flights} must be in [1, 10]"
+    if not (np.isfinite(args.hold) and 0 < args.hold <= 5):
+        return f"--hold={args.hold} must be in (0, 5] s"
+    if not (np.isfinite(args.wait) and 0 < args.wait <= 5):
+        return f"--wait={args.wait} must be in (0, 5] s"
     if args.lock_iterations < 0:
         return f"--lock-iterations={args.lock_iterations} must be >= 0"
     if not (0 < args.trigger_radius < 1):
@@ -70,10 +84,12 @@ def _check(args: argparse.Namespace) -> str:
     return ""
 
 
-def _bars(cfg, gap: float) -> np.ndarray:
-    """(4, 2) bars: the old one, the holding one at x = 0, the target, one past it [m]."""
+def _bars(cfg, gap: float, flights: int = 1) -> np.ndarray:
+    """(flights + 3, 2) bars: the old one, the holding one at x = 0, ``flights`` targets
+    ``gap`` apart, one spacing past the last [m]."""
     s, h = cfg.spacing, cfg.bar_height
-    return np.array([[-s, h], [0.0, h], [gap, h], [gap + s, h]])
+    x = [-s, 0.0, *(gap * (i + 1) for i in range(flights)), gap * flights + s]
+    return np.array([[xi, h] for xi in x])
 
 
 def plan_jax(cfgs, x0: np.ndarray, gap: float, args, base) -> tuple:
@@ -116,65 +132,121 @@ def plan_ipopt(cfgs, x0: np.ndarray, gap: float, args, base) -> tuple:
     return ricochet.stack(probs), stacked
 
 
+def _plan(cfgs, x0: np.ndarray, gap: float, args, base) -> tuple:
+    """(problems, solutions, references) of every robot's move from the states ``x0``."""
+    with enable_x64():  # the moves in float64, as every plan; the rollout in float32
+        probs, sols = (plan_jax if args.planner == "jax" else plan_ipopt)(cfgs, x0, gap, args, base)
+        refs = jax.block_until_ready(jax.vmap(moves.move_reference)(probs, sols))
+    return probs, jax.tree.map(np.asarray, sols), refs
+
+
 def run_gap(gap: float, args, grasp_fn) -> dict:
-    """Plan and run every episode of one gap; the measured numbers."""
-    base = default_robot().replace(bar_count=4)
+    """Plan and run every episode of one gap (``args.flights`` moves in a row); the measured
+    numbers.  The episode runs in segments of one move each (:meth:`BrachiationEnv.run_until`,
+    one compiled program for all of them): move k is planned from the state in which the
+    robot began swing k (at rest for the first; for the next ones, swinging on the bar it
+    caught, after the hold and the release), then run until swing k + 1 begins, or for the
+    last move until its hold is decided."""
+    nf = args.flights
+    base = default_robot().replace(bar_count=nf + 3)
     angles_only = args.scale == 0
     cfgs, q0, _ = perturb.sample_robots(
         args.episodes, 1.0 if angles_only else args.scale, args.seed, base, angles_only=angles_only
     )
-    x0 = np.concatenate([q0, np.zeros_like(q0)], 1)
-    with enable_x64():  # the moves in float64, as every plan; the rollout in float32
-        t0 = time.perf_counter()
-        probs, sols = (plan_jax if args.planner == "jax" else plan_ipopt)(cfgs, x0, gap, args, base)
-        refs = jax.block_until_ready(jax.vmap(moves.move_reference)(probs, sols))
-        t_plan = time.perf_counter() - t0
-        sols = jax.tree.map(np.asarray, sols)
-    planned = np.asarray(sols.converged)
-
-    courses = np.stack([_bars(c, gap) for c in cfgs])
+    courses = np.stack([_bars(c, gap, nf) for c in cfgs])
     mx, axes, m0 = E.robot_batch(cfgs, batch.perturbed_fields(), q0, courses, flight=True)
-    env = E.BrachiationEnv(m0, E.EnvSpec(max_swings=2), grasp_fn, cfg=base)
+    # a later move's swing holds on for up to --wait before the move's own time
+    timeout = E.EnvSpec.swing_timeout + (args.wait if nf > 1 else 0.0)
+    spec = E.EnvSpec(max_swings=nf + 1, swing_timeout=timeout)
+    env = E.BrachiationEnv(m0, spec, grasp_fn, cfg=base)
     f32 = lambda a: jnp.asarray(a, jnp.float32)  # noqa: E731
-    g0 = br.default_gains()
+    g0 = br.default_gains()._replace(hold_time=jnp.float32(args.hold))
     n = args.episodes
-    g = jax.tree.map(lambda a: jnp.broadcast_to(a, (n, *a.shape)), g0)
-    g = moves.move_gains(g, jax.tree.map(f32, sols), args.lead, args.trigger_radius)
-    seconds = float(np.max(sols.t1 + sols.t2)) + float(g0.hold_time) + env.spec.check_time
-    n_steps = int(round((seconds + MARGIN) / env.dt))
+    g_all = jax.tree.map(lambda a: jnp.broadcast_to(a, (n, *a.shape)), g0)
+    tail = float(g0.hold_time + g0.release_time) + env.spec.check_time + MARGIN  # [s]
 
-    def one(mx_i, q, ref, gi):
+    def one(mx_i, q, ref, gi, s, k, wait, t_off, q_hold, max_steps):
         move = br.pd_swing(ref, gi)
 
-        def policy(obs, ctrl):  # the move, then the elbow damped while the grip holds
+        def policy(obs, ctrl):
+            # waiting: the elbow held at its last angle; then the move, its clock started at
+            # t_off into the swing; after the last move the elbow damped while the grip holds
             damp = servo.pd_law(0.0, gi.kd, 0.0, 0.0, 0.0, obs[4], gi.elbow_limit)
-            return jnp.where(ctrl.swing == 0, move(obs, ctrl), damp)
+            hold = servo.pd_law(gi.hold_kp, gi.kd, q_hold, obs[2], 0.0, obs[4], gi.elbow_limit)
+            tau = move(obs.at[0].add(-t_off), ctrl)
+            return jnp.where(ctrl.swing == nf, damp, jnp.where(wait, hold, tau))
 
-        s, _ = env.rollout(policy, E.EnvParams(mx_i, q), gi, n_steps)
-        return s.stats
+        def stop(st):
+            obs = env.observe(st)  # waiting: the back swing's turning point (dq1 from < 0)
+            turning = (st.ctrl.phase == br.SWING) & (obs[1] < -TURN_ANGLE) & (obs[3] >= 0)
+            # the move: the next swing began; after the last move, its hold was decided
+            moved = jnp.where(k == nf - 1, st.stats.decided[k], st.ctrl.swing > k)
+            return st.done | jnp.where(wait, turning, moved)
 
-    roll = jax.jit(jax.vmap(one, in_axes=(axes, 0, 0, 0)))
-    args_ = (mx, f32(q0), refs, g)
-    t0 = time.perf_counter()
-    compiled = roll.lower(*args_).compile()
-    t_compile = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    stats = jax.block_until_ready(compiled(*args_))
-    t_run = time.perf_counter() - t0
-    ok = np.asarray(stats.success)[:, 0] & planned
-    cause = np.asarray(stats.cause)[:, 0]
-    causes = {name: int(np.sum((cause == i) & planned & ~ok)) for i, name in enumerate(E.CAUSES)}
+        return env.run_until(policy, E.EnvParams(mx_i, q), gi, s, stop, max_steps)
+
+    segment = jax.jit(jax.vmap(one, in_axes=(axes, 0, 0, 0, 0, None, None, 0, 0, None)))
+    params = E.EnvParams(mx, f32(q0))
+    state = jax.jit(jax.vmap(lambda p: env.reset(jax.random.key(0), p, g0), in_axes=(
+        E.EnvParams(axes, 0),)))(params)  # fmt: skip
+    x0 = np.concatenate([q0, np.zeros_like(q0)], 1)
+    t_off = np.zeros(n, np.float32)
+    planned = np.zeros((n, nf), bool)  # move k of episode i converged
+    t_plan = t_compile = t_run = 0.0
+    speeds = []
+    refs = g = obs = None
+
+    def run(k, wait, seconds, q_hold):
+        nonlocal segment, t_compile, t_run
+        max_steps = int(np.ceil(seconds / env.dt / 50)) * 50
+        a = (mx, f32(q0), refs, g, state, jnp.int32(k), jnp.bool_(wait), f32(t_off),
+             f32(q_hold), jnp.int32(max_steps))  # fmt: skip
+        if k == 0:  # the first call compiles the one program of every segment
+            t0 = time.perf_counter()
+            segment = segment.lower(*a).compile()
+            t_compile = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        out = jax.block_until_ready(segment(*a))
+        t_run += time.perf_counter() - t0
+        obs = np.asarray(jax.vmap(env.observe)(out), np.float64)
+        return out, np.where(np.isfinite(obs), obs, 0.0)  # a faulted episode has failed
+
+    for k in range(nf):
+        live = ~np.asarray(state.done)  # the episodes still going at this move's start
+        if k > 0:  # wait on the new bar for the back swing's turning point, then plan
+            state, obs = run(k, True, args.wait, obs[:, 2])  # the elbow held where it is
+            x0, t_off = obs[:, 1:], obs[:, 0].astype(np.float32)
+        t0 = time.perf_counter()
+        _, sols, refs = _plan(cfgs, x0, gap, args, base)
+        t_plan += time.perf_counter() - t0
+        planned[:, k] = sols.converged
+        speeds.append(np.linalg.norm(sols.catch_velocity, axis=-1)[sols.converged])
+        sol_f = jax.tree.map(f32, sols)._replace(t1=f32(sols.t1 + t_off), t2=f32(sols.t2))
+        g = moves.move_gains(g_all, sol_f, args.lead, args.trigger_radius, k, nf + 1)
+        state, obs = run(k, False, float(np.max(t_off + sols.t1 + sols.t2)) + tail, np.zeros(n))
+        done = jax.tree.map(np.asarray, state.stats)
+        print(f"  move {k + 1}/{nf}, the {int(live.sum())} episodes still going: "
+              f"{int(sols.converged[live].sum())} planned, T1 {_fmt(sols.t1[live], 's')}, "
+              f"from q1 {_fmt(x0[live, 0], 'rad')} after a wait of {_fmt(t_off[live], 's')};"
+              f" caught {int(done.caught[live, k].sum())}", flush=True)  # fmt: skip
+    stats = jax.tree.map(np.asarray, E.finalize(state).stats)
+    ok_k = stats.success[:, :nf] & planned  # (n, nf)
+    ok = ok_k.all(1)
+    first_bad = np.argmin(np.concatenate([ok_k, np.zeros((n, 1), bool)], 1), 1)  # (n,)
+    j = np.minimum(first_bad, nf - 1)
+    rows = np.arange(n)
+    cause = np.where(planned[rows, j], stats.cause[rows, j], -1)
+    names = {**dict(enumerate(E.CAUSES)), -1: "unplanned"}
+    causes = {names[c]: int(np.sum((cause == c) & ~ok)) for c in names}
     causes = {k: v for k, v in causes.items() if v}
-    if (~planned).any():
-        causes["unplanned"] = int(np.sum(~planned))
-    speed = np.linalg.norm(np.asarray(sols.catch_velocity), axis=-1)
     return {
-        "planned": int(planned.sum()),
+        "planned": int(planned.all(1).sum()),
         "ok": int(ok.sum()),
+        "moves_ok": first_bad,  # moves caught and held before the first failure, per episode
         "causes": causes,  # faults among them (the environment's cause "fault")
-        "slip_mm": 1000 * np.asarray(stats.slip)[:, 0][ok],
-        "offset_mm": 1000 * np.asarray(stats.offset)[:, 0][ok],
-        "catch_speed": speed[planned],
+        "slip_mm": 1000 * stats.slip[:, :nf][ok_k],
+        "offset_mm": 1000 * stats.offset[:, :nf][ok_k],
+        "catch_speed": np.concatenate(speeds),
         "t_plan": t_plan,
         "t_compile": t_compile,
         "t_run": t_run,
@@ -192,6 +264,11 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--gaps", default="0.75", help="comma-separated gaps [m]")
     ap.add_argument("--scale", type=float, default=1.0, help="0: the nominal robot")
     ap.add_argument("--seed", type=int, default=11)
+    ap.add_argument("--flights", type=int, default=1, help="moves in a row, each over --gaps")
+    ap.add_argument("--hold", type=float, default=float(br.HOLD_TIME),
+                    help="hold after each catch before the next move [s]")  # fmt: skip
+    ap.add_argument("--wait", type=float, default=1.0,
+                    help="longest wait for the back swing's turn before a move [s]")  # fmt: skip
     ap.add_argument("--chunk", type=int, default=32, help="moves per compiled solve")
     ap.add_argument("--lock-iterations", type=int, default=1)
     ap.add_argument("--lead", type=float, default=moves.LET_GO_LEAD, help="[s]")
@@ -214,9 +291,12 @@ def main(argv: list[str]) -> int:
           f" {args.planner} plans, {args.grasp} grasp, lead {args.lead} s, trigger"
           f" {args.trigger_radius} m,"
           f" {jax.devices()[0]}", flush=True)  # fmt: skip
-    print("| gap [m] | planned | caught and held | failures | slip | offset | catch speed (plan)"
-          " | plan s/robot | compile s | rollout s |")  # fmt: skip
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print(f"{args.flights} move(s) in a row per episode; success: every one caught and held")
+    print(
+        "| gap [m] | planned | caught and held | moves before the first failure | failures"
+        " | slip | offset | catch speed (plan) | plan s/robot | compile s | rollout s |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for gap in [float(v) for v in args.gaps.split(",")]:
         r = run_gap(gap, args, grasp_fn)
         n = args.episodes
@@ -224,9 +304,14 @@ def main(argv: list[str]) -> int:
         fails = ", ".join(f"{k} {v}" for k, v in r["causes"].items()) or "-"
         print(
             f"| {gap:.2f} | {r['planned']}/{n} | {r['ok']}/{n} = {100 * p:.1f} % "
-            f"[{100 * lo:.1f}, {100 * hi:.1f}] | {fails} | {_fmt(r['slip_mm'], 'mm')} | "
+            f"[{100 * lo:.1f}, {100 * hi:.1f}] | {_fmt(r['moves_ok'], '')} | {fails} | "
+            f"{_fmt(r['slip_mm'], 'mm')} | "
             f"{_fmt(r['offset_mm'], 'mm')} | {_fmt(r['catch_speed'], 'm/s')} | "
             f"{r['t_plan'] / n:.2f} | {r['t_compile']:.0f} | {r['t_run']:.0f} |",
             flush=True,
         )
+        if args.flights > 1:
+            hist = np.bincount(r["moves_ok"], minlength=args.flights + 1)
+            print("  episodes by moves caught and held before the first failure: "
+                  + ", ".join(f"{i}: {c}" for i, c in enumerate(hist)), flush=True)  # fmt: skip
     return 0

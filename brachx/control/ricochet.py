@@ -85,13 +85,16 @@ def move_gains(
     sol: RicochetSolution,
     lead: float = LET_GO_LEAD,
     trigger_radius: float = TRIGGER_RADIUS,
+    swing: int | jax.Array = 0,
+    swings: int = 2,
 ) -> br.Gains:
-    """``g`` for an episode whose first swing is the move ``sol`` (one, or a batch with
-    ``g``'s leaves batched alike): let-go (T1 - ``lead``, then never: the swings after it
-    hold on), swing time (T1 + T2) [s] and the grasp trigger distance [m]."""
+    """``g`` for the episode's swing ``swing`` (of ``swings``) run as the move ``sol`` (one,
+    or a batch with ``g``'s leaves batched alike): let-go (T1 - ``lead`` in that swing,
+    never in the others: they hold on), swing time (T1 + T2) [s] and the grasp trigger
+    distance [m]."""
     f = g.let_go.dtype
     t1 = jnp.asarray(sol.t1, f)
-    let_go = jnp.stack([t1 - lead, jnp.full_like(t1, jnp.inf)], -1)
+    let_go = jnp.where(jnp.arange(swings) == swing, (t1 - lead)[..., None], jnp.inf).astype(f)
     return g._replace(
         let_go=let_go,
         swing_time=jnp.asarray(sol.t1 + sol.t2, f),

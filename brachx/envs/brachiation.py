@@ -365,7 +365,10 @@ class BrachiationEnv:
             slip_roll=st.slip_roll.at[j].max(jnp.where(chk_live, roll, z2)),
         )
         dropped = chk_live & (d_chk > sp.fall_distance)
-        finished = chk_live & (ch.t_released >= sp.check_time)
+        # A hand that lets go for a flight (Gains.let_go) ends its own check there: it has
+        # held the robot through the hold, the release and the swing up to its let-go.
+        letting_go = (jnp.arange(2) == cs.holding) & cs_next.flying & ~cs.flying
+        finished = chk_live & ((ch.t_released >= sp.check_time) | letting_go)
         slipped = (st.slip[j] > sp.max_slip) | (st.slip_roll[j] > sp.max_slip_roll)
         close_ok = finished & ~dropped & ~slipped
         close_bad = chk_live & (dropped | (finished & slipped))
@@ -455,6 +458,39 @@ class BrachiationEnv:
 
         s, rec = jax.lax.scan(chunk, s0, None, length=n_steps // record_every)
         return finalize(s), Trace(*rec)
+
+    def run_until(
+        self,
+        policy: Callable[[jax.Array, jax.Array], jax.Array],
+        params: EnvParams,
+        gains: br.Gains,
+        state: State,
+        stop: Callable[[State], jax.Array],
+        max_steps: int,
+        chunk: int = 50,
+    ) -> State:
+        """Step ``state`` with ``policy`` until ``stop(state)`` holds (the state it first held
+        in is returned as it was) or for at most ``max_steps`` (a multiple of ``chunk``
+        steps): one segment of an episode whose next part needs something computed between
+        the segments, such as a move planned from the state the last one left.  Under
+        ``vmap`` the loop runs until every episode has stopped; each is held where it did."""
+
+        def one(s, _):
+            s_new = self.step(params, gains, s, policy(self.observe(s), s.ctrl))
+            halt = stop(s)
+            return jax.tree.map(lambda a, b: jnp.where(halt, a, b), s, s_new), None
+
+        def body(c):
+            s, i = c
+            s, _ = jax.lax.scan(one, s, None, length=chunk)
+            return s, i + chunk
+
+        def cond(c):
+            s, i = c
+            return (i < max_steps) & ~stop(s)
+
+        s, _ = jax.lax.while_loop(cond, body, (state, jnp.array(0, jnp.int32)))
+        return s
 
 
 def finalize(state: State) -> State:

@@ -167,3 +167,27 @@ def test_old_bar_is_seated_in_the_released_hand():
             if seat:
                 np.testing.assert_allclose(d.site("grasp_b").xpos[[0, 2]], xz, atol=1e-9)
     assert inside[False] >= 5 and inside[True] == 0, inside
+
+
+def test_run_until_returns_the_first_state_that_meets_its_stop(batch, quick_compile):
+    """An episode run in segments (:meth:`BrachiationEnv.run_until`): stopped where swing 1
+    begins, it is there at the step the rollout's swing 0 ended, with the same swing
+    metrics; a segment whose stop never holds runs its ``max_steps``."""
+    res, _, _, (m, cfg, g, policy), _ = batch
+    env = E.BrachiationEnv(m, SPEC, cfg=cfg)
+    p = E.EnvParams(mjx.put_model(m), jnp.asarray(start_angles(cfg), jnp.float32))
+
+    def go(max_steps):
+        s0 = env.reset(jax.random.key(0), p, g)
+        return env.run_until(policy, p, g, s0, lambda s: s.ctrl.swing >= 1, max_steps)
+
+    seg = jax.jit(go).lower(jnp.int32(0)).compile(quick_compile)
+    out = seg(jnp.int32(3000))
+    dt = float(m.opt.timestep)
+    assert int(out.ctrl.swing) == 1 and float(out.ctrl.t_swing) == 0.0
+    assert int(out.steps) % 50 != 0  # stopped inside a chunk, not at its end
+    assert abs(int(out.steps) * dt - res["cycle_time"][0, 0]) <= 1.5 * dt
+    np.testing.assert_allclose(float(out.stats.swing_time[0]), res["swing_time"][0, 0], atol=dt)
+    assert bool(out.stats.caught[0]) and not bool(out.stats.decided[0])  # its check runs on
+    short = seg(jnp.int32(100))
+    assert int(short.steps) == 100 and int(short.ctrl.swing) == 0
