@@ -51,7 +51,8 @@ from brachx.utils.progress import Progress
 from brachx.utils.stats import mean_ci, wilson
 
 MARGIN = 0.3  # rollout time past the move, its hold, the release and the hold check [s]
-TURN_ANGLE = 0.3  # a later move starts at a back swing's turning point behind this [rad]
+WAIT = 1.0  # longest wait between moves for the back swing's turn (it came at 0.65-0.75 s) [s]
+TURN_ANGLE = 0.3  # a later move starts at a back swing's turn behind this [rad]
 
 
 def _check(args: argparse.Namespace) -> str:
@@ -92,7 +93,7 @@ def _bars(cfg, gap: float, flights: int = 1) -> np.ndarray:
     return np.array([[xi, h] for xi in x])
 
 
-def plan_jax(cfgs, x0: np.ndarray, gap: float, args, base) -> tuple:
+def plan_jax(cfgs, x0: np.ndarray, gap: float, args, base, tilts: np.ndarray) -> tuple:
     """(problems, solutions) of every robot's move by the JAX solver, in chunks of one
     compiled call, each warm-started from the nominal robot ``base``'s move."""
     _, nominal = ricochet.plan_flights([base], gap, iterations=0)  # a start only
@@ -104,7 +105,7 @@ def plan_jax(cfgs, x0: np.ndarray, gap: float, args, base) -> tuple:
             parts.append(
                 ricochet.plan_flights(
                     cfgs[i : i + k], gap, x0s=x0[i : i + k], start=start,
-                    iterations=args.lock_iterations,
+                    iterations=args.lock_iterations, tilts=tilts[i : i + k],
                 )
             )  # fmt: skip
             done = int(np.asarray(parts[-1][1].converged).sum())
@@ -113,7 +114,7 @@ def plan_jax(cfgs, x0: np.ndarray, gap: float, args, base) -> tuple:
     return jax.tree.map(cat, *[p for p, _ in parts]), jax.tree.map(cat, *[s for _, s in parts])
 
 
-def plan_ipopt(cfgs, x0: np.ndarray, gap: float, args, base) -> tuple:
+def plan_ipopt(cfgs, x0: np.ndarray, gap: float, args, base, tilts: np.ndarray) -> tuple:
     """(problems, solutions) of every robot's move by CasADi + IPOPT, one at a time, each
     warm-started from the nominal robot ``base``'s move (the same NLP and lock iterations)."""
     from brachx.trajopt import ricochet_ipopt
@@ -121,9 +122,9 @@ def plan_ipopt(cfgs, x0: np.ndarray, gap: float, args, base) -> tuple:
     nominal = ricochet_ipopt.plan_flight(base, gap, iterations=0)
     probs, sols = [], []
     with Progress(len(cfgs), "moves", f"planning gap {gap} m (IPOPT)") as prog:
-        for c, x in zip(cfgs, x0, strict=True):
+        for c, x, t in zip(cfgs, x0, tilts, strict=True):
             r = ricochet_ipopt.plan_flight(
-                c, gap, x0=x, start=nominal, iterations=args.lock_iterations
+                c, gap, x0=x, start=nominal, iterations=args.lock_iterations, tilt=float(t)
             )
             probs.append(ricochet.make_problem(c, gap=gap, x0=x, locks=r["locks"]))
             sols.append(ricochet_ipopt.as_solution(r))
@@ -132,10 +133,12 @@ def plan_ipopt(cfgs, x0: np.ndarray, gap: float, args, base) -> tuple:
     return ricochet.stack(probs), stacked
 
 
-def _plan(cfgs, x0: np.ndarray, gap: float, args, base) -> tuple:
-    """(problems, solutions, references) of every robot's move from the states ``x0``."""
+def _plan(cfgs, x0: np.ndarray, gap: float, args, base, tilts: np.ndarray) -> tuple:
+    """(problems, solutions, references) of every robot's move from the states ``x0``, the
+    holding hands at the world tilts ``tilts`` on their bars."""
+    planner = plan_jax if args.planner == "jax" else plan_ipopt
     with enable_x64():  # the moves in float64, as every plan; the rollout in float32
-        probs, sols = (plan_jax if args.planner == "jax" else plan_ipopt)(cfgs, x0, gap, args, base)
+        probs, sols = planner(cfgs, x0, gap, args, base, tilts)
         refs = jax.block_until_ready(jax.vmap(moves.move_reference)(probs, sols))
     return probs, jax.tree.map(np.asarray, sols), refs
 
@@ -169,7 +172,7 @@ def run_gap(gap: float, args, grasp_fn) -> dict:
         move = br.pd_swing(ref, gi)
 
         def policy(obs, ctrl):
-            # waiting: the elbow held at its last angle; then the move, its clock started at
+            # waiting: the elbow held where it was; then the move, its clock started at
             # t_off into the swing; after the last move the elbow damped while the grip holds
             damp = servo.pd_law(0.0, gi.kd, 0.0, 0.0, 0.0, obs[4], gi.elbow_limit)
             hold = servo.pd_law(gi.hold_kp, gi.kd, q_hold, obs[2], 0.0, obs[4], gi.elbow_limit)
@@ -177,7 +180,7 @@ def run_gap(gap: float, args, grasp_fn) -> dict:
             return jnp.where(ctrl.swing == nf, damp, jnp.where(wait, hold, tau))
 
         def stop(st):
-            obs = env.observe(st)  # waiting: the back swing's turning point (dq1 from < 0)
+            obs = env.observe(st)  # waiting: the back swing's turn (dq1 from < 0 to >= 0)
             turning = (st.ctrl.phase == br.SWING) & (obs[1] < -TURN_ANGLE) & (obs[3] >= 0)
             # the move: the next swing began; after the last move, its hold was decided
             moved = jnp.where(k == nf - 1, st.stats.decided[k], st.ctrl.swing > k)
@@ -191,6 +194,13 @@ def run_gap(gap: float, args, grasp_fn) -> dict:
         E.EnvParams(axes, 0),)))(params)  # fmt: skip
     x0 = np.concatenate([q0, np.zeros_like(q0)], 1)
     t_off = np.zeros(n, np.float32)
+    tilts = np.zeros(n)  # the holding hand's roll on its bar: none where it closed at the start
+
+    def holder_tilt(st):  # [rad], world tilt of the holding hand
+        return br.holding_frame(env.lay, st.data.qpos, st.data.qvel, st.ctrl.holding)[2][
+            st.ctrl.holding
+        ]
+
     planned = np.zeros((n, nf), bool)  # move k of episode i converged
     t_plan = t_compile = t_run = 0.0
     speeds = []
@@ -213,11 +223,12 @@ def run_gap(gap: float, args, grasp_fn) -> dict:
 
     for k in range(nf):
         live = ~np.asarray(state.done)  # the episodes still going at this move's start
-        if k > 0:  # wait on the new bar for the back swing's turning point, then plan
+        if k > 0:  # wait on the new bar for the back swing's turn, then plan from there
             state, obs = run(k, True, args.wait, obs[:, 2])  # the elbow held where it is
             x0, t_off = obs[:, 1:], obs[:, 0].astype(np.float32)
+            tilts = np.nan_to_num(np.asarray(jax.vmap(holder_tilt)(state), np.float64))
         t0 = time.perf_counter()
-        _, sols, refs = _plan(cfgs, x0, gap, args, base)
+        _, sols, refs = _plan(cfgs, x0, gap, args, base, tilts)
         t_plan += time.perf_counter() - t0
         planned[:, k] = sols.converged
         speeds.append(np.linalg.norm(sols.catch_velocity, axis=-1)[sols.converged])
@@ -267,7 +278,7 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--flights", type=int, default=1, help="moves in a row, each over --gaps")
     ap.add_argument("--hold", type=float, default=float(br.HOLD_TIME),
                     help="hold after each catch before the next move [s]")  # fmt: skip
-    ap.add_argument("--wait", type=float, default=1.0,
+    ap.add_argument("--wait", type=float, default=WAIT,
                     help="longest wait for the back swing's turn before a move [s]")  # fmt: skip
     ap.add_argument("--chunk", type=int, default=32, help="moves per compiled solve")
     ap.add_argument("--lock-iterations", type=int, default=1)

@@ -61,10 +61,12 @@ class FlightLocks(NamedTuple):
     wrist_b: float
 
     @classmethod
-    def at_release(cls, q1: float, q2: float) -> FlightLocks:
-        """The wrists as the swing leaves them: hand A upright on its bar (wrist_a = q1),
-        hand B upright by its servo (:func:`brachx.robot.mjcf.upright_wrist_b`)."""
-        return cls(float(q1), mjcf.upright_wrist_b(float(q1), float(q2)))
+    def at_release(cls, q1: float, q2: float, tilt: float = 0.0) -> FlightLocks:
+        """The wrists as the swing leaves them: hand A at the world tilt ``tilt`` [rad] on its
+        bar (wrist_a = q1 - tilt; 0, upright, where it closed at the start; a hand that has
+        swung the robot on its bar has rolled around it), hand B upright by its servo
+        (:func:`brachx.robot.mjcf.upright_wrist_b`)."""
+        return cls(float(q1) - float(tilt), mjcf.upright_wrist_b(float(q1), float(q2)))
 
 
 def check_locks(locks: FlightLocks) -> FlightLocks:

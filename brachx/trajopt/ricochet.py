@@ -404,10 +404,17 @@ def solve_ricochet(
     return _program(*key, start is not None)(problems, start)
 
 
-def release_locks(sol: RicochetSolution) -> list[flight.FlightLocks]:
-    """The wrist locks of each solution's release posture (a batch gives a list)."""
+def release_locks(
+    sol: RicochetSolution, tilts: np.ndarray | None = None
+) -> list[flight.FlightLocks]:
+    """The wrist locks of each solution's release posture (a batch gives a list), the holding
+    hands at the world tilts ``tilts`` (B,) [rad] (default upright)."""
     x = np.asarray(sol.x1, np.float64)[..., -1, :2].reshape(-1, 2)
-    return [flight.FlightLocks.at_release(float(q1), float(q2)) for q1, q2 in x]
+    t = np.zeros(len(x)) if tilts is None else np.asarray(tilts, np.float64).reshape(-1)
+    return [
+        flight.FlightLocks.at_release(float(q1), float(q2), float(ti))
+        for (q1, q2), ti in zip(x, t, strict=True)
+    ]
 
 
 def plan_flights(
@@ -420,6 +427,7 @@ def plan_flights(
     n1: int = 40,
     n2: int = 20,
     options: SolverOptions = DEFAULT_OPTIONS,
+    tilts: np.ndarray | None = None,
 ) -> tuple[RicochetProblem, RicochetSolution]:
     """Ricochetal moves of the robots ``cfgs`` over one gap, with the flight model's wrists
     locked where the planned swing leaves them; returns (problems, solutions), batches of
@@ -435,14 +443,16 @@ def plan_flights(
     the guesses), and then ``iterations`` times again from their own solutions with the locks
     of their own release (:func:`release_locks`); on the
     nominal robot at 0.75 m the release angle moves by 0.12, then 0.017, then 0.001 rad.
-    ``x0s`` (B, 4) are the start states (default each robot's start posture at rest).
+    ``x0s`` (B, 4) are the start states (default each robot's start posture at rest),
+    ``tilts`` (B,) the holding hands' world tilts on their bars [rad] (default upright, as
+    they close at the start; after swings on a bar the hand has rolled around it).
     """
     if iterations < 0:
         raise InputError(f"iterations={iterations} must be >= 0")
     if start is None:
         locks = [default_locks(c) for c in cfgs]
     else:
-        locks = release_locks(start)
+        locks = release_locks(start, tilts)
         if len(locks) != len(cfgs):
             raise InputError(f"start has {len(locks)} solutions for {len(cfgs)} robots")
 
@@ -462,7 +472,7 @@ def plan_flights(
         fresh = solve_ricochet(probs, n1, n2, options=options)
         sol = merge(sol, fresh, np.asarray(fresh.converged) & ~np.asarray(sol.converged))
     for _ in range(iterations):
-        probs = problems(release_locks(sol))
+        probs = problems(release_locks(sol, tilts))
         sol = solve_ricochet(probs, n1, n2, options=options, start=sol)
     return probs, sol
 

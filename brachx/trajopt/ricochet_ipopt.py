@@ -408,13 +408,14 @@ def plan_flight(
     iterations: int = LOCK_ITERATIONS,
     n1: int = 40,
     n2: int = 20,
+    tilt: float = 0.0,
 ) -> dict:
     """One robot's move as :func:`brachx.trajopt.ricochet.plan_flights` plans it (the flight's
     wrists locked at the planned release), by IPOPT: from the T1 guesses with the start
     posture's locks, or from ``start`` (a result of this function) with its release locks
     (a failed warm start is solved again from the guesses), then ``iterations`` re-solves
-    with the locks of its own release.  The result of :func:`solve_ricochet`, with the
-    ``locks`` of its problem."""
+    with the locks of its own release; the holding hand at the world tilt ``tilt`` on its
+    bar [rad].  The result of :func:`solve_ricochet`, with the ``locks`` of its problem."""
 
     def solve(locks, start):
         return solve_ricochet(
@@ -423,12 +424,12 @@ def plan_flight(
 
     locks = default_locks(cfg)
     if start is not None:
-        locks = flight.FlightLocks.at_release(*start["x1"][-1, :2])
+        locks = flight.FlightLocks.at_release(*start["x1"][-1, :2], tilt)
     r = solve(locks, start)
     if start is not None and not r["success"]:
         r = solve(locks, None)
     for _ in range(iterations):
-        locks = flight.FlightLocks.at_release(*r["x1"][-1, :2])
+        locks = flight.FlightLocks.at_release(*r["x1"][-1, :2], tilt)
         r = solve(locks, r)
     return r | {"locks": locks}
 

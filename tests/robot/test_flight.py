@@ -140,13 +140,16 @@ def test_non_finite_locks_are_refused(field, value):
         flight.build_flight_model(default_robot(), locks)
 
 
-def test_full_model_with_servoed_wrists_follows_the_flight_model():
+@pytest.mark.parametrize("tilt", [0.0, 0.9])
+def test_full_model_with_servoed_wrists_follows_the_flight_model(tilt):
     """The 38-DOF model in MuJoCo C, contacts off, wrists servoed at the locks and fingers
     held open, flies as the flight model does (measured: hand B 3.9 mm, theta 0.39 deg
-    apart after 0.3 s, 0.46 m of fall)."""
+    apart after 0.3 s, 0.46 m of fall), also with hand A released rolled by ``tilt`` on
+    its bar (as after swings on a bar caught in flight)."""
     cfg = default_robot()
     x_rel = np.array([0.5, 1.1, 3.0, 1.0])  # a forward release, mid-swing
-    locks = flight.FlightLocks.at_release(x_rel[0], x_rel[1])
+    locks = flight.FlightLocks.at_release(x_rel[0], x_rel[1], tilt)
+    assert locks.wrist_a == pytest.approx(x_rel[0] - tilt)
     p = flight.params_for(cfg, locks)
     spec = mujoco.MjSpec.from_string(mjcf.mjcf_xml(cfg))
     spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
@@ -156,7 +159,7 @@ def test_full_model_with_servoed_wrists_follows_the_flight_model():
     va = lambda n: mjcf.joint_dof_index(m, n)  # noqa: E731
     d.qpos[qa("wrist_a")], d.qpos[qa("wrist_b")] = locks
     d.qpos[qa("elbow")] = x_rel[1]
-    d.qpos[qa("root_rot")] = x_rel[0] - locks.wrist_a  # hand A upright: theta = q1
+    d.qpos[qa("root_rot")] = x_rel[0] - locks.wrist_a  # hand A at tilt: theta = q1
     d.qvel[va("root_rot")], d.qvel[va("elbow")] = x_rel[2], x_rel[3]
     mujoco.mj_forward(m, d)
     y0 = flight.from_swing(jnp.asarray(x_rel), jnp.asarray(d.site("grasp_a").xpos[[0, 2]]))
