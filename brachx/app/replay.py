@@ -4,6 +4,10 @@
 episode I of a cell of an eval or Table 1 run in MJX and in MuJoCo C
 (:mod:`brachx.app.replay_episode`).
 
+``python -m brachx.replay --out DIR --flight GAP`` replays one ricochetal move over a gap of
+``GAP`` m beyond reach (:func:`run_flight`): its joints against the move's reference, the
+trail of the swing and the flight arc up to the catch, and the video.
+
 ``python -m brachx.replay --out DIR [--seconds S] [--grasp teacher|regressor]
 [--grasp-checkpoint DIR] [--no-video]`` runs the shipped reference with the PD
 swing controller (paper Eq. 7) and writes into ``DIR``:
@@ -24,6 +28,7 @@ step fails with a one-line message (exit 3); ``--no-video`` skips it.
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import os
 import sys
 import time
@@ -41,6 +46,7 @@ from brachx.utils.paths import CHECKPOINTS_DIR
 EXIT_NO_VIDEO = 3
 DEFAULT_CHECKPOINT = CHECKPOINTS_DIR / "grasp_net"  # the shipped grasp regressor
 DEFAULT_GAIL = CHECKPOINTS_DIR / "gail"  # the shipped GAIL policy
+CATCH_SHOWN = 0.3  # a flight replay's outputs end this long after the move's planned catch [s]
 
 
 class Trajectory(NamedTuple):
@@ -127,6 +133,13 @@ def joint_series(m: Any, traj: Trajectory, ref: Any, ref_b: Any = None) -> dict[
     return {"t": t, "q": q, "ref_q": ref_q, "swap_t": t[swap]}
 
 
+def head(traj: Trajectory, rows: int) -> Trajectory:
+    """The first ``rows`` rows of ``traj``."""
+    return traj._replace(
+        **{f: getattr(traj, f)[:rows] for f in ("qpos", "phase", "swing", "holding")}
+    )
+
+
 def first_swing(traj: Trajectory, margin: float = 0.1) -> slice:
     """Rows of swing 0 up to ``margin`` [s] into its hold (all of it if it never holds)."""
     from brachx.control import brachiation
@@ -162,8 +175,7 @@ def write_outputs(
 
     out = Path(out)
     if seconds is not None:
-        traj = traj._replace(**{f: getattr(traj, f)[: max(1, int(round(seconds / traj.dt)))]
-                                for f in ("qpos", "phase", "swing", "holding")})  # fmt: skip
+        traj = head(traj, max(1, int(round(seconds / traj.dt))))
     js = joint_series(m, traj, ref, ref_b)
     written: dict[str, Any] = {}
     written["joints"] = str(
@@ -187,9 +199,8 @@ def write_outputs(
             title=f"{label}: first swing, {sl.stop * traj.dt:.2f} s, light = earlier",
         )
     )
-    written["tracking_rmse_deg"] = np.degrees(
-        np.sqrt(np.mean((js["q"] - js["ref_q"]) ** 2, axis=0))
-    ).tolist()
+    err = np.mod(js["q"] - js["ref_q"] + np.pi, 2 * np.pi) - np.pi  # q1 wraps past pi
+    written["tracking_rmse_deg"] = np.degrees(np.sqrt(np.mean(err**2, axis=0))).tolist()
     if video:
         t0 = time.perf_counter()
         path = render.render_video(
@@ -263,6 +274,121 @@ def run(
     return summary
 
 
+def plan_move(cfg: Any, gap: float) -> tuple[Any, Any, str]:
+    """(problem, solution, solver) of the robot ``cfg``'s ricochetal move over ``gap`` [m]
+    from its start posture: CasADi + IPOPT where casadi is installed (0.5 s), else the JAX
+    solver (about a minute here); the wrists locked at the planned release either way.  An
+    InputError names a gap no move crosses."""
+    import jax
+    import jax.numpy as jnp
+    from jax.experimental import enable_x64
+
+    from brachx.trajopt import ricochet
+
+    with enable_x64():
+        if importlib.util.find_spec("casadi") is not None:
+            from brachx.trajopt import ricochet_ipopt
+
+            r = ricochet_ipopt.plan_flight(cfg, gap)
+            prob = ricochet.make_problem(cfg, gap=gap, locks=r["locks"])
+            sol, solver = ricochet_ipopt.as_solution(r), "ipopt"
+        else:
+            probs, sols = ricochet.plan_flights([cfg], gap)
+            prob, sol = jax.tree.map(lambda a: a[0], (probs, sols))
+            solver = "jax"
+        if not bool(np.asarray(sol.converged)):
+            raise InputError(
+                f"--flight={gap}: no move crosses this gap (max violation "
+                f"{float(np.asarray(sol.max_violation)):.2e})"
+            )
+        f32 = lambda t: jax.tree.map(lambda a: jnp.asarray(a, jnp.float32), t)  # noqa: E731
+        return f32(prob), f32(sol), solver
+
+
+def run_flight(
+    out: str | os.PathLike,
+    gap: float,
+    grasp_kind: str = "teacher",
+    checkpoint: str | os.PathLike | None = None,
+    video: bool = True,
+    look: tuple[float, int, int] = (30.0, 640, 480),
+) -> dict[str, Any]:
+    """The replay of one ricochetal move over ``gap`` [m] in MuJoCo C (the nominal robot
+    from its start posture, bars: the old one, the holding one, the target ``gap`` ahead,
+    one past it): swing, let-go, flight, catch, the hold and 1 s of holding after it; the
+    joint plot against the move's reference (``brachx.control.ricochet.move_reference``),
+    the motion trail of the swing and the flight arc up to the catch, and the video, all
+    of the move and ``CATCH_SHOWN`` past it (the hold and a second more are simulated to
+    check the grip: ``hand_b_to_target_bar_m`` at the end); ``look``: the video's fps,
+    width and height.
+    Returns the summary written to replay.json."""
+    from brachx.control import brachiation, ricochet
+    from brachx.learn import grasp_net
+    from brachx.robot import mjcf
+    from brachx.robot.config import ConfigError, default_robot
+
+    cfg = default_robot().replace(bar_count=4)
+    s_, h = cfg.spacing, cfg.bar_height
+    bars = np.array([[-s_, h], [0.0, h], [gap, h], [gap + s_, h]])
+    try:
+        m = mjcf.build_full_model(cfg, bars, flight=True)
+    except ConfigError as err:
+        raise InputError(f"--flight={gap}: {one_line(err)}") from err
+    grasp_fn = grasp_net.grasp_controller(grasp_kind, cfg.finger_torque_limit, checkpoint)
+    t0 = time.perf_counter()
+    prob, sol, solver = plan_move(cfg, gap)
+    plan_s = time.perf_counter() - t0
+    ref = ricochet.move_reference(prob, sol)
+    g = ricochet.move_gains(brachiation.default_gains(), sol)
+    seconds = float(sol.t1 + sol.t2) + float(g.hold_time) + 1.0
+    t0 = time.perf_counter()
+    traj = run_episode(m, cfg, seconds, grasp_fn, brachiation.pd_swing(ref, g), ref, g)
+    sim_s = time.perf_counter() - t0
+    d = mujoco_data_at(m, traj.qpos[-1])
+    held = float(np.linalg.norm(d.site("grasp_b").xpos[[0, 2]] - bars[2]))
+    summary: dict[str, Any] = {
+        "flight_gap": gap,
+        "swing": f"flight over {gap:g} m ({solver} plan)",
+        "solver": solver,
+        "t1": float(sol.t1),
+        "t2": float(sol.t2),
+        "seconds": seconds,
+        "steps": len(traj.qpos),
+        "grasp": grasp_kind,
+        "swings_started": int(traj.swing.max()) + 1,
+        "holds_reached": int(len(np.unique(traj.swing[traj.phase == brachiation.HOLD]))),
+        "hand_b_to_target_bar_m": held,  # at the end: on the bar within its radius
+        "finite": bool(np.all(np.isfinite(traj.qpos))),
+        "plan_s": plan_s,
+        "simulate_s": sim_s,
+    }
+    out = Path(out)
+    try:
+        # the move and its catch: past it the reference has ended and the holding frame
+        # is still the released hand's, until the swap
+        summary |= write_outputs(
+            m, traj, ref, out, video, *look, label=f"flight over {gap:g} m",
+            seconds=float(sol.t1 + sol.t2) + CATCH_SHOWN,
+        )  # fmt: skip
+        rows = int(round(float(sol.t1 + sol.t2) / traj.dt))  # the move alone
+        js = joint_series(m, head(traj, rows), ref)
+        err = js["q"] - js["ref_q"]
+        summary["move_tracking_rmse_deg"] = np.degrees(np.sqrt(np.mean(err**2, 0))).tolist()
+    finally:
+        write_json_atomic(out / "replay.json", summary)
+    return summary
+
+
+def mujoco_data_at(m: Any, qpos: np.ndarray) -> Any:
+    """An ``MjData`` of ``m`` at ``qpos`` with its kinematics (site positions) computed."""
+    import mujoco
+
+    d = mujoco.MjData(m)
+    d.qpos[:] = qpos
+    mujoco.mj_kinematics(m, d)
+    return d
+
+
 def add_video_args(ap: argparse.ArgumentParser) -> None:
     """The video flags of both replays: ``--no-video``, ``--fps``, ``--width``, ``--height``."""
     ap.add_argument("--no-video", action="store_true", help="write only the pictures")
@@ -316,10 +442,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--grasp-checkpoint", type=Path, default=None, help="regressor checkpoint")
     ap.add_argument("--swing", choices=("pd", "gail"), default="pd", help="swing controller")
     ap.add_argument("--gail-checkpoint", type=Path, default=None, help="GAIL policy checkpoint")
+    ap.add_argument("--flight", type=float, default=None, metavar="GAP",
+                    help="replay one ricochetal move over a gap of GAP m beyond reach")  # fmt: skip
     add_video_args(ap)
     args = ap.parse_args(argv)
     if not 0 < args.seconds <= 120:
         return cli.fail(prog, f"--seconds must be in (0, 120], got {args.seconds}")
+    if args.flight is not None and not (np.isfinite(args.flight) and args.flight > 0):
+        return cli.fail(prog, f"--flight must be a finite gap > 0 m, got {args.flight}")
+    if args.flight is not None and args.swing != "pd":
+        return cli.fail(prog, "--flight runs the move's PD tracking: it takes no --swing")
     problem = output_args_problem(args)
     if problem:
         return cli.fail(prog, problem)
@@ -334,19 +466,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     from brachx.app import render
 
     video_error = probe_video(args.no_video)
+    video = not args.no_video and video_error is None
+    look = (args.fps, args.width, args.height)
     try:
-        s = run(
-            args.out,
-            args.seconds,
-            args.grasp,
-            args.grasp_checkpoint,
-            not args.no_video and video_error is None,
-            args.fps,
-            args.width,
-            args.height,
-            args.swing,
-            gail_ckpt,
-        )
+        if args.flight is not None:
+            s = run_flight(args.out, args.flight, args.grasp, args.grasp_checkpoint, video, look)
+        else:
+            s = run(args.out, args.seconds, args.grasp, args.grasp_checkpoint, video, *look,
+                    args.swing, gail_ckpt)  # fmt: skip
     except (
         CheckpointError,
         InputError,
@@ -361,8 +488,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         f"{prog}: {s['seconds']:g} s, {s['swings_started']} swings started,"
         f" {s['holds_reached']} holds reached ({s['swing']} swing, {s['grasp']} grasp)"
     )
-    rmse = s["tracking_rmse_deg"]
-    print(f"  tracking RMSE q1 {rmse[0]:.2f} deg, q2 {rmse[1]:.2f} deg (holding frame)")
+    rmse = s.get("move_tracking_rmse_deg", s["tracking_rmse_deg"])
+    what = "the move's" if "move_tracking_rmse_deg" in s else "tracking"
+    print(f"  {what} RMSE q1 {rmse[0]:.2f} deg, q2 {rmse[1]:.2f} deg (holding frame)")
     for key in ("joints", "trail", "video"):
         if key in s:
             print(f"  wrote {s[key]}")

@@ -122,3 +122,34 @@ def test_replay_writes_video_plot_and_trail(tmp_path):
     for name in ("joints.png", "trail.png"):
         assert (tmp_path / name).read_bytes()[:8] == PNG
     assert _no_temp_files(tmp_path)
+
+
+def test_flight_replay_catches_the_bar_beyond_reach_and_writes_its_pictures(tmp_path):
+    """``python -m brachx.replay --flight 0.75``: the nominal robot's move, planned and run in
+    MuJoCo C, tracked within a few degrees, caught and still held a second after its hold."""
+    import json
+
+    from brachx.app import replay
+
+    pytest.importorskip("casadi", reason="the IPOPT plan keeps this test short")
+    assert replay.main([f"--out={tmp_path}", "--flight=0.75", "--no-video"]) == 0
+    s = json.loads((tmp_path / "replay.json").read_text())
+    assert s["solver"] == "ipopt" and s["finite"] and s["holds_reached"] == 1
+    assert s["hand_b_to_target_bar_m"] < 0.02  # on its bar (radius 2 cm) at the end
+    assert max(s["move_tracking_rmse_deg"]) < 3.0  # measured 0.69 and 0.68 deg
+    for name in ("joints.png", "trail.png"):
+        assert (tmp_path / name).read_bytes()[:8] == PNG
+    assert _no_temp_files(tmp_path)
+
+
+@pytest.mark.parametrize(
+    "gap, words", [("2.5", "beyond any flight"), ("nan", "--flight must be a finite gap")]
+)
+def test_flight_replay_refuses_a_gap_no_move_crosses(tmp_path, capsys, gap, words):
+    from brachx.app import replay
+
+    out = tmp_path / "out"
+    assert replay.main([f"--out={out}", f"--flight={gap}", "--no-video"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and words in err[0]
+    assert not out.exists()
