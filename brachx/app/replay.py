@@ -77,11 +77,13 @@ def run_episode(
     ref: Any = None,
     gains: Any = None,
     qpos0: np.ndarray | None = None,
+    on_step: Callable | None = None,
 ) -> Trajectory:
     """``seconds`` of brachiation in MuJoCo C from hand A's closed grip on bar ``first_bar``.
 
     ``swing_fn(obs (5,), ctrl) -> elbow torque [N m]`` defaults to the PD tracker of
-    ``ref`` (default: the shipped reference) with ``gains`` (default gains).
+    ``ref`` (default: the shipped reference) with ``gains`` (default gains); ``on_step``
+    reads each step's ``MjData`` (:func:`brachx.control.brachiation.c_episode`).
     """
     from brachx.control import brachiation, grasp, pd
 
@@ -90,7 +92,9 @@ def run_episode(
     swing_fn = brachiation.pd_swing(ref, gains) if swing_fn is None else swing_fn
     qpos0 = grasp.closed_start_qpos(cfg) if qpos0 is None else qpos0
     n = int(round(seconds / m.opt.timestep))
-    qs, phases = brachiation.c_episode(m, swing_fn, gains, grasp_fn, qpos0, n, cfg.first_bar + 1)
+    qs, phases = brachiation.c_episode(
+        m, swing_fn, gains, grasp_fn, qpos0, n, cfg.first_bar + 1, on_step
+    )
     ph = np.array([p[:3] for p in phases], int).reshape(-1, 3)
     return Trajectory(qs, ph[:, 0], ph[:, 1], ph[:, 2], float(m.opt.timestep))
 
@@ -341,9 +345,16 @@ def run_flight(
     ref = ricochet.move_reference(prob, sol)
     g = ricochet.move_gains(brachiation.default_gains(), sol)
     seconds = float(sol.t1 + sol.t2) + float(g.hold_time) + 1.0
+    bar_force = BarForce(m, m.geom(f"bar{cfg.first_bar + 1}").id)
     t0 = time.perf_counter()
-    traj = run_episode(m, cfg, seconds, grasp_fn, brachiation.pd_swing(ref, g), ref, g)
+    traj = run_episode(
+        m, cfg, seconds, grasp_fn, brachiation.pd_swing(ref, g), ref, g, on_step=bar_force
+    )
     sim_s = time.perf_counter() - t0
+    force = np.asarray(bar_force.net)  # (T,) [N]
+    weight = float(sum(m.body_mass)) * float(-m.opt.gravity[2])
+    touch = np.flatnonzero(force > 0)  # the target bar's first contact
+    catch = slice(int(touch[0]), int(touch[0] + CATCH_SHOWN / traj.dt)) if len(touch) else None
     d = mujoco_data_at(m, traj.qpos[-1])
     held = float(np.linalg.norm(d.site("grasp_b").xpos[[0, 2]] - bars[2]))
     summary: dict[str, Any] = {
@@ -358,6 +369,11 @@ def run_flight(
         "swings_started": int(traj.swing.max()) + 1,
         "holds_reached": int(len(np.unique(traj.swing[traj.phase == brachiation.HOLD]))),
         "hand_b_to_target_bar_m": held,  # at the end: on the bar within its radius
+        # the net contact force on the target bar: its peak over the catch (CATCH_SHOWN from
+        # the first contact) and its mean over the last 0.5 s, hanging [N]; the robot's weight
+        "catch_peak_force_n": float(force[catch].max()) if catch else 0.0,
+        "hang_force_n": float(force[-int(0.5 / traj.dt) :].mean()),
+        "weight_n": weight,
         "finite": bool(np.all(np.isfinite(traj.qpos))),
         "plan_s": plan_s,
         "simulate_s": sim_s,
@@ -377,6 +393,28 @@ def run_flight(
     finally:
         write_json_atomic(out / "replay.json", summary)
     return summary
+
+
+class BarForce:
+    """``on_step`` of :func:`run_episode`: per step, the magnitude of the net contact force
+    on one bar geom (world frame, normal and friction together) in ``net`` [N]: the load the
+    hand puts on the bar; the fingers' squeeze cancels out of the sum."""
+
+    def __init__(self, m: Any, geom: int) -> None:
+        self.m, self.geom, self.net = m, geom, []
+        self._f = np.zeros(6)
+
+    def __call__(self, d: Any) -> None:
+        import mujoco
+
+        total = np.zeros(3)
+        for i in range(d.ncon):
+            c = d.contact[i]
+            if self.geom in (c.geom1, c.geom2):
+                mujoco.mj_contactForce(self.m, d, i, self._f)  # in the contact frame
+                f = c.frame.reshape(3, 3).T @ self._f[:3]  # frame rows: normal, tangents
+                total += f if c.geom2 == self.geom else -f  # the force on geom2 is +f
+        self.net.append(float(np.linalg.norm(total)))
 
 
 def mujoco_data_at(m: Any, qpos: np.ndarray) -> Any:
@@ -488,6 +526,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         f"{prog}: {s['seconds']:g} s, {s['swings_started']} swings started,"
         f" {s['holds_reached']} holds reached ({s['swing']} swing, {s['grasp']} grasp)"
     )
+    if "catch_peak_force_n" in s:
+        print(f"  catch: peak net force on the bar {s['catch_peak_force_n']:.1f} N, hanging"
+              f" {s['hang_force_n']:.1f} N (weight {s['weight_n']:.1f} N)")  # fmt: skip
     rmse = s.get("move_tracking_rmse_deg", s["tracking_rmse_deg"])
     what = "the move's" if "move_tracking_rmse_deg" in s else "tracking"
     print(f"  {what} RMSE q1 {rmse[0]:.2f} deg, q2 {rmse[1]:.2f} deg (holding frame)")

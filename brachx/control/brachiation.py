@@ -329,11 +329,13 @@ def c_episode(
     qpos0,
     n_steps: int,
     first_target: int,
+    on_step=None,
 ):
     """An episode in MuJoCo C (the controller jitted once); returns (qpos (T, nq), phases).
 
     ``swing_fn(obs (5,), ctrl: CtrlState) -> elbow torque`` is the swing policy
-    (:func:`pd_swing` or a learned one), see :func:`observe`.
+    (:func:`pd_swing` or a learned one), see :func:`observe`.  ``on_step(d: MjData)``, if
+    given, reads each step's physics state after it (contact forces, say).
     """
     lay = layout(m)
     sites, bar_xz = sites_and_bars(m)
@@ -358,6 +360,8 @@ def c_episode(
         )
         d.ctrl[:] = np.asarray(ctrl)
         mujoco.mj_step(m, d)
+        if on_step is not None:
+            on_step(d)
         qs.append(d.qpos.copy())
         phases.append((int(cs.phase), int(cs.swing), int(cs.holding), bool(cs.triggered)))
     return np.array(qs), phases

@@ -137,6 +137,10 @@ def test_flight_replay_catches_the_bar_beyond_reach_and_writes_its_pictures(tmp_
     assert s["solver"] == "ipopt" and s["finite"] and s["holds_reached"] == 1
     assert s["hand_b_to_target_bar_m"] < 0.02  # on its bar (radius 2 cm) at the end
     assert max(s["move_tracking_rmse_deg"]) < 3.0  # measured 0.69 and 0.68 deg
+    # the bar carries the hanging robot (measured 27.5 N against 21.6 N of weight, swinging)
+    # and more at the catch (109 N)
+    assert 0.8 * s["weight_n"] < s["hang_force_n"] < 3 * s["weight_n"]
+    assert s["catch_peak_force_n"] > s["hang_force_n"]
     for name in ("joints.png", "trail.png"):
         assert (tmp_path / name).read_bytes()[:8] == PNG
     assert _no_temp_files(tmp_path)
