@@ -146,10 +146,11 @@ def _plan(cfgs, x0: np.ndarray, gap: float, args, base, tilts: np.ndarray) -> tu
 def run_gap(gap: float, args, grasp_fn) -> dict:
     """Plan and run every episode of one gap (``args.flights`` moves in a row); the measured
     numbers.  The episode runs in segments of one move each (:meth:`BrachiationEnv.run_until`,
-    one compiled program for all of them): move k is planned from the state in which the
-    robot began swing k (at rest for the first; for the next ones, swinging on the bar it
-    caught, after the hold and the release), then run until swing k + 1 begins, or for the
-    last move until its hold is decided."""
+    one compiled program for all of them): the first move is planned from rest; a later one
+    from the back swing's turn on the bar the last move caught (after its hold, the release
+    and a wait of at most ``--wait`` with the elbow held), with the holding hand's measured
+    roll on its bar; each move runs until the next swing begins, the last until its hold is
+    decided."""
     nf = args.flights
     base = default_robot().replace(bar_count=nf + 3)
     angles_only = args.scale == 0
