@@ -137,6 +137,13 @@ def joint_series(m: Any, traj: Trajectory, ref: Any, ref_b: Any = None) -> dict[
     return {"t": t, "q": q, "ref_q": ref_q, "swap_t": t[swap]}
 
 
+def tracking_rmse_deg(js: dict[str, np.ndarray]) -> list[float]:
+    """RMS of (q1, q2) - reference of a :func:`joint_series` [deg], the difference wrapped
+    to [-pi, pi) (q1 passes pi in a flight)."""
+    err = np.mod(js["q"] - js["ref_q"] + np.pi, 2 * np.pi) - np.pi
+    return np.degrees(np.sqrt(np.mean(err**2, axis=0))).tolist()
+
+
 def head(traj: Trajectory, rows: int) -> Trajectory:
     """The first ``rows`` rows of ``traj``."""
     return traj._replace(
@@ -203,8 +210,7 @@ def write_outputs(
             title=f"{label}: first swing, {sl.stop * traj.dt:.2f} s, light = earlier",
         )
     )
-    err = np.mod(js["q"] - js["ref_q"] + np.pi, 2 * np.pi) - np.pi  # q1 wraps past pi
-    written["tracking_rmse_deg"] = np.degrees(np.sqrt(np.mean(err**2, axis=0))).tolist()
+    written["tracking_rmse_deg"] = tracking_rmse_deg(js)
     if video:
         t0 = time.perf_counter()
         path = render.render_video(
@@ -328,12 +334,11 @@ def run_flight(
     Returns the summary written to replay.json."""
     from brachx.control import brachiation, ricochet
     from brachx.learn import grasp_net
-    from brachx.robot import mjcf
+    from brachx.robot import course, mjcf
     from brachx.robot.config import ConfigError, default_robot
 
     cfg = default_robot().replace(bar_count=4)
-    s_, h = cfg.spacing, cfg.bar_height
-    bars = np.array([[-s_, h], [0.0, h], [gap, h], [gap + s_, h]])
+    bars = course.flight_row(cfg, gap)
     try:
         m = mjcf.build_full_model(cfg, bars, flight=True)
     except ConfigError as err:
@@ -387,9 +392,9 @@ def run_flight(
             seconds=float(sol.t1 + sol.t2) + CATCH_SHOWN,
         )  # fmt: skip
         rows = int(round(float(sol.t1 + sol.t2) / traj.dt))  # the move alone
-        js = joint_series(m, head(traj, rows), ref)
-        err = js["q"] - js["ref_q"]
-        summary["move_tracking_rmse_deg"] = np.degrees(np.sqrt(np.mean(err**2, 0))).tolist()
+        summary["move_tracking_rmse_deg"] = tracking_rmse_deg(
+            joint_series(m, head(traj, rows), ref)
+        )
     finally:
         write_json_atomic(out / "replay.json", summary)
     return summary

@@ -43,7 +43,7 @@ from brachx.control import grasp
 from brachx.control import ricochet as moves
 from brachx.envs import brachiation as E
 from brachx.learn import grasp_net
-from brachx.robot import batch, perturb, servo
+from brachx.robot import batch, course, perturb, servo
 from brachx.robot.config import default_robot
 from brachx.trajopt import ricochet
 from brachx.utils.paths import CHECKPOINTS_DIR
@@ -83,14 +83,6 @@ def _check(args: argparse.Namespace) -> str:
         if not (np.isfinite(g) and g > 0):
             return f"--gaps: {g} must be finite and > 0 m"
     return ""
-
-
-def _bars(cfg, gap: float, flights: int = 1) -> np.ndarray:
-    """(flights + 3, 2) bars: the old one, the holding one at x = 0, ``flights`` targets
-    ``gap`` apart, one spacing past the last [m]."""
-    s, h = cfg.spacing, cfg.bar_height
-    x = [-s, 0.0, *(gap * (i + 1) for i in range(flights)), gap * flights + s]
-    return np.array([[xi, h] for xi in x])
 
 
 def plan_jax(cfgs, x0: np.ndarray, gap: float, args, base, tilts: np.ndarray) -> tuple:
@@ -157,7 +149,7 @@ def run_gap(gap: float, args, grasp_fn) -> dict:
     cfgs, q0, _ = perturb.sample_robots(
         args.episodes, 1.0 if angles_only else args.scale, args.seed, base, angles_only=angles_only
     )
-    courses = np.stack([_bars(c, gap, nf) for c in cfgs])
+    courses = np.stack([course.flight_row(c, gap, nf) for c in cfgs])
     mx, axes, m0 = E.robot_batch(cfgs, batch.perturbed_fields(), q0, courses, flight=True)
     # a later move's swing holds on for up to --wait before the move's own time
     timeout = E.EnvSpec.swing_timeout + (args.wait if nf > 1 else 0.0)

@@ -80,6 +80,15 @@ def row_course(cfg: RobotConfig | None = None, handholds: int | None = None) -> 
     return np.stack([k * cfg.spacing, np.full(n + 2, cfg.bar_height)], axis=1)
 
 
+def flight_row(cfg: RobotConfig, gap: float, flights: int = 1) -> np.ndarray:
+    """(flights + 3, 2) bars of ricochetal moves [m]: the old one (one spacing behind), the
+    holding one at x = 0, ``flights`` targets ``gap`` apart at its height, one spacing past
+    the last (check it with :func:`check_course` and ``flight=True``)."""
+    s, h = cfg.spacing, cfg.bar_height
+    x = [-s, 0.0, *(gap * (i + 1) for i in range(flights)), gap * flights + s]
+    return np.array([[xi, h] for xi in x])
+
+
 TRIES = 16  # height-step sequences drawn per course; the first that keeps off the floor
 
 
