@@ -51,7 +51,7 @@ from mujoco import mjx
 
 from brachx.control import brachiation as br
 from brachx.control import grasp
-from brachx.robot import mjcf, servo
+from brachx.robot import mjcf, servo, sim
 from brachx.robot.batch import batched_mjx_model
 from brachx.robot.config import RobotConfig, default_robot
 from brachx.robot.sim import make_data
@@ -421,7 +421,7 @@ class BrachiationEnv:
         """One physics step, ``mjx.step``.  :meth:`step` reads only ``qpos``, ``qvel`` and
         ``site_xpos`` of the result, so a subclass may step another simulator here (the
         soak benchmark steps MuJoCo C) and keep the controller and the metrics."""
-        return mjx.step(mx, d)
+        return sim.step(mx, d)
 
     # -- rollout ---------------------------------------------------------------------------
 

@@ -40,7 +40,7 @@ import jax.numpy as jnp
 import numpy as np
 from mujoco import mjx
 
-from brachx.robot import mjcf, servo, swing_model
+from brachx.robot import mjcf, servo, sim, swing_model
 from brachx.robot.batch import batched_mjx_model, take
 from brachx.robot.config import RobotConfig, default_robot
 from brachx.robot.perturb import (
@@ -230,7 +230,7 @@ def control_step(
         # The elbow torque is held over the control step; the wrist servo (servo
         # model) runs at the simulation rate, as in the full model.
         d = d.replace(ctrl=servo.controls(d.qpos, d.qvel, tau, d.time).astype(d.ctrl.dtype))
-        d = mjx.step(mx, d)
+        d = sim.step(mx, d)
         return d, jnp.abs(d.qvel[1])
 
     d, dq2 = jax.lax.scan(sub, d, None, length=s.substeps)
