@@ -75,6 +75,18 @@ def _check(args: argparse.Namespace) -> str:
         return f"--trigger-radius={args.trigger_radius} must be in (0, 1) m"
     if not (0 <= args.lead < 0.5):
         return f"--lead={args.lead} must be in [0, 0.5) s"
+    if args.release_box:
+        try:
+            box = [float(v) for v in args.release_box.split(",")]
+        except ValueError:
+            box = []
+        if len(box) != 4 or not all(np.isfinite(b) and b > 0 for b in box):
+            return (
+                f"--release-box={args.release_box!r} must be four finite half-widths > 0"
+                " (q1, q2 [rad], dq1, dq2 [rad/s])"
+            )
+        if args.planner != "ipopt":
+            return f"--release-box needs --planner ipopt, not {args.planner!r}"
     try:
         gaps = [float(g) for g in args.gaps.split(",")]
     except ValueError:
@@ -85,7 +97,7 @@ def _check(args: argparse.Namespace) -> str:
     return ""
 
 
-def plan_jax(cfgs, x0: np.ndarray, gap: float, args, base, tilts: np.ndarray) -> tuple:
+def plan_jax(cfgs, x0: np.ndarray, gap: float, args, base, tilts: np.ndarray, boxes) -> tuple:
     """(problems, solutions) of every robot's move by the JAX solver, in chunks of one
     compiled call, each warm-started from the nominal robot ``base``'s move."""
     _, nominal = ricochet.plan_flights([base], gap, iterations=0)  # a start only
@@ -106,18 +118,21 @@ def plan_jax(cfgs, x0: np.ndarray, gap: float, args, base, tilts: np.ndarray) ->
     return jax.tree.map(cat, *[p for p, _ in parts]), jax.tree.map(cat, *[s for _, s in parts])
 
 
-def plan_ipopt(cfgs, x0: np.ndarray, gap: float, args, base, tilts: np.ndarray) -> tuple:
+def plan_ipopt(cfgs, x0: np.ndarray, gap: float, args, base, tilts: np.ndarray, boxes) -> tuple:
     """(problems, solutions) of every robot's move by CasADi + IPOPT, one at a time, each
-    warm-started from the nominal robot ``base``'s move (the same NLP and lock iterations)."""
+    warm-started from the nominal robot ``base``'s move (the same NLP and lock iterations),
+    the release state of robot i within ``boxes[i]`` ((2, 4): lo, hi) unless ``boxes`` is
+    None."""
     from brachx.trajopt import ricochet_ipopt
 
     nominal = ricochet_ipopt.plan_flight(base, gap, iterations=0)
     probs, sols = [], []
     with Progress(len(cfgs), "moves", f"planning gap {gap} m (IPOPT)") as prog:
-        for c, x, t in zip(cfgs, x0, tilts, strict=True):
+        for i, (c, x, t) in enumerate(zip(cfgs, x0, tilts, strict=True)):
             r = ricochet_ipopt.plan_flight(
-                c, gap, x0=x, start=nominal, iterations=args.lock_iterations, tilt=float(t)
-            )
+                c, gap, x0=x, start=nominal, iterations=args.lock_iterations, tilt=float(t),
+                release_box=None if boxes is None else tuple(boxes[i]),
+            )  # fmt: skip
             probs.append(ricochet.make_problem(c, gap=gap, x0=x, locks=r["locks"]))
             sols.append(ricochet_ipopt.as_solution(r))
             prog.update("converged" if r["success"] else "not converged")
@@ -125,12 +140,13 @@ def plan_ipopt(cfgs, x0: np.ndarray, gap: float, args, base, tilts: np.ndarray) 
     return ricochet.stack(probs), stacked
 
 
-def _plan(cfgs, x0: np.ndarray, gap: float, args, base, tilts: np.ndarray) -> tuple:
+def _plan(cfgs, x0: np.ndarray, gap: float, args, base, tilts: np.ndarray, boxes=None) -> tuple:
     """(problems, solutions, references) of every robot's move from the states ``x0``, the
-    holding hands at the world tilts ``tilts`` on their bars."""
+    holding hands at the world tilts ``tilts`` on their bars, the release states within
+    ``boxes`` (n, 2, 4) where given."""
     planner = plan_jax if args.planner == "jax" else plan_ipopt
     with enable_x64():  # the moves in float64, as every plan; the rollout in float32
-        probs, sols = planner(cfgs, x0, gap, args, base, tilts)
+        probs, sols = planner(cfgs, x0, gap, args, base, tilts, boxes)
         refs = jax.block_until_ready(jax.vmap(moves.move_reference)(probs, sols))
     return probs, jax.tree.map(np.asarray, sols), refs
 
@@ -197,7 +213,7 @@ def run_gap(gap: float, args, grasp_fn) -> dict:
     planned = np.zeros((n, nf), bool)  # move k of episode i converged
     t_plan = t_compile = t_run = 0.0
     speeds = []
-    refs = g = obs = None
+    refs = g = obs = first_release = None
 
     def run(k, wait, seconds, q_hold):
         nonlocal segment, t_compile, t_run
@@ -221,8 +237,14 @@ def run_gap(gap: float, args, grasp_fn) -> dict:
             x0, t_off = obs[:, 1:], obs[:, 0].astype(np.float32)
             tilts = np.nan_to_num(np.asarray(jax.vmap(holder_tilt)(state), np.float64))
         t0 = time.perf_counter()
-        _, sols, refs = _plan(cfgs, x0, gap, args, base, tilts)
+        boxes = None  # a later move releases near the first move's planned release
+        if k > 0 and args.release_box:
+            half = np.array([float(v) for v in args.release_box.split(",")])
+            boxes = np.stack([first_release - half, first_release + half], 1)
+        _, sols, refs = _plan(cfgs, x0, gap, args, base, tilts, boxes)
         t_plan += time.perf_counter() - t0
+        if k == 0:
+            first_release = np.asarray(sols.x1[:, -1], np.float64)  # (n, 4)
         planned[:, k] = sols.converged
         speeds.append(np.linalg.norm(sols.catch_velocity, axis=-1)[sols.converged])
         sol_f = jax.tree.map(f32, sols)._replace(t1=f32(sols.t1 + t_off), t2=f32(sols.t2))
@@ -277,6 +299,9 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--lock-iterations", type=int, default=1)
     ap.add_argument("--lead", type=float, default=moves.LET_GO_LEAD, help="[s]")
     ap.add_argument("--trigger-radius", type=float, default=moves.TRIGGER_RADIUS, help="[m]")
+    ap.add_argument("--release-box", default="",
+                    help="q1,q2,dq1,dq2 half-widths [rad, rad/s]: a later move releases within"
+                    " them of the first move's planned release (IPOPT)")  # fmt: skip
     ap.add_argument("--grasp", choices=("regressor", "teacher"), default="regressor")
     ap.add_argument("--planner", choices=("jax", "ipopt"), default="jax",
                     help="ipopt: CasADi + IPOPT, the extra bench")  # fmt: skip

@@ -262,6 +262,7 @@ def solve_ricochet(
     start: dict | None = None,
     simulate_check: bool = True,
     ipopt_options: dict[str, Any] | None = None,
+    release_box: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> dict:
     """Solve the swing-release-flight-catch NLP (module docstring) from each T1 guess.
 
@@ -282,6 +283,8 @@ def solve_ricochet(
       simulate_check: also run :func:`simulate` on the kept solution.
       start: one solve from this trajectory (x1 (N1, 4), u1 (N1,), y2 (N2, 8), u2 (N2,),
         T1, T2: a JAX solution, say) instead of the T1 guesses.
+      release_box: (lo (4,), hi (4,)) bounds on the release state x1(T1) [rad, rad/s], on
+        top of the elbow range; default none.
 
     Returns:
       dict with x1 (N1, 4), u1 (N1,), y2 (N2, 8), u2 (N2,), T1, T2 [s], objective,
@@ -321,6 +324,9 @@ def solve_ricochet(
     w2hi = -w2lo
     w2lo[:, 3], w2hi[:, 3] = -q2_max, q2_max
     w2lo[:, 8], w2hi[:, 8] = -u_max, u_max
+    if release_box is not None:
+        lo, hi = (np.asarray(b, np.float64) for b in release_box)
+        w1lo[-1, :4], w1hi[-1, :4] = np.maximum(w1lo[-1, :4], lo), np.minimum(w1hi[-1, :4], hi)
     lbx[lay["w1"]], ubx[lay["w1"]] = w1lo.ravel(), w1hi.ravel()
     lbx[lay["w2"]], ubx[lay["w2"]] = w2lo.ravel(), w2hi.ravel()
     lbx[lay["T1"]], ubx[lay["T1"]] = t1_bounds
@@ -409,17 +415,20 @@ def plan_flight(
     n1: int = 40,
     n2: int = 20,
     tilt: float = 0.0,
+    release_box: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> dict:
     """One robot's move as :func:`brachx.trajopt.ricochet.plan_flights` plans it (the flight's
     wrists locked at the planned release), by IPOPT: from the T1 guesses with the start
     posture's locks, or from ``start`` (a result of this function) with its release locks
     (a failed warm start is solved again from the guesses), then ``iterations`` re-solves
     with the locks of its own release; the holding hand at the world tilt ``tilt`` on its
-    bar [rad].  The result of :func:`solve_ricochet`, with the ``locks`` of its problem."""
+    bar [rad]; ``release_box`` as in :func:`solve_ricochet`.  The result of
+    :func:`solve_ricochet`, with the ``locks`` of its problem."""
 
     def solve(locks, start):
         return solve_ricochet(
-            cfg, gap, height, x0, n1=n1, n2=n2, locks=locks, start=start, simulate_check=False
+            cfg, gap, height, x0, n1=n1, n2=n2, locks=locks, start=start, simulate_check=False,
+            release_box=release_box,
         )
 
     locks = default_locks(cfg)

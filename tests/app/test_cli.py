@@ -90,6 +90,20 @@ def test_sim_benchmark_smoke():
         ("flight", ["--flights", "0"], "--flights=0 must be in [1, 10]"),
         ("flight", ["--hold", "inf"], "--hold=inf must be in (0, 5] s"),
         ("flight", ["--wait", "0"], "--wait=0.0 must be in (0, 5] s"),
+        *(
+            (
+                "flight",
+                [*a, "--planner", "ipopt"],
+                f"--release-box={a[1]!r} must be four finite"
+                " half-widths > 0 (q1, q2 [rad], dq1, dq2 [rad/s])",
+            )
+            for a in (["--release-box", "0.1,0.2,0.5"], ["--release-box", "0.1,0.2,0.5,nan"])
+        ),
+        (
+            "flight",
+            ["--release-box", "0.1,0.2,0.5,1"],
+            "--release-box needs --planner ipopt, not 'jax'",
+        ),
         ("flight", ["--gaps", "0.75,x"], "--gaps='0.75,x' must be comma-separated numbers [m]"),
         ("flight", ["--gaps", "0.75,-1"], "--gaps: -1.0 must be finite and > 0 m"),
     ],

@@ -68,3 +68,21 @@ def test_an_impossible_ricochet_is_reported_as_failed(cfg, case):
     assert r["return_status"] != "Solve_Succeeded"
     assert r["max_violation"] > 1e-6  # the violation is reported, not hidden
     assert r["converged"] == 0
+
+
+def test_a_release_box_keeps_the_release_inside_it(cfg):
+    """From the back swing's turn after a catch (q1 = -2.1 rad, at rest) the free move swings
+    through passively and releases far from the move from the start posture; bounded to a
+    box around that move's release, it releases inside the box and pays torque for it."""
+    nominal = ricochet_ipopt.plan_flight(cfg, 0.75, iterations=0)
+    x0, half = np.array([-2.1, 0.0, 0.0, 0.0]), np.array([0.1, 0.2, 0.5, 1.0])
+    box = (nominal["x1"][-1] - half, nominal["x1"][-1] + half)
+    free = ricochet_ipopt.plan_flight(cfg, 0.75, x0=x0, start=nominal, iterations=0)
+    held = ricochet_ipopt.plan_flight(
+        cfg, 0.75, x0=x0, start=nominal, iterations=0, release_box=box
+    )
+    assert free["success"] and held["success"]
+    assert np.any(np.abs(free["x1"][-1] - nominal["x1"][-1]) > half)  # the box is binding
+    assert np.all(held["x1"][-1] >= box[0] - 1e-8) and np.all(held["x1"][-1] <= box[1] + 1e-8)
+    assert held["objective"] > free["objective"]
+    assert held["max_violation"] < 1e-8
