@@ -75,6 +75,8 @@ def _check(args: argparse.Namespace) -> str:
         return f"--trigger-radius={args.trigger_radius} must be in (0, 1) m"
     if not (0 <= args.lead < 0.5):
         return f"--lead={args.lead} must be in [0, 0.5) s"
+    if args.later_lead is not None and not (0 <= args.later_lead < 0.5):
+        return f"--later-lead={args.later_lead} must be in [0, 0.5) s"
     if args.release_box:
         try:
             box = [float(v) for v in args.release_box.split(",")]
@@ -248,7 +250,8 @@ def run_gap(gap: float, args, grasp_fn) -> dict:
         planned[:, k] = sols.converged
         speeds.append(np.linalg.norm(sols.catch_velocity, axis=-1)[sols.converged])
         sol_f = jax.tree.map(f32, sols)._replace(t1=f32(sols.t1 + t_off), t2=f32(sols.t2))
-        g = moves.move_gains(g_all, sol_f, args.lead, args.trigger_radius, k, nf + 1)
+        lead = args.lead if k == 0 or args.later_lead is None else args.later_lead
+        g = moves.move_gains(g_all, sol_f, lead, args.trigger_radius, k, nf + 1)
         state, obs = run(k, False, float(np.max(t_off + sols.t1 + sols.t2)) + tail, np.zeros(n))
         done = jax.tree.map(np.asarray, state.stats)
         print(f"  move {k + 1}/{nf}, the {int(live.sum())} episodes still going: "
@@ -299,6 +302,8 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--lock-iterations", type=int, default=1)
     ap.add_argument("--lead", type=float, default=moves.LET_GO_LEAD, help="[s]")
     ap.add_argument("--trigger-radius", type=float, default=moves.TRIGGER_RADIUS, help="[m]")
+    ap.add_argument("--later-lead", type=float, default=None,
+                    help="every later move's let-go lead [s]; default --lead")  # fmt: skip
     ap.add_argument("--release-box", default="",
                     help="q1,q2,dq1,dq2 half-widths [rad, rad/s]: a later move releases within"
                     " them of the first move's planned release (IPOPT)")  # fmt: skip

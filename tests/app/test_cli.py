@@ -90,6 +90,7 @@ def test_sim_benchmark_smoke():
         ("flight", ["--flights", "0"], "--flights=0 must be in [1, 10]"),
         ("flight", ["--hold", "inf"], "--hold=inf must be in (0, 5] s"),
         ("flight", ["--wait", "0"], "--wait=0.0 must be in (0, 5] s"),
+        ("flight", ["--later-lead", "-0.1"], "--later-lead=-0.1 must be in [0, 0.5) s"),
         *(
             (
                 "flight",
