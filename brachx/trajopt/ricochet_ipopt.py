@@ -427,9 +427,9 @@ def plan_flight(
 
     def solve(locks, start):
         return solve_ricochet(
-            cfg, gap, height, x0, n1=n1, n2=n2, locks=locks, start=start, simulate_check=False,
-            release_box=release_box,
-        )
+            cfg, gap, height, x0, n1=n1, n2=n2, locks=locks, start=start,
+            simulate_check=False, release_box=release_box,
+        )  # fmt: skip
 
     locks = default_locks(cfg)
     if start is not None:
