@@ -82,10 +82,10 @@ def _check(args: argparse.Namespace) -> str:
             box = [float(v) for v in args.release_box.split(",")]
         except ValueError:
             box = []
-        if len(box) != 4 or not all(np.isfinite(b) and b > 0 for b in box):
+        if len(box) not in (4, 8) or not all(np.isfinite(b) and b >= 0 for b in box):
             return (
-                f"--release-box={args.release_box!r} must be four finite half-widths > 0"
-                " (q1, q2 [rad], dq1, dq2 [rad/s])"
+                f"--release-box={args.release_box!r} must be four finite half-widths >= 0"
+                " (q1, q2 [rad], dq1, dq2 [rad/s]), or eight (four below, four above)"
             )
         if args.planner != "ipopt":
             return f"--release-box needs --planner ipopt, not {args.planner!r}"
@@ -242,7 +242,8 @@ def run_gap(gap: float, args, grasp_fn) -> dict:
         boxes = None  # a later move releases near the first move's planned release
         if k > 0 and args.release_box:
             half = np.array([float(v) for v in args.release_box.split(",")])
-            boxes = np.stack([first_release - half, first_release + half], 1)
+            below, above = (half, half) if len(half) == 4 else (half[:4], half[4:])
+            boxes = np.stack([first_release - below, first_release + above], 1)
         _, sols, refs = _plan(cfgs, x0, gap, args, base, tilts, boxes)
         t_plan += time.perf_counter() - t0
         if k == 0:
@@ -305,7 +306,8 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--later-lead", type=float, default=None,
                     help="every later move's let-go lead [s]; default --lead")  # fmt: skip
     ap.add_argument("--release-box", default="",
-                    help="q1,q2,dq1,dq2 half-widths [rad, rad/s]: a later move releases within"
+                    help="q1,q2,dq1,dq2 half-widths [rad, rad/s], or four below and four"
+                    " above: a later move releases within"
                     " them of the first move's planned release (IPOPT)")  # fmt: skip
     ap.add_argument("--grasp", choices=("regressor", "teacher"), default="regressor")
     ap.add_argument("--planner", choices=("jax", "ipopt"), default="jax",

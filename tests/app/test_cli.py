@@ -95,10 +95,14 @@ def test_sim_benchmark_smoke():
             (
                 "flight",
                 [*a, "--planner", "ipopt"],
-                f"--release-box={a[1]!r} must be four finite"
-                " half-widths > 0 (q1, q2 [rad], dq1, dq2 [rad/s])",
+                f"--release-box={a[1]!r} must be four finite half-widths >= 0"
+                " (q1, q2 [rad], dq1, dq2 [rad/s]), or eight (four below, four above)",
             )
-            for a in (["--release-box", "0.1,0.2,0.5"], ["--release-box", "0.1,0.2,0.5,nan"])
+            for a in (
+                ["--release-box", "0.1,0.2,0.5"],
+                ["--release-box", "0.1,0.2,0.5,nan"],
+                ["--release-box", "0.1,0.2,0.5,1,0.1,0.2,-0.5,1"],
+            )
         ),
         (
             "flight",
