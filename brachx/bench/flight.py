@@ -78,11 +78,7 @@ def _check(args: argparse.Namespace) -> str:
     if args.later_lead is not None and not (0 <= args.later_lead < 0.5):
         return f"--later-lead={args.later_lead} must be in [0, 0.5) s"
     if args.release_box:
-        try:
-            box = [float(v) for v in args.release_box.split(",")]
-        except ValueError:
-            box = []
-        if len(box) not in (4, 8) or not all(np.isfinite(b) and b >= 0 for b in box):
+        if release_widths(args.release_box) is None:
             return (
                 f"--release-box={args.release_box!r} must be four finite half-widths >= 0"
                 " (q1, q2 [rad], dq1, dq2 [rad/s]), or eight (four below, four above)"
@@ -99,9 +95,23 @@ def _check(args: argparse.Namespace) -> str:
     return ""
 
 
+def release_widths(text: str) -> tuple[np.ndarray, np.ndarray] | None:
+    """``--release-box``'s half-widths (below (4,), above (4,)) [rad, rad/s] of the first
+    release: four values for both sides, or eight (four below, four above); None where the
+    text is not four or eight finite numbers >= 0."""
+    try:
+        w = np.array([float(v) for v in text.split(",")])
+    except ValueError:
+        return None
+    if len(w) not in (4, 8) or not np.all(np.isfinite(w) & (w >= 0)):
+        return None
+    return (w, w) if len(w) == 4 else (w[:4], w[4:])
+
+
 def plan_jax(cfgs, x0: np.ndarray, gap: float, args, base, tilts: np.ndarray, boxes) -> tuple:
     """(problems, solutions) of every robot's move by the JAX solver, in chunks of one
-    compiled call, each warm-started from the nominal robot ``base``'s move."""
+    compiled call, each warm-started from the nominal robot ``base``'s move; ``boxes`` is
+    None (the JAX NLP has no release box; :func:`_check` refuses ``--release-box`` here)."""
     _, nominal = ricochet.plan_flights([base], gap, iterations=0)  # a start only
     k = min(args.chunk, len(cfgs))
     start = jax.tree.map(lambda a: jnp.repeat(a, k, 0), nominal)  # every chunk's start
@@ -216,6 +226,7 @@ def run_gap(gap: float, args, grasp_fn) -> dict:
     t_plan = t_compile = t_run = 0.0
     speeds = []
     refs = g = obs = first_release = None
+    widths = release_widths(args.release_box) if args.release_box else None
 
     def run(k, wait, seconds, q_hold):
         nonlocal segment, t_compile, t_run
@@ -240,10 +251,8 @@ def run_gap(gap: float, args, grasp_fn) -> dict:
             tilts = np.nan_to_num(np.asarray(jax.vmap(holder_tilt)(state), np.float64))
         t0 = time.perf_counter()
         boxes = None  # a later move releases near the first move's planned release
-        if k > 0 and args.release_box:
-            half = np.array([float(v) for v in args.release_box.split(",")])
-            below, above = (half, half) if len(half) == 4 else (half[:4], half[4:])
-            boxes = np.stack([first_release - below, first_release + above], 1)
+        if k > 0 and widths is not None:
+            boxes = np.stack([first_release - widths[0], first_release + widths[1]], 1)
         _, sols, refs = _plan(cfgs, x0, gap, args, base, tilts, boxes)
         t_plan += time.perf_counter() - t0
         if k == 0:
