@@ -15,7 +15,10 @@ rollouts of its controllers: PD, PD nominal and every GAIL policy of one network
 architecture share one (:func:`brachx.eval.rollouts.switched_policy` over PD and
 :func:`brachx.learn.gail.net_policy`, the network a parameter), so a job compiles one
 full-model program per architecture listed; every cell (any perturbation size, angles only
-or robots too) runs the same compiled program.
+or robots too) runs the same compiled program.  A job that lists no GAIL policy compiles
+the same switched program, with the ``gail_checkpoint``'s network as a placeholder for the
+branch it never takes, so PD-only and GAIL jobs of the same sizes compile one program and
+the persistent compilation cache (set up in :mod:`brachx`) serves it to both.
 """
 
 from __future__ import annotations
@@ -32,8 +35,10 @@ from brachx.control import pd, plans
 from brachx.envs.episodes import EpisodeSetup
 from brachx.eval import rollouts
 from brachx.learn import gail, grasp_net
+from brachx.learn.gail.checkpoint import read_policy_meta
 from brachx.robot.config import RobotConfig
 from brachx.utils.configs import config_dict, names
+from brachx.utils.errors import CheckpointError
 
 CONTROLLERS = ("pd", "pd_nominal", "gail")
 # Fields that choose what a job evaluates, not how a cell runs: a Runner serves any values.
@@ -53,6 +58,16 @@ def swing_inference_seconds(policy, steps: int, repeats: int = 20) -> float:
     return (time.perf_counter() - t0) / repeats
 
 
+def _placeholder(config) -> str | None:
+    """``"gail"`` if the config's ``gail_checkpoint`` is a readable policy (its network then
+    stands in for the GAIL branch of a PD-only job's program), else None (PD alone)."""
+    try:
+        read_policy_meta(config.gail_checkpoint)
+    except CheckpointError:
+        return None
+    return "gail"
+
+
 class Runner:
     """The environment of an eval-style config and one compiled rollout per controller."""
 
@@ -67,10 +82,13 @@ class Runner:
         self._gail: dict[str, Any] = {}
         self._nets: dict[str, Any] = {}
         self._pd = plans.pd_policy(self.gains)
-        # PD and the GAIL policies share compiled rollouts when any GAIL policy is listed;
-        # PD joins the program of the first one
+        # PD and the GAIL policies share compiled rollouts: PD joins the program of the
+        # first GAIL policy listed, or, with none listed, that of the config's
+        # gail_checkpoint (a placeholder it never runs), so that a PD-only job compiles
+        # the same program as a GAIL job of the same sizes and the persistent compilation
+        # cache serves one to the other
         listed = [n for n in names(config, "controllers") if n.startswith("gail")]
-        self._lead = listed[0] if listed else None
+        self._lead = listed[0] if listed else _placeholder(config)
         self._programs: dict[Any, Any] = {}  # network pytree structure -> switched policy
         self._cells: dict[tuple[float, bool], Any] = {}  # prepared (scale, angles_only) -> robots
 
@@ -106,13 +124,15 @@ class Runner:
     def _one_program(self, controller: str, policy, pp, cell) -> tuple[Any, Any, Any]:
         """(policy, parameters, policy axes) for :func:`brachx.eval.rollouts.run`.
 
-        With a GAIL policy among the config's controllers, ``pd``, ``pd_nominal`` and every
-        GAIL policy whose network has the same pytree structure (widths, inputs, torque
-        scale) go through one :func:`brachx.eval.rollouts.switched_policy` of PD and
+        With a GAIL policy among the config's controllers (or a readable
+        ``gail_checkpoint`` standing in), ``pd``, ``pd_nominal`` and every GAIL policy whose
+        network has the same pytree structure (widths, inputs, torque scale) go through one
+        :func:`brachx.eval.rollouts.switched_policy` of PD and
         :func:`brachx.learn.gail.net_policy`, the network passed as a parameter shared by
         the cell's episodes; the branch not taken gets placeholders (the nominal plans, the
         first listed GAIL network, the episodes' contexts).  Their cells run one compiled
-        program; a GAIL network of another structure gets a program of its own.
+        program; a GAIL network of another structure (widths, inputs, torque scale) gets a
+        program of its own.
         """
         if self._lead is None:
             return policy, pp, 0

@@ -78,8 +78,17 @@ def test_runner_shares_one_program_between_pd_and_gail_networks_of_one_structure
     first = jax.tree.map(lambda a: a[0], pp_pre[1][0])
     got = pol_pre((pp_pre[0], (first, (pp_pre[1][1][0], ctx[0]))), obs, ctrl)
     np.testing.assert_allclose(got, r.gail(f"gail@{pre}")(ctx[0], obs, ctrl), rtol=1e-6)
+    # a PD-only job compiles the same switched program, gail_checkpoint's network standing
+    # in for the branch it never takes; without a readable policy there, PD alone
     alone = Runner(_config("pd"))
-    assert alone._one_program("pd", alone._pd, refs, cell)[0] is alone._pd
+    pol_a, pp_a, ax_a = alone._one_program("pd", alone._pd, refs, cell)
+    assert pol_a is not alone._pd and ax_a == ax_pd and int(pp_a[0]) == 0
+    assert shapes(pp_a[1]) == shapes(pp_pd[1])
+    np.testing.assert_array_equal(leaf(pp_a), leaf(pp_g))
+    c = _config("pd")
+    c.gail_checkpoint = str(CHECKPOINTS_DIR / "grasp_net")  # not a policy
+    bare = Runner(c)
+    assert bare._one_program("pd", bare._pd, refs, cell)[0] is bare._pd
 
 
 def test_a_prepared_cell_is_handed_over_once():
