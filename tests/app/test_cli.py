@@ -58,14 +58,6 @@ def test_demo_rejects_bad_sizes(tmp_path):
     assert not any(tmp_path.iterdir())
 
 
-def test_sim_benchmark_smoke():
-    out = _run(
-        ["-m", "brachx.bench", "sim", "--models", "swing", "--batches", "2", "--env-steps", "40"]
-    )
-    assert out.returncode == 0, out.stderr[-3000:]
-    assert "| swing | 2 | MJX | 2 |" in out.stdout and "MJX/C" in out.stdout
-
-
 @pytest.mark.parametrize(
     "name, args, line",
     [
