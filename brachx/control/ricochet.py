@@ -27,6 +27,8 @@ the bar; with ``TRIGGER_RADIUS`` = 0.06 m, 0.02 and 0.03 s both 100 % [94.3, 100
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -51,6 +53,7 @@ def _phase_reference(t_end, x, u, derivative) -> pd.Reference:
     return pd.Reference(jnp.linspace(0.0, t_end, n), x, dx, u[:, None])
 
 
+@functools.partial(jax.jit, static_argnames=("nodes", "dtype"))  # one program, not op by op
 def move_reference(
     problem: RicochetProblem, sol: RicochetSolution, nodes: int = REFERENCE_NODES, dtype=jnp.float32
 ) -> pd.Reference:

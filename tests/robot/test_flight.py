@@ -41,6 +41,11 @@ def test_mass_matrix_and_bias_match_mujoco(name, locks):
     assert [m.joint(i).name for i in range(m.njnt)] == list(flight.FLIGHT_JOINTS)
     d = mujoco.MjData(m)
     rng = np.random.default_rng(3)
+    # the closed forms as compiled programs (the parameters are arguments: one program for
+    # every robot), not op by op
+    mass, bias_of, hand = map(
+        jax.jit, (flight.mass_matrix, flight.bias_force, flight.hand_b_position)
+    )
     for _ in range(8):
         s = np.r_[rng.uniform(-1, 1, 2), rng.uniform(-3, 3, 2)]
         ds = rng.uniform(-4, 4, 4)
@@ -49,11 +54,11 @@ def test_mass_matrix_and_bias_match_mujoco(name, locks):
         mujoco.mj_forward(m, d)
         full = np.zeros((4, 4))
         mujoco.mj_fullM(m, full, d.qM)
-        np.testing.assert_allclose(flight.mass_matrix(p, jnp.asarray(s)), full, atol=1e-12)
-        bias = flight.bias_force(p, jnp.asarray(s), jnp.asarray(ds))
+        np.testing.assert_allclose(mass(p, jnp.asarray(s)), full, atol=1e-12)
+        bias = bias_of(p, jnp.asarray(s), jnp.asarray(ds))
         np.testing.assert_allclose(bias, d.qfrc_bias, atol=1e-11)
         grasp = d.site("grasp_b").xpos[[0, 2]]
-        np.testing.assert_allclose(flight.hand_b_position(p, jnp.asarray(s)), grasp, atol=1e-12)
+        np.testing.assert_allclose(hand(p, jnp.asarray(s)), grasp, atol=1e-12)
 
 
 @pytest.mark.parametrize("name", sorted(ROBOTS))

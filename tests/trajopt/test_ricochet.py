@@ -50,7 +50,7 @@ def test_newton_system_equals_autodiff_of_the_lagrangian(cfg):
     w = w + jnp.asarray(rng.normal(size=w.shape)) * 0.05
     w = w.at[:n1, 4:8].set(0.0)
     mc, mg = chain._sizes(ch, p, w)
-    c0, g0, _ = chain._values(ch, p, w, mc, mg)
+    c0, g0, _ = jax.jit(lambda w: chain._values(ch, p, w, mc, mg))(w)  # one program, not eager
     y = jnp.asarray(rng.normal(size=c0.shape))
     nu = jnp.asarray(np.abs(rng.normal(size=g0.shape)))
     active = jnp.asarray(rng.integers(0, 2, g0.shape), w.dtype)

@@ -84,6 +84,7 @@ def test_nlp_gradients_match_finite_differences():
     }
     h = 1e-6
     for name, f in funcs.items():
+        f = jax.jit(f)  # the differences' 2 x 25 evaluations in one program, not op by op
         jac = jax.jacfwd(f)(z)
         fd = np.stack(
             [(f(z.at[i].add(h)) - f(z.at[i].add(-h))) / (2 * h) for i in range(z.size)], 1
@@ -102,26 +103,32 @@ def test_structured_gradient_hessian_and_solve_match_dense():
     nu = jnp.abs(jnp.asarray(rng.normal(size=3 * n)))
     rho = 3.0
     la = lambda w: trajopt.augmented_lagrangian(w[:, :4], w[:, 4:], pr, lam, nu, rho)  # noqa: E731
-    f_w, jac = newton.node_jacobians(w, pr)
-    a, b = newton.defect_jacobians(jac, pr)
-    c = newton.constraints_from(w, f_w, pr)
-    g_b = trajopt.inequality_constraints(w[:, :4], w[:, 4:], pr)
+
+    @jax.jit  # one program: the same operations run eagerly, one by one, took 40 s
+    def structured(w):
+        f_w, jac = newton.node_jacobians(w, pr)
+        a, b = newton.defect_jacobians(jac, pr)
+        c = newton.constraints_from(w, f_w, pr)
+        g_b = trajopt.inequality_constraints(w[:, :4], w[:, 4:], pr)
+        lam_t, nu_t = lam + rho * c, jnp.maximum(0.0, nu + rho * g_b)
+        grad = newton.gradient(w, a, b, pr, lam_t, nu_t)
+        active = (nu + rho * g_b > 0)[: 2 * n].reshape(2, n).sum(0).astype(w.dtype)
+        curv = newton.node_curvature(w, newton.node_weights(lam_t, n), pr)
+        path = newton.path_hessian(w, pr, nu, rho)
+        diag, upper = newton.hessian_blocks(a, b, curv, pr, active, rho, path)
+        return g_b, grad, diag, upper, jax.grad(la)(w), jax.hessian(la)(w)
+
+    g_b, grad, diag, upper, grad_ref, exact = structured(w)
     on = np.asarray(nu + rho * g_b > 0)
     assert on[2 * n :].any() and not on[2 * n :].all()  # some approach terms active, some not
-    lam_t, nu_t = lam + rho * c, jnp.maximum(0.0, nu + rho * g_b)
-    grad = newton.gradient(w, a, b, pr, lam_t, nu_t)
-    np.testing.assert_allclose(grad, jax.grad(la)(w), rtol=1e-11, atol=1e-10)
-    active = (nu + rho * g_b > 0)[: 2 * n].reshape(2, n).sum(0).astype(w.dtype)
-    curv = newton.node_curvature(w, newton.node_weights(lam_t, n), pr)
-    path = newton.path_hessian(w, pr, nu, rho)
-    diag, upper = newton.hessian_blocks(a, b, curv, pr, active, rho, path)
+    np.testing.assert_allclose(grad, grad_ref, rtol=1e-11, atol=1e-10)
     dense = np.zeros((5 * n, 5 * n))
     for k in range(n):
         dense[5 * k : 5 * k + 5, 5 * k : 5 * k + 5] = diag[k]
     for k in range(n - 1):
         dense[5 * k : 5 * k + 5, 5 * k + 5 : 5 * k + 10] = upper[k]
         dense[5 * k + 5 : 5 * k + 10, 5 * k : 5 * k + 5] = upper[k].T
-    exact = np.asarray(jax.hessian(la)(w)).reshape(5 * n, 5 * n)
+    exact = np.asarray(exact).reshape(5 * n, 5 * n)
     np.testing.assert_allclose(dense, exact, rtol=1e-9, atol=1e-8 * np.abs(exact).max())
     shift = 2.0 * np.abs(np.linalg.eigvalsh(dense)).max()
     rhs = jnp.asarray(rng.normal(size=(n, 5)))
