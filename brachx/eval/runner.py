@@ -126,18 +126,19 @@ class Runner:
 
         With a GAIL policy among the config's controllers (or a readable
         ``gail_checkpoint`` standing in), ``pd``, ``pd_nominal`` and every GAIL policy whose
-        network has the same pytree structure (widths, inputs, torque scale) go through one
+        network has the same widths and inputs go through one
         :func:`brachx.eval.rollouts.switched_policy` of PD and
         :func:`brachx.learn.gail.net_policy`, the network passed as a parameter shared by
         the cell's episodes; the branch not taken gets placeholders (the nominal plans, the
         first listed GAIL network, the episodes' contexts).  Their cells run one compiled
-        program; a GAIL network of another structure (widths, inputs, torque scale) gets a
-        program of its own.
+        program, whatever their torque scales (:func:`brachx.learn.gail.unit_scale`); a GAIL
+        network of another structure (widths, inputs) gets a program of its own.
         """
         if self._lead is None:
             return policy, pp, 0
         is_gail = controller.startswith("gail")
-        net = self.net(controller if is_gail else self._lead)
+        # the scale folded into the weights: policies that differ in it share the program
+        net = gail.unit_scale(self.net(controller if is_gail else self._lead))
         group = jax.tree.structure(net)
         if group not in self._programs:
             learned = gail.net_policy(self.gains.kd, float(self.config.gail_handover))

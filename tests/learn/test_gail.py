@@ -263,6 +263,22 @@ def test_policy_round_trip_jit_vmap_and_clip(tmp_path):
     assert meta["hidden"] == [128, 128] and meta["torque_limit"] == 12.0
 
 
+def test_unit_scale_keeps_the_torques_and_one_structure_for_every_scale():
+    """The scale folded into the output layer: the same torques (clip included) up to float32
+    rounding, torque_scale 1, and policies of other scales share one pytree structure (so
+    one compiled program) while the originals do not."""
+    p, q = _random_policy(torque_scale=8.0), _random_policy(torque_scale=0.3)
+    up, uq = gail.unit_scale(p), gail.unit_scale(q)
+    obs = jax.random.normal(jax.random.key(5), (64, 5)) * 3.0
+    for orig, unit in ((p, up), (q, uq)):
+        np.testing.assert_allclose(unit.mean(obs), orig.mean(obs), rtol=1e-5, atol=1e-5)
+        np.testing.assert_allclose(unit(obs), orig(obs), rtol=1e-5, atol=1e-5)
+        assert unit.torque_scale == 1.0
+    assert np.any(np.abs(np.asarray(p.mean(obs))) > 12.0)  # the clip acts on p's torques
+    assert jax.tree.structure(p) != jax.tree.structure(q)
+    assert jax.tree.structure(up) == jax.tree.structure(uq)
+
+
 def test_load_policy_refuses_bad_paths(tmp_path):
     with pytest.raises(CheckpointError, match="does not exist"):
         gail.load_policy(tmp_path / "nothing")

@@ -25,7 +25,7 @@ from brachx.learn.gail.controller import (
 from brachx.learn.gail.dagger import Dagger, ExpertLaw, expert_law, expert_torque, make_dagger
 from brachx.learn.gail.evaluate import evaluate
 from brachx.learn.gail.inputs import ExpertPairs, build_pool, expert_pairs, experts_path
-from brachx.learn.gail.networks import MLP, OBS_NAMES, GailPolicy
+from brachx.learn.gail.networks import MLP, OBS_NAMES, GailPolicy, unit_scale
 from brachx.learn.gail.settings import PAPER_VERSION, Settings
 from brachx.learn.gail.train import Trainer, TrainState, discounted_returns, make_trainer
 
@@ -58,4 +58,5 @@ __all__ = [
     "net_policy",
     "policy_meta",
     "save_policy",
+    "unit_scale",
 ]

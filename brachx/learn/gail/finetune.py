@@ -34,7 +34,7 @@ from brachx.control import pd, plans
 from brachx.envs import brachiation as E
 from brachx.envs.episodes import EpisodeSetup
 from brachx.learn.gail.controller import contexts, elbow_torque, policy_input
-from brachx.learn.gail.networks import GailPolicy
+from brachx.learn.gail.networks import GailPolicy, unit_scale
 from brachx.robot.batch import take
 from brachx.utils import ahead
 
@@ -104,11 +104,12 @@ def collect(
     mx = jax.tree.unflatten(record.treedef, jax.tree.leaves(cell.mx))
     ctx = contexts(cell.cfgs)
     chunk = max(1, min(chunk, n))
+    rolled = unit_scale(net)  # one recorder program for policies of any torque scale
 
     def args(idx: np.ndarray, refs: pd.Reference) -> tuple:
         pick = lambda tree: jax.tree.map(lambda v: v[idx], tree)  # noqa: E731
         q0 = jnp.asarray(cell.q0[idx], jnp.float32)
-        return (take(mx, record.axes, idx), q0, net, jnp.asarray(ctx[idx]), pick(refs))
+        return (take(mx, record.axes, idx), q0, rolled, jnp.asarray(ctx[idx]), pick(refs))
 
     if first:  # the recorder compiles in the background while the plans solve; nominal
         # plans stand in for them, of the same types (later calls reuse the executable)

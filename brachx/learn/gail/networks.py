@@ -80,3 +80,15 @@ class GailPolicy:
     def __call__(self, obs: jax.Array) -> jax.Array:
         """Deterministic elbow torque (..., 1) [N m], clipped to +-torque_limit."""
         return jnp.clip(self.mean(obs), -self.torque_limit, self.torque_limit)
+
+
+def unit_scale(net: GailPolicy) -> GailPolicy:
+    """The same policy with its ``torque_scale`` folded into the output layer's weights and
+    bias (``torque_scale`` 1): equal torques up to rounding, and one pytree structure for
+    every scale.  ``torque_scale`` is a static field, so a compiled program that takes the
+    network as an argument bakes it in as a constant; passing ``unit_scale(net)`` lets the
+    policies of one architecture (widths, inputs, limit) share that program."""
+    last = f"Dense_{len(net.hidden)}"
+    s = jnp.float32(net.torque_scale)
+    out = jax.tree.map(lambda a: a * s, net.params[last])
+    return net.replace(params={**net.params, last: out}, torque_scale=1.0)
