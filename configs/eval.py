@@ -46,6 +46,10 @@ def get_config() -> ml_collections.ConfigDict:
     c.secure_offset = br.SECURE_OFFSET
     c.secure_time = br.SECURE_TIME
     c.secure_wait = br.SECURE_WAIT
+    # holding-hand roll servo: the holding wrist drives that hand's tilt back to upright;
+    # 0, 0 leaves it passive (the paper's underactuated swing) [N m / rad, N m s / rad]
+    c.roll_kp = br.ROLL_KP
+    c.roll_kd = br.ROLL_KD
     c.plan_model = DEFAULT_HAND_B  # swing model of the PD plans: servo, upright or rigid
     c.release_tilt_deg = servo.RELEASE_TILT_DEG  # forward tilt of the released hand [deg]
     c.trigger_radius = br.TRIGGER_RADIUS  # grasp trigger distance of the hand to its bar [m]

@@ -66,6 +66,9 @@ def test_full_model_configs_take_the_controller_and_success_test_defaults(name):
     assert c.hold_time == br.HOLD_TIME and c.trigger_radius == br.TRIGGER_RADIUS
     assert c.feedforward == float(g.feedforward) == br.FEEDFORWARD
     assert c.hold_kp == float(g.hold_kp) == br.HOLD_KP
+    assert (
+        (c.roll_kp, c.roll_kd) == (float(g.roll_kp), float(g.roll_kd)) == (br.ROLL_KP, br.ROLL_KD)
+    )
     assert (c.secure_offset, c.secure_time, c.secure_wait) == (
         br.SECURE_OFFSET,
         br.SECURE_TIME,

@@ -60,6 +60,12 @@ HOLD_TIME = 1.0  # both hands hold this long before the old hand lets go [s]
 SECURE_OFFSET = 0.0  # [m]
 SECURE_TIME = 0.1  # [s]
 SECURE_WAIT = 0.5  # [s]
+# Holding-hand roll servo: the holding wrist's torque driving that hand's world tilt back to
+# upright (stiffness, damping); 0, 0 leaves the holding wrist passive, the paper's
+# underactuated swing and the default.  A seated grip does not turn, so the servo then
+# gives no torque; it acts only on a hand that rolls around its bar.
+ROLL_KP = 0.0  # [N m/rad]
+ROLL_KD = 0.0  # [N m s/rad]
 # Flight (Gains.let_go): the holding hand never lets go in a swing, the default (every bar
 # within reach, the paper); a ricochetal move sets the plan's release time.
 LET_GO = float("inf")  # [s]
@@ -84,6 +90,8 @@ class Gains(NamedTuple):
     secure_offset: jax.Array  # () new grip secure: grasp point this close to its bar; 0 off [m]
     secure_time: jax.Array  # () ... for this long before the old hand lets go [s]
     secure_wait: jax.Array  # () longest wait past hold_time for a secure grip [s]
+    roll_kp: jax.Array  # () holding-hand roll servo stiffness; 0 with roll_kd: passive [N m/rad]
+    roll_kd: jax.Array  # () holding-hand roll servo damping [N m s/rad]
     # The holding hand lets go this long into a swing and the robot flies; inf: never [s].
     # () for every swing, or (S,) swing by swing (the last entry for the swings after).
     let_go: jax.Array
@@ -241,7 +249,7 @@ def control(
 
     # Swinging wrist keeps its hand upright, after the release motion that clears the old
     # bar (servo.release_tilt, the same profile as the swing model's servo); the
-    # holding wrist is passive.
+    # holding wrist is passive unless its roll servo is on (Gains.roll_kp, roll_kd).
     target = jnp.where(cs.phase == SWING, servo.release_tilt(cs.t_swing, g.release_tilt), 0.0)
     tau_servo = servo.wrist_servo(tilt[s], dtilt[s], target, g.wrist_kp, g.wrist_kd)
     # Flight: from g.let_go into the swing the holding hand is open and its wrist holds the
@@ -259,7 +267,10 @@ def control(
     )
     # Torque on wrist_a turns link 1 against hand A, so hand A's tilt needs the opposite sign.
     tau_wrist = jnp.zeros(2).at[s].set(jnp.where(s == 0, -tau_servo, tau_servo))
-    tau_wrist = tau_wrist.at[h].set(jnp.where(in_flight, tau_lock, 0.0))
+    # The holding hand: passive (roll gains 0, the paper), or its roll servoed back upright.
+    tau_roll = servo.pd_law(g.roll_kp, g.roll_kd, 0.0, tilt[h], 0.0, dtilt[h], servo.WRIST_LIMIT)
+    tau_roll = jnp.where(h == 0, -tau_roll, tau_roll)
+    tau_wrist = tau_wrist.at[h].set(jnp.where(in_flight, tau_lock, tau_roll))
 
     fq = qpos[lay.finger_q]
     fd = qvel[lay.finger_d]
@@ -392,5 +403,7 @@ def default_gains(
         secure_offset=f(SECURE_OFFSET),
         secure_time=f(SECURE_TIME),
         secure_wait=f(SECURE_WAIT),
+        roll_kp=f(ROLL_KP),
+        roll_kd=f(ROLL_KD),
         let_go=f(LET_GO),
     )

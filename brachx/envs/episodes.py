@@ -75,6 +75,8 @@ class EpisodeSetup:
             secure_offset=jnp.float32(config.secure_offset),
             secure_time=jnp.float32(config.secure_time),
             secure_wait=jnp.float32(config.secure_wait),
+            roll_kp=jnp.float32(config.roll_kp),
+            roll_kd=jnp.float32(config.roll_kd),
             trigger_radius=jnp.float32(config.trigger_radius),
             release_tilt=jnp.float32(math.radians(float(config.release_tilt_deg))),
         )

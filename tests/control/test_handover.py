@@ -84,3 +84,45 @@ def test_the_pd_trackers_hold_with_their_own_stiffness_once_the_swing_has_ended(
     # the default keeps the paper's hold: the same law in every phase
     paper = br.pd_swing(ref, br.default_gains())
     assert float(paper(obs, hold)) == pytest.approx(float(paper(obs, swing)))
+
+
+@pytest.mark.parametrize("holding", [0, 1])
+def test_the_roll_servo_brakes_a_rolling_holding_hand_and_is_passive_when_off(holding):
+    """The holding wrist gives no torque with roll gains 0 (the paper's passive wrist); with
+    roll damping it decelerates that hand's world roll (MuJoCo's own accelerations of the
+    full model, both holding hands), and it pushes no harder than the wrist motor can."""
+    import mujoco
+    import numpy as np
+
+    m = mjcf.build_full_model()
+    lay = br.layout(m)
+    d = mujoco.MjData(m)
+    d.qpos[:] = m.key_qpos[0]
+    # the holding hand rolls at 1.5 rad/s in the world; the links do not turn
+    if holding == 0:  # hand A is the root body: tilt = root angle, link 1 = root + wrist_a
+        d.qvel[lay.root[2]], d.qvel[lay.wrist_d[0]] = 1.5, -1.5
+    else:  # hand B's tilt = link 2 + pi + wrist_b
+        d.qvel[lay.wrist_d[1]] = 1.5
+    mujoco.mj_forward(m, d)
+    close = lambda q, dq: grasp.close_torques(q, dq, 1.2)  # noqa: E731
+    cs = br.initial_state(2)._replace(holding=jnp.int32(holding))
+    gp = jnp.asarray(d.site_xpos[[m.site("grasp_a").id, m.site("grasp_b").id]], jnp.float32)
+    bars = jnp.asarray([[0.0, 1.6], [0.4, 1.6], [0.8, 1.6]])
+    qpos, qvel = jnp.asarray(d.qpos, jnp.float32), jnp.asarray(d.qvel, jnp.float32)
+
+    def roll_rate_change(g):
+        ctrl, _ = br.control(lay, g, close, cs, qpos, qvel, gp, bars, DT, jnp.float32(0.0))
+        wrist = np.asarray(ctrl)[lay.act_wrist[holding]]
+        d.ctrl[:] = 0.0
+        d.ctrl[lay.act_wrist[holding]] = wrist
+        mujoco.mj_forward(m, d)
+        _, _, _, dtilt = br.holding_frame(lay, qpos, jnp.asarray(d.qacc, jnp.float32), cs.holding)
+        return wrist, float(dtilt[holding])  # the hand's roll acceleration [rad/s^2]
+
+    off, acc_off = roll_rate_change(br.default_gains())
+    assert off == 0.0
+    on, acc_on = roll_rate_change(br.default_gains()._replace(roll_kd=jnp.float32(0.5)))
+    assert abs(on) == pytest.approx(0.75, rel=1e-5)  # kd x the roll rate
+    assert acc_on < acc_off  # the roll is braked
+    wild, _ = roll_rate_change(br.default_gains()._replace(roll_kd=jnp.float32(100.0)))
+    assert abs(wild) <= m.actuator_ctrlrange[lay.act_wrist[holding], 1] + 1e-6
