@@ -265,12 +265,13 @@ def control(
     tau_lock = servo.pd_law(
         g.wrist_kp, g.wrist_kd, wrist_lock, wrist_h, 0.0, dwrist_h, servo.WRIST_LIMIT
     )
-    # Torque on wrist_a turns link 1 against hand A, so hand A's tilt needs the opposite sign.
-    tau_wrist = jnp.zeros(2).at[s].set(jnp.where(s == 0, -tau_servo, tau_servo))
     # The holding hand: passive (roll gains 0, the paper), or its roll servoed back upright.
-    tau_roll = servo.pd_law(g.roll_kp, g.roll_kd, 0.0, tilt[h], 0.0, dtilt[h], servo.WRIST_LIMIT)
-    tau_roll = jnp.where(h == 0, -tau_roll, tau_roll)
-    tau_wrist = tau_wrist.at[h].set(jnp.where(in_flight, tau_lock, tau_roll))
+    tau_roll = servo.wrist_servo(tilt[h], dtilt[h], 0.0, g.roll_kp, g.roll_kd)
+    # Torques on the hands' tilts; one on wrist_a turns link 1 against hand A, so hand A's
+    # wrist needs the opposite sign.
+    on_tilt = jnp.zeros(2).at[s].set(tau_servo).at[h].set(tau_roll)
+    tau_wrist = jnp.array([-1.0, 1.0]) * on_tilt
+    tau_wrist = tau_wrist.at[h].set(jnp.where(in_flight, tau_lock, tau_wrist[h]))
 
     fq = qpos[lay.finger_q]
     fd = qvel[lay.finger_d]
