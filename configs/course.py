@@ -2,14 +2,16 @@
 
 Every episode brachiates along its own course of ``handholds`` bars, gaps and height steps
 drawn uniformly from the ranges below (brachx/jobs/course.py, docs/courses.md).  The
-controller, success-test and checkpoint fields are the eval job's (configs/eval.py), so
-their defaults are written once.
+success-test and checkpoint fields are the eval job's (configs/eval.py), so their defaults
+are written once; the tracking of the per-gap plans has its own (feedforward, compliant hold,
+damped holding wrist: ``brachx.control.brachiation.COURSE_*``).
 """
 
 from pathlib import Path
 
 import ml_collections
 
+from brachx.control import brachiation as br
 from brachx.robot.course import CourseSpec
 from brachx.utils.configs import load_config
 
@@ -19,6 +21,10 @@ def get_config() -> ml_collections.ConfigDict:
     c = load_config(Path(__file__).with_name("eval.py"))
     del c.swings, c.bar_count  # a course has its handholds and its own bars
     c.job = "course"
+    # tracking of the per-gap plans: feedforward, compliant hold, damped holding wrist
+    c.feedforward = br.COURSE_FEEDFORWARD  # x the plan's elbow torque added to Eq. (7) [-]
+    c.hold_kp = br.COURSE_HOLD_KP  # elbow stiffness while both hands hold [N m / rad]
+    c.roll_kd = br.COURSE_ROLL_KD  # holding-hand roll damping [N m s / rad]
     c.controllers = "pd"  # comma-separated: pd (planned per swing), gail, gail@DIR
     c.scales = "0,1"  # robot perturbation sizes, x the paper's ranges [-]
     c.episodes = 128  # courses per cell (one episode each) [-]

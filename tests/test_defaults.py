@@ -64,11 +64,13 @@ def test_full_model_configs_take_the_controller_and_success_test_defaults(name):
     g = br.default_gains()
     assert (c.kp, c.kd) == (float(g.kp), float(g.kd)) == (br.PD_KP, br.PD_KD)
     assert c.hold_time == br.HOLD_TIME and c.trigger_radius == br.TRIGGER_RADIUS
-    assert c.feedforward == float(g.feedforward) == br.FEEDFORWARD
-    assert c.hold_kp == float(g.hold_kp) == br.HOLD_KP
-    assert (
-        (c.roll_kp, c.roll_kd) == (float(g.roll_kp), float(g.roll_kd)) == (br.ROLL_KP, br.ROLL_KD)
-    )
+    assert float(g.feedforward) == br.FEEDFORWARD and float(g.hold_kp) == br.HOLD_KP
+    assert (float(g.roll_kp), float(g.roll_kd)) == (br.ROLL_KP, br.ROLL_KD)
+    # the course job tracks its per-gap plans with its own defaults, written once
+    course = name == "course"
+    assert c.feedforward == (br.COURSE_FEEDFORWARD if course else br.FEEDFORWARD)
+    assert c.hold_kp == (br.COURSE_HOLD_KP if course else br.HOLD_KP)
+    assert (c.roll_kp, c.roll_kd) == (br.ROLL_KP, br.COURSE_ROLL_KD if course else br.ROLL_KD)
     assert (c.secure_offset, c.secure_time, c.secure_wait) == (
         br.SECURE_OFFSET,
         br.SECURE_TIME,

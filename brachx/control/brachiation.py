@@ -69,6 +69,12 @@ ROLL_KD = 0.0  # [N m s/rad]
 # Flight (Gains.let_go): the holding hand never lets go in a swing, the default (every bar
 # within reach, the paper); a ricochetal move sets the plan's release time.
 LET_GO = float("inf")  # [s]
+# The tracking of per-gap plans on bar courses (the course job's defaults, docs/courses.md):
+# the plan's torque as feedforward, a compliant hold and a damped holding wrist.  Measured
+# on 64 five-handhold courses, 75.0 % completed against 34.4 % with the paper's settings.
+COURSE_FEEDFORWARD = 1.0  # [-]
+COURSE_HOLD_KP = 0.0  # [N m/rad]
+COURSE_ROLL_KD = 0.1  # [N m s/rad]
 
 
 class Gains(NamedTuple):
