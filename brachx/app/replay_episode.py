@@ -169,7 +169,7 @@ def run(
     from brachx.eval import episode as E
 
     t0 = time.perf_counter()
-    cell = E.CellEpisodes(t.config, t.controller, t.scale, t.angles_only)
+    cell = E.cell_episodes(t.config, t.controller, t.scale, t.angles_only)
     ep = cell.episode(t.episode)
     build_s = time.perf_counter() - t0
     o_mjx, r_mjx, tm = E.run_mjx(cell, ep)
@@ -225,7 +225,7 @@ def compare_c(t: Target, count: int, out: Path) -> dict[str, Any]:
     from brachx.utils.stats import wilson
 
     per = eval_job.cell_store(t.config, t.workdir).get(t.cell)["per_episode"]
-    cell = E.CellEpisodes(t.config, t.controller, t.scale, t.angles_only)
+    cell = E.cell_episodes(t.config, t.controller, t.scale, t.angles_only)
     rows, t0 = [], time.perf_counter()
     for i in range(count):
         o, _, tc = E.run_c(cell.episode(i), until_done=True)

@@ -9,7 +9,8 @@ robots and start angles for all its ``config.episodes`` episodes
 swing controller (``pd``: the plans of the whole cell, solved as the evaluation solves
 them, since a plan that did not converge is retried from its neighbours' solutions;
 ``pd_nominal``; ``gail``, ``gail@DIR``); :meth:`CellEpisodes.episode` builds robot ``i``'s
-full model with its old bar seated in hand B (:func:`brachx.envs.brachiation.robot_batch`).
+full model with its old bar seated in hand B (:func:`brachx.envs.brachiation.robot_batch`);
+:func:`cell_episodes` builds each cell once per process.
 
 * :func:`run_mjx`: the episode alone (a batch of one) through
   :meth:`BrachiationEnv.rollout <brachx.envs.brachiation.BrachiationEnv.rollout>` with
@@ -24,7 +25,9 @@ gives it for one episode, with the cell's "no plan" rule) and its :class:`Record
 
 from __future__ import annotations
 
+import copy
 import dataclasses
+import json
 import time
 from collections.abc import Callable
 from typing import Any, NamedTuple
@@ -232,6 +235,23 @@ class CellEpisodes:
 
             self._roll = jax.jit(jax.vmap(episode, in_axes=(axes, 0, 0, None)))
         return self._roll
+
+
+_CELLS: dict[tuple, CellEpisodes] = {}
+
+
+def cell_episodes(config: Any, controller: str, scale: float, angles_only: bool) -> CellEpisodes:
+    """The :class:`CellEpisodes` of a cell, built once per process for its config (a cell's
+    episodes are a pure function of the config and the cell): a replay and a C comparison of
+    the same run in one process draw the robots and solve the PD plans once, and share the
+    compiled MJX replay."""
+    doc = config.to_dict() if hasattr(config, "to_dict") else dict(config)
+    doc = json.dumps(doc, sort_keys=True, default=str)
+    key = (doc, controller, float(scale), bool(angles_only))
+    if key not in _CELLS:
+        _CELLS.clear()  # one cell at a time: a cell holds every episode's robot and plans
+        _CELLS[key] = CellEpisodes(copy.deepcopy(config), controller, scale, angles_only)
+    return _CELLS[key]
 
 
 def outcome(ep: Episode, stats: E.SwingStats, fault: Any) -> Outcome:
