@@ -16,6 +16,7 @@ import pytest
 from test_gail import _rows, small_experts_path, tiny_config
 
 from brachx.datasets import experts
+from brachx.jobs import ablation
 from brachx.jobs import gail as gail_job
 from brachx.learn import gail
 from brachx.learn.gail import ppo as ppo_lib
@@ -127,8 +128,11 @@ def test_ppo_steps_lower_the_surrogate_within_the_clip(ppo_parts):
 @pytest.mark.slow
 def test_ppo_run_is_finite_and_resumes_exactly(tmp_path):
     """A PPO run halted after its first checkpoint and resumed ends with the uninterrupted
-    run's policy and metrics, bit for bit; a REINFORCE run is refused in its workdir."""
-    over = dict(epochs=4, checkpoint_every=2)
+    run's policy and metrics, bit for bit (running input statistics and the R1 penalty
+    included); a REINFORCE run is refused in its workdir.  The run is the ablation's PPO row
+    at tiny size (tests/learn/test_ablation.py trains the same), so the two compile one
+    program and the persistent compilation cache serves it to the second."""
+    over = dict(epochs=4, checkpoint_every=2, **ablation.ROWS["gail_ppo"][1])
     straight = gail_job.run(ppo_config(**over), tmp_path / "a")
     assert straight["epochs_done"] == 4
     rows = _rows(tmp_path / "a" / "metrics.csv")
@@ -143,7 +147,7 @@ def test_ppo_run_is_finite_and_resumes_exactly(tmp_path):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     # a checkpoint of the other generator is refused, naming the directory and the field
     with pytest.raises(CheckpointError, match=r"checkpoints holds a run .*'generator'"):
-        gail_job.run(tiny_config(**over), tmp_path / "a")
+        gail_job.run(tiny_config(**(over | {"generator": "reinforce"})), tmp_path / "a")
 
 
 def test_ppo_state_holds_the_value_net_and_statistics(ppo_parts):
