@@ -312,10 +312,11 @@ def test_the_stiff_penalty_stage_rescues_what_the_line_does_not_solve():
     the batch converged to lend its solution: the last stage (rho_0 = STIFF_PENALTY)
     solves both within the same 100 iterations.  (Measured beside it: 1500 iterations from
     the line solve draw 1 to the same J and stop draw 18 in another local optimum, J 1.817
-    against the stiff stage's 1.556.)"""
+    against the stiff stage's 1.556.)  Draw 1 is in the batch twice, so that the batch has
+    the shape of the test above and runs the program it compiled."""
     cfgs, q0, _ = perturb.sample_robots(32, 1.5, 5, default_robot())
     batch = trajopt.stack_problems(
-        [trajopt.swing_problem(cfgs[i], q0[i], hand_b="servo") for i in (1, 18)]
+        [trajopt.swing_problem(cfgs[i], q0[i], hand_b="servo") for i in (1, 18, 1)]
     )
     options = trajopt.SolverOptions(num_nodes=21, max_iterations=100)
     line = trajopt.batch_solver(options)(batch)
@@ -324,7 +325,7 @@ def test_the_stiff_penalty_stage_rescues_what_the_line_does_not_solve():
     sol, stage = trajopt.retry_failures(
         batch, line, options, retry_line=False, retry_iterations=100
     )
-    assert stage.tolist() == [3, 3] and bool(np.asarray(sol.converged).all())
+    assert stage.tolist() == [3, 3, 3] and bool(np.asarray(sol.converged).all())
     assert trajopt.batch_program(options)._cache_size() == compiled  # no new program
     assert float(np.max(sol.iterations)) <= 100 and float(np.max(sol.max_defect)) <= 1e-6
     assert float(np.max(sol.max_bound_violation)) <= 1e-9
