@@ -48,6 +48,7 @@ from brachx.robot import mjcf
 from brachx.robot.batch import batched_mjx_model, take
 from brachx.robot.config import RobotConfig
 from brachx.robot.perturb import sample_robots
+from brachx.utils.configs import config_dict
 
 
 class Recording(NamedTuple):
@@ -245,8 +246,7 @@ def cell_episodes(config: Any, controller: str, scale: float, angles_only: bool)
     episodes are a pure function of the config and the cell): a replay and a C comparison of
     the same run in one process draw the robots and solve the PD plans once, and share the
     compiled MJX replay."""
-    doc = config.to_dict() if hasattr(config, "to_dict") else dict(config)
-    doc = json.dumps(doc, sort_keys=True, default=str)
+    doc = json.dumps(config_dict(config), sort_keys=True)
     key = (doc, controller, float(scale), bool(angles_only))
     if key not in _CELLS:
         _CELLS.clear()  # one cell at a time: a cell holds every episode's robot and plans
