@@ -326,6 +326,10 @@ def run(config: Any, workdir: str | os.PathLike) -> dict[str, Any]:
                     writer.add_scalar(k, v, e + i)
         e += n
         keys = list(rows[-1].keys())
+        # the rows go to disk before the checkpoint that covers them: a kill between the two
+        # then leaves rows ahead of the newest checkpoint (a resume drops them and recomputes
+        # them), never a checkpoint whose rows were lost
+        _write_csv(csv_path, rows, keys)
         policy = tr.policy(state)
         info = {"config": cfg_dict, "epoch": e, "remake": REMAKE}
         mgr.save(
@@ -337,7 +341,6 @@ def run(config: Any, workdir: str | os.PathLike) -> dict[str, Any]:
             ),
         )
         mgr.wait_until_finished()
-        _write_csv(csv_path, rows, keys)
         last = rows[-1]
         bar.update(
             f"D {last['disc/loss']:.3f}, acc_e {last['disc/acc_expert']:.2f},"

@@ -299,7 +299,7 @@ def _rows(path):
 
 
 @pytest.mark.slow
-def test_resumed_run_equals_uninterrupted_run(tmp_path, kill_when, capsys):
+def test_resumed_run_equals_uninterrupted_run(tmp_path, kill_when, capsys, monkeypatch):
     """train.py killed (SIGKILL) after its first checkpoint and its run resumed with the same
     config ends with the policy and metrics.csv of the uninterrupted run, bit for bit."""
     over = dict(epochs=12)
@@ -319,8 +319,28 @@ def test_resumed_run_equals_uninterrupted_run(tmp_path, kill_when, capsys):
     assert cli.train(tiny_config(**over), work) == 0
     printed = capsys.readouterr().out
     assert re.search(r"gail: resumed from epoch (2|4|6|8|10)", printed), printed[-2000:]
-    # the job's own halt (a stop at a checkpoint, without a signal) resumes the same way
-    halted = gail_job.run(tiny_config(**over, halt_after_epochs=4), tmp_path / "c")
+    # the job's own halt (a stop at a checkpoint, without a signal) resumes the same way;
+    # every checkpoint is committed only once metrics.csv holds the epochs it covers, so a
+    # kill between the two never loses rows (SIGKILL's timing above cannot be chosen)
+    at_save, manager = [], gail_job.manager
+
+    def watched(directory):
+        mgr = manager(directory)
+        save = mgr.save
+
+        def save_after_rows(step, *a, **k):
+            at_save.append(
+                (step, [int(float(r["epoch"])) for r in _rows(directory.parent / "metrics.csv")])
+            )
+            return save(step, *a, **k)
+
+        mgr.save = save_after_rows
+        return mgr
+
+    with monkeypatch.context() as mp:
+        mp.setattr(gail_job, "manager", watched)
+        halted = gail_job.run(tiny_config(**over, halt_after_epochs=4), tmp_path / "c")
+    assert at_save == [(2, [0, 1]), (4, [0, 1, 2, 3])]
     assert halted["halted"] and halted["epochs_done"] == 4
     assert gail_job.run(tiny_config(**over), tmp_path / "c")["epochs_done"] == 12
     assert _rows(tmp_path / "c" / "metrics.csv") == _rows(tmp_path / "a" / "metrics.csv")
