@@ -216,10 +216,14 @@ def run(
     return doc
 
 
-def compare_c(t: Target, count: int, out: Path) -> dict[str, Any]:
+def compare_c(
+    t: Target, count: int, out: Path, solver: tuple[int, int] | None = None
+) -> dict[str, Any]:
     """Episodes 0 .. count-1 of ``t``'s cell in MuJoCo C under the evaluation's success test,
     beside what the MJX evaluation recorded: per-episode outcomes and the completion rates
-    (all swings ok) of both, with 95 % intervals; written to ``out/compare_c.json``."""
+    (all swings ok) of both, with 95 % intervals; written to ``out/compare_c.json``.
+    ``solver``: C's (Newton, line-search) iterations instead of the model's
+    (:func:`brachx.eval.episode.run_c`)."""
     from brachx.eval import episode as E
     from brachx.jobs import eval as eval_job
     from brachx.utils.stats import wilson
@@ -228,7 +232,9 @@ def compare_c(t: Target, count: int, out: Path) -> dict[str, Any]:
     cell = E.cell_episodes(t.config, t.controller, t.scale, t.angles_only)
     rows, t0 = [], time.perf_counter()
     for i in range(count):
-        o, _, tc = E.run_c(cell.episode(i), until_done=True)
+        ep = cell.episode(i)
+        budget = solver or (ep.m.opt.iterations, ep.m.opt.ls_iterations)
+        o, _, tc = E.run_c(ep, until_done=True, solver=solver)
         rec = {k: per[k][i] for k in ("success", "cause", "fault")}
         rows.append({"episode": i, "recorded": rec, "c": o.as_dict(), "c_s": tc["c_s"]})
         print(f"  episode {i}: MJX {describe(rec)}; C {describe(o.as_dict())}", flush=True)
@@ -237,6 +243,8 @@ def compare_c(t: Target, count: int, out: Path) -> dict[str, Any]:
         "run": str(t.workdir),
         "cell": t.cell,
         "episodes": count,
+        "c_solver": {"iterations": int(budget[0]), "ls_iterations": int(budget[1]),
+                     "model_budget": solver is None},
         "completion_mjx": wilson(sum(done(r["recorded"]) for r in rows), count),
         "completion_c": wilson(sum(done(r["c"]) for r in rows), count),
         "swing_success_mjx": wilson(sum(sum(r["recorded"]["success"]) for r in rows),
@@ -300,11 +308,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         "--compare-c", type=int, default=None, metavar="N",
         help="instead of one replay: episodes 0..N-1 in MuJoCo C against the recorded outcomes",
     )  # fmt: skip
+    ap.add_argument(
+        "--c-solver", default="model", choices=("model", "mujoco"),
+        help="with --compare-c: C's solver budget, the model's (the MJX one, default) or"
+        " MuJoCo's own defaults (a converged reference)",
+    )  # fmt: skip
     replay.add_video_args(ap)
     try:
         args = ap.parse_args(argv)
     except SystemExit as exc:  # argparse printed its usage and message
         return int(exc.code or 0)
+    if args.c_solver != "model" and args.compare_c is None:
+        return cli.fail(prog, f"--c-solver={args.c_solver} goes with --compare-c N")
     if args.compare_c is not None:
         if args.episode is not None:
             return cli.fail(prog, "--compare-c N replaces --episode I; give one of them")
@@ -332,15 +347,20 @@ def main(argv: Sequence[str] | None = None) -> int:
         return cli.fail(prog, err)
     if args.compare_c is not None:
         try:
-            doc = compare_c(target, args.compare_c, args.out)
+            from brachx.eval import episode as E
+
+            solver = E.C_DEFAULT_SOLVER if args.c_solver == "mujoco" else None
+            doc = compare_c(target, args.compare_c, args.out, solver)
         except (CheckpointError, InputError, FileNotFoundError, ValueError) as err:
             return cli.fail(prog, err)
+        cs = doc["c_solver"]
         print(
             f"{prog}: {doc['cell']}, {doc['episodes']} episodes: completed in MJX"
             f" {fmt_rate(doc['completion_mjx'])}, in MuJoCo C {fmt_rate(doc['completion_c'])};"
             f" swings MJX {fmt_rate(doc['swing_success_mjx'])}, C"
             f" {fmt_rate(doc['swing_success_c'])}; same outcome in {doc['same_outcome']}"
-            f" of {doc['episodes']} ({doc['wall_s']:.0f} s); wrote {args.out / 'compare_c.json'}"
+            f" of {doc['episodes']} ({doc['wall_s']:.0f} s; C solver {cs['iterations']} Newton,"
+            f" {cs['ls_iterations']} line-search iterations); wrote {args.out / 'compare_c.json'}"
         )
         return 0
     from brachx.app import render

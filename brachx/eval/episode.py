@@ -50,6 +50,10 @@ from brachx.robot.config import RobotConfig
 from brachx.robot.perturb import sample_robots
 from brachx.utils.configs import config_dict
 
+# MuJoCo's own solver budget (Newton iterations, line-search iterations; 100 and 50), read
+# from MuJoCo: a converged C reference beside the model's MJX budget (4 and 8)
+C_DEFAULT_SOLVER = (mujoco.MjOption().iterations, mujoco.MjOption().ls_iterations)
+
 
 class Recording(NamedTuple):
     """Every step of a replayed episode (row k is the state after step k); the fields of
@@ -285,12 +289,21 @@ def _sensed(d: mujoco.MjData) -> E.Sensed:
     return E.Sensed(jnp.asarray(d.qpos, f), jnp.asarray(d.qvel, f), jnp.asarray(d.site_xpos, f))
 
 
-def run_c(ep: Episode, until_done: bool = False) -> tuple[Outcome, Recording, dict[str, float]]:
+def run_c(
+    ep: Episode, until_done: bool = False, solver: tuple[int, int] | None = None
+) -> tuple[Outcome, Recording, dict[str, float]]:
     """The episode in MuJoCo C: the same controller and success test, every step of it
     jitted around ``mujoco.mj_step`` (float64 physics, float32 control as in
     :func:`brachx.control.brachiation.c_episode`); stops early at a fault, and with
-    ``until_done`` once the episode has ended (its metrics are frozen from then on)."""
+    ``until_done`` once the episode has ended (its metrics are frozen from then on).
+
+    ``solver`` (Newton iterations, line-search iterations) replaces the model's own (the
+    MJX budget, :class:`~brachx.robot.config.RobotConfig`) in C only, e.g. MuJoCo's defaults
+    :data:`C_DEFAULT_SOLVER` for a converged reference; C stops at ``opt.tolerance`` early."""
     env, m = ep.env, ep.m
+    if solver is not None:
+        m = copy.copy(m)
+        m.opt.iterations, m.opt.ls_iterations = (int(v) for v in solver)
     d = mujoco.MjData(m)
     d.qpos[:] = np.asarray(
         E.start_qpos(env.lay, env.qpos_template, jnp.asarray(ep.q0, jnp.float32))

@@ -122,3 +122,29 @@ def test_a_course_episode_replays_in_mjx_and_in_mujoco_c(job, tmp_path, capsys):
     assert cmp["episodes"] == 1
     assert cmp["rows"][0]["c"]["success"] == doc["c"]["success"]  # C is deterministic
     assert cmp["completion_c"][0] == float(all(doc["c"]["success"]))
+    assert cmp["c_solver"] == {"iterations": 4, "ls_iterations": 8, "model_budget": True}
+    # MuJoCo's own solver budget in C (a converged reference): a different trajectory of the
+    # same episode, the episode's model left as it was
+    from brachx.eval import episode as episode_lib
+
+    ep = episode_lib.cell_episodes(_config(), "pd", 0.0, False).episode(0)
+    _, r4, _ = episode_lib.run_c(ep, until_done=True)
+    _, r100, _ = episode_lib.run_c(ep, until_done=True, solver=episode_lib.C_DEFAULT_SOLVER)
+    assert (ep.m.opt.iterations, ep.m.opt.ls_iterations) == (4, 8)
+    assert episode_lib.C_DEFAULT_SOLVER == (100, 50)
+    n = min(len(r4.qpos), len(r100.qpos))
+    assert np.abs(r4.qpos[:n] - r100.qpos[:n]).max() > 1e-6
+    code = replay_episode.main(
+        ["--run", str(out), "--cell", "pd_robots_0x", "--compare-c", "1", "--c-solver",
+         "mujoco", "--out", str(tmp_path / "c100")]
+    )  # fmt: skip
+    assert code == 0, capsys.readouterr().err
+    cmp = json.loads((tmp_path / "c100" / "compare_c.json").read_text())
+    assert cmp["c_solver"] == {"iterations": 100, "ls_iterations": 50, "model_budget": False}
+    # the budget goes with --compare-c only; bad values are argparse's one line, exit 2
+    capsys.readouterr()
+    bad = ["--run", str(out), "--cell", "pd_robots_0x", "--out", str(tmp_path / "x")]
+    assert replay_episode.main([*bad, "--episode", "0", "--c-solver", "mujoco"]) == 2
+    assert "--c-solver=mujoco goes with --compare-c" in capsys.readouterr().err
+    assert replay_episode.main([*bad, "--compare-c", "1", "--c-solver", "fast"]) == 2
+    assert not (tmp_path / "x").exists()
