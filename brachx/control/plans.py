@@ -30,6 +30,16 @@ from brachx.robot import course, swing_model
 from brachx.robot.config import RobotConfig, default_robot
 from brachx.robot.perturb import swapped
 
+# Batch sizes of the course solves: every stage of a request runs in chunks of the smallest that
+# holds all its plans (the largest for more), so a few compiled solvers serve every request and
+# a job's cells (64 plans or more) run in chunks of 64.
+COURSE_CHUNKS = (8, 64)
+
+
+def course_chunk(m: int) -> int:
+    """The batch size of a course request of ``m`` plans (:data:`COURSE_CHUNKS`)."""
+    return next((s for s in COURSE_CHUNKS if s >= m), COURSE_CHUNKS[-1])
+
 
 def nominal_references(ref: pd.Reference, n: int, swings: int = 2) -> pd.Reference:
     """The one nominal plan for every swing of n episodes: leading axes (n, ``swings``)
@@ -192,7 +202,7 @@ def course_references(
     num_nodes: int = trajopt.DEFAULT_NUM_NODES,
     u_max: float | None = None,
     max_iterations: int = 250,
-    chunk: int = 64,
+    chunk: int | None = None,
     hand_b: str = swing_model.DEFAULT_HAND_B,
     retry: bool = True,
     relax: bool = True,
@@ -203,7 +213,8 @@ def course_references(
 
     Episode i is robot ``cfgs[i]`` starting at ``q0[i]`` on ``courses[i]`` (B, 2); see
     :func:`course_problems`.  Track them with :func:`course_pd_policy`.  ``progress`` is
-    called with the plans of each chunk of the first stage as it finishes.
+    called with the plans of each chunk of the first stage as it finishes.  Every stage runs
+    in chunks of ``chunk`` plans (None: :func:`course_chunk` of all the request's plans).
     """
     n = len(cfgs)
     t0 = time.perf_counter()
@@ -216,6 +227,7 @@ def course_references(
         nominal = trajopt.swing_problem(
             default_robot(), None, horizon, u_max or None, hand_b=hand_b
         )
+        chunk = course_chunk(len(problems)) if chunk is None else chunk
         # 1. every plan with the approach wedge, from the nominal plan, no retries.
         flat, conv, timings = solve_plans(
             problems, nominal, num_nodes, max_iterations, chunk, False,

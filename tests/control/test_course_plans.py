@@ -50,3 +50,9 @@ def test_every_swing_ends_on_its_bar_and_the_next_starts_there():
             want = course.swapped_frame(tuple(np.asarray(probs[k - 1].xf[:2])))
             np.testing.assert_allclose(np.asarray(p.x0[:2]), want, atol=1e-12)
         assert np.all(np.asarray(p.x0[2:]) == 0) and np.all(np.asarray(p.xf[2:]) == 0)
+
+
+def test_a_course_request_is_solved_in_the_smallest_chunk_that_holds_it():
+    # a few plans (a test's) in a batch of 8; a job's cells (9 plans or more) in chunks of 64
+    assert [plans.course_chunk(m) for m in (1, 4, 8, 9, 64, 512)] == [8, 8, 8, 64, 64, 64]
+    assert plans.COURSE_CHUNKS == tuple(sorted(plans.COURSE_CHUNKS))
