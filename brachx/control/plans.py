@@ -32,7 +32,7 @@ from brachx.robot.perturb import swapped
 
 # Batch sizes of the course solves: every stage of a request runs in chunks of the smallest that
 # holds all its plans (the largest for more), so a few compiled solvers serve every request and
-# a job's cells (64 plans or more) run in chunks of 64.
+# a job's cells (9 plans or more) run in chunks of 64.
 COURSE_CHUNKS = (8, 64)
 
 
