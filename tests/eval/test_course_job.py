@@ -94,7 +94,7 @@ def test_an_explicit_course_with_a_bad_bar_is_refused_naming_it(tmp_path, capsys
     assert code == 2 and "has 3 bars; config.handholds=2 needs 4" in err, err
 
 
-def test_a_course_episode_replays_in_mjx_and_in_mujoco_c(job, tmp_path, capsys):
+def test_a_course_episode_replays_in_mjx_and_in_mujoco_c(job, tmp_path, capsys, monkeypatch):
     """The replay tool rebuilds episode 0 of the course cell (its course, robot and per-swing
     plans), reproduces the recorded outcome in MJX, runs it in MuJoCo C, and plots every
     swing against its own plan; ``--compare-c`` runs the first episodes in C alone."""
@@ -113,6 +113,19 @@ def test_a_course_episode_replays_in_mjx_and_in_mujoco_c(job, tmp_path, capsys):
     for sim in ("mjx", "c"):
         assert (tmp_path / "r" / sim / "joints.png").stat().st_size > 0
         assert (tmp_path / "r" / sim / "trail.png").stat().st_size > 0
+    # --compare-c at the model's budget, then at MuJoCo's own (a converged reference): the
+    # C recordings of both kept, to compare their trajectories
+    from brachx.eval import episode as episode_lib
+
+    recordings = {}
+    run_c = episode_lib.run_c
+
+    def recording_run_c(ep, until_done=False, solver=None):
+        o, rec, tc = run_c(ep, until_done=until_done, solver=solver)
+        recordings[solver] = (ep, rec)
+        return o, rec, tc
+
+    monkeypatch.setattr(episode_lib, "run_c", recording_run_c)
     code = replay_episode.main(
         ["--run", str(out), "--cell", "pd_robots_0x", "--compare-c", "1", "--out",
          str(tmp_path / "c")]
@@ -123,17 +136,6 @@ def test_a_course_episode_replays_in_mjx_and_in_mujoco_c(job, tmp_path, capsys):
     assert cmp["rows"][0]["c"]["success"] == doc["c"]["success"]  # C is deterministic
     assert cmp["completion_c"][0] == float(all(doc["c"]["success"]))
     assert cmp["c_solver"] == {"iterations": 4, "ls_iterations": 8, "model_budget": True}
-    # MuJoCo's own solver budget in C (a converged reference): a different trajectory of the
-    # same episode, the episode's model left as it was
-    from brachx.eval import episode as episode_lib
-
-    ep = episode_lib.cell_episodes(_config(), "pd", 0.0, False).episode(0)
-    _, r4, _ = episode_lib.run_c(ep, until_done=True)
-    _, r100, _ = episode_lib.run_c(ep, until_done=True, solver=episode_lib.C_DEFAULT_SOLVER)
-    assert (ep.m.opt.iterations, ep.m.opt.ls_iterations) == (4, 8)
-    assert episode_lib.C_DEFAULT_SOLVER == (100, 50)
-    n = min(len(r4.qpos), len(r100.qpos))
-    assert np.abs(r4.qpos[:n] - r100.qpos[:n]).max() > 1e-6
     code = replay_episode.main(
         ["--run", str(out), "--cell", "pd_robots_0x", "--compare-c", "1", "--c-solver",
          "mujoco", "--out", str(tmp_path / "c100")]
@@ -141,6 +143,12 @@ def test_a_course_episode_replays_in_mjx_and_in_mujoco_c(job, tmp_path, capsys):
     assert code == 0, capsys.readouterr().err
     cmp = json.loads((tmp_path / "c100" / "compare_c.json").read_text())
     assert cmp["c_solver"] == {"iterations": 100, "ls_iterations": 50, "model_budget": False}
+    assert episode_lib.C_DEFAULT_SOLVER == (100, 50)
+    (_, r4), (ep, r100) = recordings[None], recordings[episode_lib.C_DEFAULT_SOLVER]
+    n = min(len(r4.qpos), len(r100.qpos))
+    assert np.abs(r4.qpos[:n] - r100.qpos[:n]).max() > 1e-6  # another trajectory
+    # and the episode it ran keeps its model's own budget (C ran on a copy)
+    assert (ep.m.opt.iterations, ep.m.opt.ls_iterations) == (4, 8)
     # the budget goes with --compare-c only; bad values are argparse's one line, exit 2
     capsys.readouterr()
     bad = ["--run", str(out), "--cell", "pd_robots_0x", "--out", str(tmp_path / "x")]
