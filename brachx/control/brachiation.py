@@ -21,7 +21,14 @@ Phases of one swing (``phase``):
            secure handover (``secure_offset`` > 0) the old hand waits, past
            ``hold_time``, until the new hand's grasp point has stayed within
            ``secure_offset`` of its bar's axis for ``secure_time`` (the grip is seated),
-           or until ``secure_wait`` more has passed.
+           or until ``secure_wait`` more has passed.  With a re-grasp
+           (``regrasp_open`` > 0 and a secure handover) a grip that is not seated at
+           ``hold_time`` is re-closed instead: the new hand opens for ``regrasp_open``
+           while the elbow, stiff at ``kp``, brings it to the plan's final pose (the
+           bar's inverse kinematics), then closes again, the elbow still stiff for
+           another ``regrasp_open``; the hold then starts again from the re-close.  At
+           most ``regrasp_tries`` times per handover; after the last one the secure
+           wait applies.
 2. RELEASE the old hand opens for ``release_time``; then the roles swap and
            the next SWING starts from the resulting state.
 
@@ -60,6 +67,10 @@ HOLD_TIME = 1.0  # both hands hold this long before the old hand lets go [s]
 SECURE_OFFSET = 0.0  # [m]
 SECURE_TIME = 0.1  # [s]
 SECURE_WAIT = 0.5  # [s]
+# Re-grasp of a grip the secure handover judges not seated (HOLD above); 0 s: off, the
+# default (the paper has none).
+REGRASP_OPEN = 0.0  # [s]
+REGRASP_TRIES = 1  # [-]
 # Holding-hand roll servo: the holding wrist's torque driving that hand's world tilt back to
 # upright (stiffness, damping); 0, 0 leaves the holding wrist passive, the paper's
 # underactuated swing and the default.  A seated grip does not turn, so the servo then
@@ -96,6 +107,8 @@ class Gains(NamedTuple):
     secure_offset: jax.Array  # () new grip secure: grasp point this close to its bar; 0 off [m]
     secure_time: jax.Array  # () ... for this long before the old hand lets go [s]
     secure_wait: jax.Array  # () longest wait past hold_time for a secure grip [s]
+    regrasp_open: jax.Array  # () an unseated new grip opens this long, then re-closes; 0 off [s]
+    regrasp_tries: jax.Array  # () most re-grasps per handover [-]
     roll_kp: jax.Array  # () holding-hand roll servo stiffness; 0 with roll_kd: passive [N m/rad]
     roll_kd: jax.Array  # () holding-hand roll servo damping [N m s/rad]
     # The holding hand lets go this long into a swing and the robot flies; inf: never [s].
@@ -117,6 +130,8 @@ class CtrlState(NamedTuple):
     t_secure: jax.Array  # () time the new grip has been secure without a break [s]
     flying: jax.Array  # () bool: the holding hand has let go in this swing (``Gains.let_go``)
     wrist_lock: jax.Array  # () the let-go hand's wrist angle, held through the flight [rad]
+    regrasps: jax.Array  # () int32: re-grasps begun in this handover
+    t_regrasp: jax.Array  # () time since the current re-grasp began; < 0: none [s]
 
 
 class Layout(NamedTuple):
@@ -192,6 +207,8 @@ def initial_state(first_target_bar: int) -> CtrlState:
         t_secure=jnp.array(0.0, f),
         flying=jnp.array(False),
         wrist_lock=jnp.array(0.0, f),
+        regrasps=jnp.array(0, i32),
+        t_regrasp=jnp.array(-1.0, f),
     )
 
 
@@ -204,12 +221,25 @@ def observe(lay: Layout, cs: CtrlState, qpos: jax.Array, qvel: jax.Array) -> jax
     return jnp.concatenate([cs.t_swing[None], q, dq])
 
 
+def regrasping(g: Gains, cs: CtrlState) -> jax.Array:
+    """() bool: a re-grasp is under way (the new hand open, or re-closing on a stiff elbow)."""
+    return (cs.phase == HOLD) & (cs.t_regrasp >= 0) & (cs.t_regrasp < 2 * g.regrasp_open)
+
+
+def reclosed(cs: CtrlState, nxt: CtrlState) -> jax.Array:
+    """() bool: the step from ``cs`` to ``nxt`` re-closed a re-grasped hand (the hold
+    started again; the only restart of a phase within itself)."""
+    return (cs.phase == HOLD) & (nxt.phase == HOLD) & (nxt.t_phase < cs.t_phase)
+
+
 def hold_command(q_final: jax.Array, g: Gains, obs: jax.Array, tau: jax.Array, ctrl) -> jax.Array:
     """``tau`` while the swing runs; in HOLD and RELEASE the elbow PD on the plan's final
-    angle ``q_final`` [rad] with stiffness ``g.hold_kp`` (and damping ``g.kd``) [N m]."""
+    angle ``q_final`` [rad] with stiffness ``g.hold_kp`` (and damping ``g.kd``), ``g.kp``
+    while a re-grasp is under way [N m]."""
     if ctrl is None:
         return tau
-    hold = servo.pd_law(g.hold_kp, g.kd, q_final, obs[2], 0.0, obs[4], g.elbow_limit)
+    kp = jnp.where(regrasping(g, ctrl), g.kp, g.hold_kp)
+    hold = servo.pd_law(kp, g.kd, q_final, obs[2], 0.0, obs[4], g.elbow_limit)
     return jnp.where(ctrl.phase == SWING, tau, hold)
 
 
@@ -287,7 +317,8 @@ def control(
     open_h = grasp.open_torques(fq[h], fd[h], g.finger_limit)
     releasing = cs.phase == RELEASE
     tau_h = jnp.where(releasing | in_flight, open_h, grip_h)
-    tau_s = jnp.where(cs.triggered, close_s, open_s)
+    reopened = regrasping(g, cs) & (cs.t_regrasp < g.regrasp_open)
+    tau_s = jnp.where(cs.triggered & ~reopened, close_s, open_s)
     tau_fingers = jnp.zeros((2, 16)).at[h].set(tau_h).at[s].set(tau_s)
     tau_fingers = jnp.clip(tau_fingers, -g.finger_limit, g.finger_limit)
 
@@ -304,12 +335,27 @@ def control(
     to_hold = (cs.phase == SWING) & triggered & (cs.t_swing >= g.swing_time)
     off = g.secure_offset <= 0
     t_secure = jnp.where((cs.phase == HOLD) & (dist < g.secure_offset), cs.t_secure + dt, 0.0)
-    seated = off | (t_secure >= g.secure_time) | (cs.t_phase >= g.hold_time + g.secure_wait)
-    to_release = (cs.phase == HOLD) & (cs.t_phase >= g.hold_time) & seated
+    secure = off | (t_secure >= g.secure_time)
+    seated = secure | (cs.t_phase >= g.hold_time + g.secure_wait)
+    # A re-grasp begins where the hold has run its time on a grip that is not seated; at its
+    # re-close (regrasp_open later) the hold starts again.
+    in_regrasp = (cs.phase == HOLD) & (cs.t_regrasp >= 0)
+    begin = (
+        (cs.phase == HOLD)
+        & ~in_regrasp
+        & (g.regrasp_open > 0)
+        & (cs.t_phase >= g.hold_time)
+        & ~secure
+        & (cs.regrasps < g.regrasp_tries)
+    )
+    t_regrasp = jnp.where(begin, 0.0, jnp.where(in_regrasp, cs.t_regrasp + dt, -1.0))
+    reclose = in_regrasp & (cs.t_regrasp < g.regrasp_open) & (t_regrasp >= g.regrasp_open)
+    t_regrasp = jnp.where(in_regrasp & (t_regrasp >= 2 * g.regrasp_open), -1.0, t_regrasp)
+    to_release = (cs.phase == HOLD) & (cs.t_phase >= g.hold_time) & seated & ~begin & ~in_regrasp
     to_swing = (cs.phase == RELEASE) & (cs.t_phase >= g.release_time)
     phase = jnp.where(to_hold, HOLD, jnp.where(to_release, RELEASE, cs.phase))
     phase = jnp.where(to_swing, SWING, phase)
-    changed = to_hold | to_release | to_swing
+    changed = to_hold | to_release | to_swing | reclose
     nxt = CtrlState(
         holding=jnp.where(to_swing, s, h).astype(jnp.int32),
         phase=phase.astype(jnp.int32),
@@ -319,9 +365,11 @@ def control(
         t_trigger=jnp.where(to_swing, -1.0, t_trigger),
         swing=jnp.where(to_swing, cs.swing + 1, cs.swing).astype(jnp.int32),
         target_bar=jnp.where(to_swing, cs.target_bar + 1, cs.target_bar).astype(jnp.int32),
-        t_secure=jnp.where(to_release, 0.0, t_secure),
+        t_secure=jnp.where(to_release | begin, 0.0, t_secure),
         flying=jnp.where(to_swing, False, flying),
         wrist_lock=wrist_lock,
+        regrasps=jnp.where(to_swing, 0, cs.regrasps + begin).astype(jnp.int32),
+        t_regrasp=jnp.where(to_swing, -1.0, t_regrasp).astype(cs.t_regrasp.dtype),
     )
     return ctrl, nxt
 
@@ -410,6 +458,8 @@ def default_gains(
         secure_offset=f(SECURE_OFFSET),
         secure_time=f(SECURE_TIME),
         secure_wait=f(SECURE_WAIT),
+        regrasp_open=f(REGRASP_OPEN),
+        regrasp_tries=f(REGRASP_TRIES),
         roll_kp=f(ROLL_KP),
         roll_kd=f(ROLL_KD),
         let_go=f(LET_GO),

@@ -120,6 +120,7 @@ class SwingStats(NamedTuple):
     slip: jax.Array  # max travel (x-z) of the new hand's grasp point over its window [m]
     slip_roll: jax.Array  # max |delta tilt| of the new hand over its window [rad]
     offset: jax.Array  # max x-z distance of the new grasp point from its bar axis [m]
+    regrasps: jax.Array  # re-grasps of the new grip before the old hand let go [-]
 
 
 class Check(NamedTuple):
@@ -188,6 +189,7 @@ def _empty_stats(n: int) -> SwingStats:
         slip=z,
         slip_roll=z,
         offset=z,
+        regrasps=z,
     )
 
 
@@ -330,7 +332,16 @@ class BrachiationEnv:
         # swing k+1's hold).  The hand that catches in this swing starts its check.
         swinging = 1 - cs.holding
         ch = state.check
-        mine = (jnp.arange(2) == swinging) & to_hold
+        # A re-grasp (Gains.regrasp_open) judges the grip it re-closed: its check starts
+        # again there, the travel and roll of the first closing forgotten.
+        again = br.reclosed(cs, cs_next) & live
+        st = st._replace(
+            slip=st.slip.at[k].set(jnp.where(again, 0.0, st.slip[k])),
+            slip_roll=st.slip_roll.at[k].set(jnp.where(again, 0.0, st.slip_roll[k])),
+            offset=st.offset.at[k].set(jnp.where(again, 0.0, st.offset[k])),
+            regrasps=st.regrasps.at[k].add(jnp.where(again, 1.0, 0.0)),
+        )
+        mine = (jnp.arange(2) == swinging) & (to_hold | again)
         ch = Check(
             active=ch.active | mine,
             swing=jnp.where(mine, k, ch.swing),
@@ -502,10 +513,15 @@ def finalize(state: State) -> State:
 
 def steps_for(n_swings: int, gains: br.Gains, spec: EnvSpec, dt: float, margin: float = 0.2) -> int:
     """Physics steps for ``n_swings`` nominal cycles plus the last hold check [-] (a cycle
-    with a secure handover may wait up to ``secure_wait`` longer)."""
+    with a secure handover may wait up to ``secure_wait`` longer, and each of its re-grasps
+    adds ``regrasp_open`` and another ``hold_time``)."""
     cycle = float(gains.swing_time) + float(gains.hold_time) + float(gains.release_time)
     if float(gains.secure_offset) > 0:
         cycle += float(gains.secure_wait)
+        if float(gains.regrasp_open) > 0:  # each re-grasp: open, then a whole hold again
+            cycle += float(gains.regrasp_tries) * (
+                float(gains.regrasp_open) + float(gains.hold_time)
+            )
     seconds = n_swings * (cycle + margin) + spec.check_time + 0.05
     return int(np.ceil(seconds / dt))
 

@@ -17,7 +17,7 @@ DT = 0.002
 
 
 @pytest.fixture(scope="module")
-def machine():
+def hold():
     m = mjcf.build_full_model()
     lay = br.layout(m)
     qpos = jnp.asarray(m.key_qpos[0], jnp.float32)
@@ -26,21 +26,32 @@ def machine():
     close = lambda q, dq: grasp.close_torques(q, dq, 1.2)  # noqa: E731
 
     @functools.partial(jax.jit, static_argnums=1)
-    def release_time(g, offset_of_t):
-        """Seconds into the hold at which the old hand starts to let go, with the new hand's
-        grasp point ``offset_of_t(t)`` [m] from its bar (hand B catching bar 2)."""
+    def hold(g, offset_of_t):
+        """The hold step by step, with the new hand's grasp point ``offset_of_t(t)`` [m]
+        from its bar (hand B catching bar 2): the seconds into the hold at which the old
+        hand starts to let go, and per step whether hand B's fingers open, whether a
+        re-grasp is under way and whether this step re-closed hand B."""
         cs0 = br.initial_state(2)._replace(phase=jnp.int32(br.HOLD), triggered=jnp.array(True))
+        fb = jnp.asarray(lay.finger_q[1]), jnp.asarray(lay.finger_d[1])
+        opening = grasp.open_torques(qpos[fb[0]], qvel[fb[1]], g.finger_limit)
 
         def step(cs, k):
             t = k * DT
             gp = jnp.stack([jnp.array([0.4, 0.0, 1.6]), jnp.array([0.8 + offset_of_t(t), 0, 1.6])])
-            _, nxt = br.control(lay, g, close, cs, qpos, qvel, gp, bars, DT, jnp.float32(0.0))
-            return nxt, (nxt.phase == br.RELEASE) & (cs.phase == br.HOLD)
+            ctrl, nxt = br.control(lay, g, close, cs, qpos, qvel, gp, bars, DT, jnp.float32(0.0))
+            opened = jnp.allclose(ctrl[jnp.asarray(lay.finger_act[1])], opening)
+            let_go = (nxt.phase == br.RELEASE) & (cs.phase == br.HOLD)
+            return nxt, (let_go, opened, br.regrasping(g, cs), br.reclosed(cs, nxt))
 
-        _, rel = jax.lax.scan(step, cs0, jnp.arange(1500))
-        return jnp.argmax(rel) * DT
+        _, (rel, opened, regrasping, reclosed) = jax.lax.scan(step, cs0, jnp.arange(1500))
+        return jnp.argmax(rel) * DT, opened, regrasping, reclosed
 
-    return release_time
+    return hold
+
+
+@pytest.fixture(scope="module")
+def machine(hold):
+    return lambda g, offset_of_t: hold(g, offset_of_t)[0]
 
 
 def test_the_timed_handover_lets_go_after_hold_time_whatever_the_grip(machine):
@@ -65,6 +76,68 @@ def test_a_secure_handover_waits_for_a_seated_grip_and_gives_up_after_its_wait(m
     # a grip that comes loose restarts the count
     flicker = lambda t: jnp.where((t > 0.45) & (t < 0.48), 0.05, 0.0)  # noqa: E731
     assert float(machine(g, flicker)) == pytest.approx(0.58, abs=2 * DT)
+
+
+def test_a_regrasp_reopens_an_unseated_grip_recloses_it_and_holds_again(hold):
+    """Past hold_time a grip that is not seated opens for regrasp_open and closes again; the
+    hold starts again at the re-close; after the last try the secure wait applies; a seated
+    grip, or a re-grasp without the secure handover, never opens."""
+    import numpy as np
+
+    g = br.default_gains()._replace(
+        hold_time=jnp.float32(0.5),
+        secure_offset=jnp.float32(0.02),
+        secure_time=jnp.float32(0.1),
+        secure_wait=jnp.float32(0.8),
+        regrasp_open=jnp.float32(0.1),
+        regrasp_tries=jnp.float32(1),
+    )
+    t = np.arange(1500) * DT
+    # never seated: open over [0.5, 0.6) s, re-closed at 0.6 s, the elbow stiff until 0.7 s;
+    # then a whole hold and the secure wait: released at 0.6 + 0.5 + 0.8 s
+    rel, opened, regrasping, reclosed = (np.asarray(a) for a in hold(g, lambda t: 0.05))
+    assert float(rel) == pytest.approx(1.9, abs=4 * DT)  # three thresholds in float32
+    assert t[opened].min() == pytest.approx(0.5, abs=2 * DT)
+    assert t[opened].max() == pytest.approx(0.6, abs=2 * DT)
+    assert opened.sum() == pytest.approx(0.1 / DT, abs=2)  # one re-grasp only
+    assert t[regrasping].max() == pytest.approx(0.7, abs=2 * DT)
+    assert reclosed.sum() == 1 and t[reclosed][0] == pytest.approx(0.6, abs=2 * DT)
+    # seated by the re-grasp: released a hold after the re-close
+    seats = lambda t: jnp.where(t < 0.55, 0.05, 0.0)  # noqa: E731
+    assert float(hold(g, seats)[0]) == pytest.approx(1.1, abs=4 * DT)
+    # two tries on a grip that never seats: two openings, then the wait
+    rel2, opened2, _, reclosed2 = (
+        np.asarray(a) for a in hold(g._replace(regrasp_tries=jnp.float32(2)), lambda t: 0.05)
+    )
+    assert reclosed2.sum() == 2 and float(rel2) == pytest.approx(0.6 + 0.6 + 0.5 + 0.8, abs=6 * DT)
+    # seated all along, or no secure handover: the fingers never open
+    rel3, opened3, _, _ = hold(g, lambda t: 0.0)
+    assert float(rel3) == pytest.approx(0.5, abs=2 * DT) and not np.asarray(opened3).any()
+    rel4, opened4, _, _ = hold(g._replace(secure_offset=jnp.float32(0.0)), lambda t: 0.05)
+    assert float(rel4) == pytest.approx(0.5, abs=2 * DT) and not np.asarray(opened4).any()
+
+
+def test_a_regrasp_holds_the_elbow_stiff_on_the_plans_final_pose():
+    ref = pd.load_reference()
+    g = br.default_gains()._replace(hold_kp=jnp.float32(0.0), regrasp_open=jnp.float32(0.1))
+    policy = br.pd_swing(ref, g)
+    obs = jnp.array([1.5, 0.1, 1.0, 0.5, -2.0])  # q2 off the plan's final angle
+    hold = br.initial_state(2)._replace(phase=jnp.int32(br.HOLD))
+    assert float(policy(obs, hold)) == pytest.approx(float(g.kd) * 2.0)  # compliant
+    stiff = servo_pd(g, ref, obs)
+    for t_regrasp in (0.0, 0.15):  # open, then re-closing
+        cs = hold._replace(t_regrasp=jnp.float32(t_regrasp))
+        assert float(policy(obs, cs)) == pytest.approx(stiff)
+    done = hold._replace(t_regrasp=jnp.float32(0.2))  # past 2 x regrasp_open: compliant again
+    assert float(policy(obs, done)) == pytest.approx(float(g.kd) * 2.0)
+
+
+def servo_pd(g, ref, obs):
+    """Eq. (7) at stiffness kp on the plan's final elbow angle, at rest [N m]."""
+    from brachx.robot import servo
+
+    q_final = ref.x[-1, pd.ELBOW]
+    return float(servo.pd_law(g.kp, g.kd, q_final, obs[2], 0.0, obs[4], g.elbow_limit))
 
 
 def test_the_pd_trackers_hold_with_their_own_stiffness_once_the_swing_has_ended():
@@ -126,3 +199,44 @@ def test_the_roll_servo_brakes_a_rolling_holding_hand_and_is_passive_when_off(ho
     assert acc_on < acc_off  # the roll is braked
     wild, _ = roll_rate_change(br.default_gains()._replace(roll_kd=jnp.float32(100.0)))
     assert abs(wild) <= m.actuator_ctrlrange[lay.act_wrist[holding], 1] + 1e-6
+
+
+def test_the_hold_check_judges_the_grip_a_regrasp_reclosed():
+    """The success test's hold check of the new hand starts again at a re-close: its travel,
+    roll and offset from before (the first, unseated grip) are forgotten, the check settles
+    anew, and the swing counts its re-grasp (the C path's ``advance``, no physics)."""
+    import mujoco
+
+    from brachx.envs.brachiation import BrachiationEnv, Sensed
+
+    m = mjcf.build_full_model()
+    env = BrachiationEnv(m)
+    d = mujoco.MjData(m)
+    d.qpos[:] = m.key_qpos[0]
+    mujoco.mj_forward(m, d)
+    f = jnp.float32
+    sensed = Sensed(jnp.asarray(d.qpos, f), jnp.asarray(d.qvel, f), jnp.asarray(d.site_xpos, f))
+    state = env.start(sensed)
+    k, hand_b = 0, 1
+    cs = state.ctrl._replace(phase=jnp.int32(br.HOLD), t_phase=f(0.6), t_regrasp=f(0.098))
+    st = state.stats._replace(
+        slip=state.stats.slip.at[k].set(0.02), offset=state.stats.offset.at[k].set(0.03)
+    )
+    ch = state.check._replace(
+        active=jnp.array([False, True]),
+        settled=jnp.array([False, True]),
+        t_hold=f(jnp.array([0.0, 0.6])),
+    )
+    state = state._replace(ctrl=cs, stats=st, check=ch)
+    advance = jax.jit(env.advance)
+    ctrl = jnp.zeros(m.nu)
+    # the re-close: the hold restarts (t_phase back to 0)
+    nxt = cs._replace(t_phase=f(0.0), t_regrasp=f(0.1))
+    after = advance(state, ctrl, nxt, sensed)
+    assert float(after.stats.slip[k]) == 0.0 and float(after.stats.offset[k]) == 0.0
+    assert float(after.stats.regrasps[k]) == 1.0
+    assert not bool(after.check.settled[hand_b]) and float(after.check.t_hold[hand_b]) == 0.0
+    # an ordinary step of the hold: the check goes on, nothing is forgotten
+    on = advance(state, ctrl, cs._replace(t_phase=f(0.602)), sensed)
+    assert float(on.stats.slip[k]) >= 0.02 and float(on.stats.regrasps[k]) == 0.0
+    assert bool(on.check.settled[hand_b]) and float(on.check.t_hold[hand_b]) > 0.6
