@@ -46,6 +46,11 @@ def get_config() -> ml_collections.ConfigDict:
     c.secure_offset = br.SECURE_OFFSET
     c.secure_time = br.SECURE_TIME
     c.secure_wait = br.SECURE_WAIT
+    # re-grasp: with the secure handover on, a grip not seated at hold_time opens for
+    # regrasp_open (the elbow stiff at kp on the plan's final pose) and closes again, at most
+    # regrasp_tries times per handover (0 s: off; PD and LQR trackers) [s, -]
+    c.regrasp_open = br.REGRASP_OPEN
+    c.regrasp_tries = br.REGRASP_TRIES
     # holding-hand roll servo: the holding wrist drives that hand's tilt back to upright;
     # 0, 0 leaves it passive (the paper's underactuated swing) [N m / rad, N m s / rad]
     c.roll_kp = br.ROLL_KP

@@ -5,7 +5,7 @@ of one evaluation cell.
 The eval, Table 1 and fine-tune jobs (``configs/eval.py`` and the configs derived from it)
 read these fields: ``swings``, ``bar_count``, ``kp``, ``kd``, ``feedforward``, ``hold_kp``,
 ``hold_time``,
-``secure_offset``, ``secure_time``, ``secure_wait``,
+``secure_offset``, ``secure_time``, ``secure_wait``, ``regrasp_open``, ``regrasp_tries``,
 ``trigger_radius``, ``release_tilt_deg``, ``check_time``, ``fall_distance``, ``max_slip``
 and ``max_slip_roll``.  Their defaults are :class:`~brachx.envs.brachiation.EnvSpec`'s and
 :func:`~brachx.control.brachiation.default_gains`'s.
@@ -75,6 +75,8 @@ class EpisodeSetup:
             secure_offset=jnp.float32(config.secure_offset),
             secure_time=jnp.float32(config.secure_time),
             secure_wait=jnp.float32(config.secure_wait),
+            regrasp_open=jnp.float32(config.regrasp_open),
+            regrasp_tries=jnp.float32(config.regrasp_tries),
             roll_kp=jnp.float32(config.roll_kp),
             roll_kd=jnp.float32(config.roll_kd),
             trigger_radius=jnp.float32(config.trigger_radius),

@@ -72,6 +72,8 @@ FIELDS: dict[str, Any] = {
     "secure_offset": Real(lo=0, hi=0.08),  # [m]; 0 off; at most the drop distance
     "secure_time": Real(lo=0, hi=2),  # [s]
     "secure_wait": Real(lo=0, hi=5),  # [s]
+    "regrasp_open": Real(lo=0, hi=1),  # [s]; 0 off
+    "regrasp_tries": Int(0, 5),
     "roll_kp": Real(lo=0, hi=1_000),  # [N m / rad]; with roll_kd 0: passive holding wrist
     "roll_kd": Real(lo=0, hi=100),  # [N m s / rad]
     "plan_model": Choice(HAND_B_MODES),
