@@ -62,6 +62,7 @@ def validate(config) -> dict[str, Any]:
                 f" config.step_max={config.step_max!r}: {err}"
             ) from None
     ctrls = names(config, "controllers")
+    eval_job.check_regrasp(config, ctrls)
     eval_job.check_checkpoints(config, ctrls)
     return {
         "controllers": ctrls,

@@ -35,6 +35,7 @@ from brachx.utils.checks import (
     MAX_SEED,
     PD_FIELDS,
     Choice,
+    ConflictError,
     Flag,
     Int,
     Names,
@@ -100,8 +101,29 @@ def validate_with(config, fields: dict[str, Any], free: tuple[str, ...]) -> dict
     nothing compiled).  Returns the controllers and scales."""
     check_fields(config, fields, free)
     ctrls = names(config, "controllers")
+    check_regrasp(config, ctrls)
     check_checkpoints(config, ctrls)
     return {"controllers": ctrls, "scales": fields["scales"].values(config, "scales")}
+
+
+def check_regrasp(config, ctrls: list[str]) -> None:
+    """A re-grasp (``regrasp_open`` > 0) needs the secure handover, which judges the grip,
+    and planned controllers: it holds the elbow on the plan's final pose, and a GAIL policy
+    has no plan (its hold is damping alone).  A ConflictError naming the fields."""
+    if not float(config.regrasp_open) > 0:
+        return
+    if not float(config.secure_offset) > 0:
+        raise ConflictError(
+            f"config.regrasp_open={config.regrasp_open!r}, config.secure_offset="
+            f"{config.secure_offset!r}: a re-grasp needs the secure handover (secure_offset > 0)"
+        )
+    learned = [c for c in ctrls if c.startswith("gail")]
+    if learned:
+        raise ConflictError(
+            f"config.regrasp_open={config.regrasp_open!r}, config.controllers="
+            f"{config.controllers!r}: a re-grasp holds the elbow on a plan's final pose;"
+            f" {learned[0]} has no plan"
+        )
 
 
 def check_checkpoints(config, ctrls: list[str]) -> None:

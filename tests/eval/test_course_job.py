@@ -94,6 +94,27 @@ def test_an_explicit_course_with_a_bad_bar_is_refused_naming_it(tmp_path, capsys
     assert code == 2 and "has 3 bars; config.handholds=2 needs 4" in err, err
 
 
+@pytest.mark.parametrize(
+    "over, words",
+    [
+        (dict(secure_offset=0.0), "config.secure_offset=0.0: a re-grasp needs the secure handover"),
+        (dict(secure_offset=0.01, controllers="pd,gail"), "config.controllers='pd,gail'"),
+        (dict(regrasp_open=float("nan"), secure_offset=0.01), "config.regrasp_open=nan"),
+        (dict(regrasp_tries=-1, secure_offset=0.01), "config.regrasp_tries=-1"),
+    ],
+)
+def test_a_regrasp_without_the_secure_handover_or_with_gail_is_refused(
+    tmp_path, capsys, over, words
+):
+    c = _config()
+    c.regrasp_open = 0.1
+    c.update(over)
+    code = cli.train(c, tmp_path / "w")
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and "\n" not in err and words in err, err
+    assert not (tmp_path / "w").exists()
+
+
 def test_a_course_episode_replays_in_mjx_and_in_mujoco_c(job, tmp_path, capsys, monkeypatch):
     """The replay tool rebuilds episode 0 of the course cell (its course, robot and per-swing
     plans), reproduces the recorded outcome in MJX, runs it in MuJoCo C, and plots every
