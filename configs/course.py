@@ -4,7 +4,7 @@ Every episode brachiates along its own course of ``handholds`` bars, gaps and he
 drawn uniformly from the ranges below (brachx/jobs/course.py, docs/courses.md).  The
 success-test and checkpoint fields are the eval job's (configs/eval.py), so their defaults
 are written once; the tracking of the per-gap plans has its own (feedforward, compliant hold,
-damped holding wrist: ``brachx.control.brachiation.COURSE_*``).
+damped holding wrist, re-grasp of an unseated grip: ``brachx.control.brachiation.COURSE_*``).
 """
 
 from pathlib import Path
@@ -25,6 +25,10 @@ def get_config() -> ml_collections.ConfigDict:
     c.feedforward = br.COURSE_FEEDFORWARD  # x the plan's elbow torque added to Eq. (7) [-]
     c.hold_kp = br.COURSE_HOLD_KP  # elbow stiffness while both hands hold [N m / rad]
     c.roll_kd = br.COURSE_ROLL_KD  # holding-hand roll damping [N m s / rad]
+    # re-grasp of a new grip that is not seated (within secure_offset of its bar axis) by the
+    # end of the hold; 0 s turns it off (needed for gail controllers) [m, s]
+    c.secure_offset = br.COURSE_SECURE_OFFSET
+    c.regrasp_open = br.COURSE_REGRASP_OPEN
     c.controllers = "pd"  # comma-separated: pd (planned per swing), gail, gail@DIR
     c.scales = "0,1"  # robot perturbation sizes, x the paper's ranges [-]
     c.episodes = 128  # courses per cell (one episode each) [-]

@@ -72,11 +72,14 @@ def test_full_model_configs_take_the_controller_and_success_test_defaults(name):
     assert c.hold_kp == (br.COURSE_HOLD_KP if course else br.HOLD_KP)
     assert (c.roll_kp, c.roll_kd) == (br.ROLL_KP, br.COURSE_ROLL_KD if course else br.ROLL_KD)
     assert (c.secure_offset, c.secure_time, c.secure_wait) == (
-        br.SECURE_OFFSET,
+        br.COURSE_SECURE_OFFSET if course else br.SECURE_OFFSET,
         br.SECURE_TIME,
         br.SECURE_WAIT,
     )
     assert (float(g.secure_offset), float(g.secure_wait)) == (br.SECURE_OFFSET, br.SECURE_WAIT)
+    assert c.regrasp_open == (br.COURSE_REGRASP_OPEN if course else br.REGRASP_OPEN)
+    assert c.regrasp_tries == br.REGRASP_TRIES
+    assert (float(g.regrasp_open), float(g.regrasp_tries)) == (br.REGRASP_OPEN, br.REGRASP_TRIES)
     assert c.release_tilt_deg == servo.RELEASE_TILT_DEG
     for field in ("check_time", "fall_distance", "max_slip", "max_slip_roll"):
         assert c[field] == getattr(EnvSpec(), field), field

@@ -86,6 +86,11 @@ LET_GO = float("inf")  # [s]
 COURSE_FEEDFORWARD = 1.0  # [-]
 COURSE_HOLD_KP = 0.0  # [N m/rad]
 COURSE_ROLL_KD = 0.1  # [N m s/rad]
+# ... and a re-grasp of a new grip that has not come within 1 cm of its bar's axis (the
+# secure handover's judgement) by the end of the hold: 48.4 % of the 128 twenty-handhold
+# evaluation courses completed against 37.5 % without it.
+COURSE_SECURE_OFFSET = 0.01  # [m]
+COURSE_REGRASP_OPEN = 0.1  # [s]
 
 
 class Gains(NamedTuple):
