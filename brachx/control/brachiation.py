@@ -344,7 +344,7 @@ def control(
     seated = secure | (cs.t_phase >= g.hold_time + g.secure_wait)
     # A re-grasp begins where the hold has run its time on a grip that is not seated; at its
     # re-close (regrasp_open later) the hold starts again.
-    in_regrasp = (cs.phase == HOLD) & (cs.t_regrasp >= 0)
+    in_regrasp = regrasping(g, cs)
     begin = (
         (cs.phase == HOLD)
         & ~in_regrasp

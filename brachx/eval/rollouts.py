@@ -245,7 +245,7 @@ def summarize(res: Result, n_swings: int) -> dict[str, Any]:
         "slip_mm": mean_ci(1e3 * pick("slip")),
         "slip_roll_deg": mean_ci(np.degrees(pick("slip_roll"))),
     }
-    if "regrasps" in res:  # the swings whose new grip was re-grasped, and how they ended
-        again = (res["regrasps"][:, sl] > 0) & ~never
-        out["regrasped"] = {"swings": int(again.sum()), "success": int((again & ok).sum())}
+    # the swings whose new grip was re-grasped, and how they ended
+    again = (res["regrasps"][:, sl] > 0) & ~never
+    out["regrasped"] = {"swings": int(again.sum()), "success": int((again & ok).sum())}
     return out

@@ -11,7 +11,7 @@ import pytest
 
 from brachx.control import brachiation as br
 from brachx.control import grasp, pd
-from brachx.robot import mjcf
+from brachx.robot import mjcf, servo
 
 DT = 0.002
 
@@ -124,20 +124,13 @@ def test_a_regrasp_holds_the_elbow_stiff_on_the_plans_final_pose():
     obs = jnp.array([1.5, 0.1, 1.0, 0.5, -2.0])  # q2 off the plan's final angle
     hold = br.initial_state(2)._replace(phase=jnp.int32(br.HOLD))
     assert float(policy(obs, hold)) == pytest.approx(float(g.kd) * 2.0)  # compliant
-    stiff = servo_pd(g, ref, obs)
+    # Eq. (7) at stiffness kp on the plan's final elbow angle, at rest
+    stiff = float(servo.pd_law(g.kp, g.kd, ref.x[-1, pd.ELBOW], obs[2], 0.0, obs[4], g.elbow_limit))
     for t_regrasp in (0.0, 0.15):  # open, then re-closing
         cs = hold._replace(t_regrasp=jnp.float32(t_regrasp))
         assert float(policy(obs, cs)) == pytest.approx(stiff)
     done = hold._replace(t_regrasp=jnp.float32(0.2))  # past 2 x regrasp_open: compliant again
     assert float(policy(obs, done)) == pytest.approx(float(g.kd) * 2.0)
-
-
-def servo_pd(g, ref, obs):
-    """Eq. (7) at stiffness kp on the plan's final elbow angle, at rest [N m]."""
-    from brachx.robot import servo
-
-    q_final = ref.x[-1, pd.ELBOW]
-    return float(servo.pd_law(g.kp, g.kd, q_final, obs[2], 0.0, obs[4], g.elbow_limit))
 
 
 def test_the_pd_trackers_hold_with_their_own_stiffness_once_the_swing_has_ended():
