@@ -19,6 +19,7 @@ def save_solution(path: str | Path, problem: Problem, sol: Solution) -> Path:
     Keys: t (N,) [s]; x (N, 4) [rad, rad/s]; u (N, 1) [N m]; x0, xF (4,);
     T [s]; N; u_min, u_max [N m]; release_torque [N m], release_time [s];
     approach_time [s], approach_margin [m], approach_slope [-];
+    departure_time [s], departure_margin [m], departure_slope [-];
     objective [N^2 m^2 s]; max_defect; max_boundary; max_bound_violation [N m];
     converged; iterations;
     param_<name> for every AcrobotParams field and param_names / param_units
@@ -47,6 +48,9 @@ def _savez(fh, problem: Problem, sol: Solution, params: dict) -> None:
         approach_time=np.asarray(problem.approach_time),
         approach_margin=np.asarray(problem.approach_margin),
         approach_slope=np.asarray(problem.approach_slope),
+        departure_time=np.asarray(problem.departure_time),
+        departure_margin=np.asarray(problem.departure_margin),
+        departure_slope=np.asarray(problem.departure_slope),
         objective=np.asarray(sol.objective),
         max_defect=np.asarray(sol.max_defect),
         max_boundary=np.asarray(sol.max_boundary),
@@ -61,7 +65,8 @@ def _savez(fh, problem: Problem, sol: Solution, params: dict) -> None:
 
 
 def load_solution(path: str | Path) -> tuple[Problem, dict]:
-    """Read a :func:`save_solution` file: (Problem, dict of the arrays)."""
+    """Read a :func:`save_solution` file: (Problem, dict of the arrays).  A file without
+    the departure keys (written before the departure wedge) has none (t_d = 0)."""
     with np.load(path) as f:
         data = {k: f[k] for k in f.files}
     missing = {f"param_{k}" for k in PARAM_UNITS} - set(data)
@@ -80,5 +85,9 @@ def load_solution(path: str | Path) -> tuple[Problem, dict]:
         approach_time=jnp.asarray(data["approach_time"]),
         approach_margin=jnp.asarray(data["approach_margin"]),
         approach_slope=jnp.asarray(data["approach_slope"]),
+        **{
+            k: jnp.asarray(data.get(k, np.zeros_like(data["approach_time"])))
+            for k in ("departure_time", "departure_margin", "departure_slope")
+        },
     )
     return problem, data

@@ -1,7 +1,7 @@
 """An independent reference solver for the swing NLP: CasADi + IPOPT on the identical problem.
 
 Owns :func:`solve_ipopt`.  The NLP of :mod:`brachx.trajopt.problem` (paper Eq. 6 with the
-release floor and the approach wedge) is written symbolically in CasADi (``casadi.SX``),
+release floor and the two wedges) is written symbolically in CasADi (``casadi.SX``),
 with the simplified acrobot re-written from the formulas of
 :func:`brachx.robot.acrobot.forward_dynamics` (closed form, servoed hand, damping and
 armature included; nothing of JAX inside the symbolic graph), and solved by IPOPT with its
@@ -10,13 +10,14 @@ exact Hessian of the Lagrangian (CasADi's algorithmic differentiation of the SX 
 Variables and constraints, in the order of :mod:`~brachx.trajopt.problem`::
 
     z  (5 N,)   the node blocks w_k = (x_k, u_k) raveled (X (N, 4), U (N, 1))
-    g  (4 N + 4 + A,)  defects (N-1, 4) raveled, x_1 - x0, x_N - xF  (= 0), then the
-                approach wedge dx_h - m_a - s_a dz_h (<= 0) at the A window nodes
+    g  (4 N + 4 + P,)  defects (N-1, 4) raveled, x_1 - x0, x_N - xF  (= 0), then the
+                path constraints (<= 0) at the P window nodes, in node order: the
+                departure wedge ex_h - m_d + s_d ez_h, the approach wedge dx_h - m_a - s_a dz_h
     u bounds    lo_k <= u_k <= u_max as IPOPT variable bounds (lo = :func:`lower_bounds`)
 
-Everything numeric about one problem (the robot parameters, x0, xF, T, m_a, s_a) is the
-NLP parameter vector ``p``, and the torque bounds are the per-call variable bounds, so one
-built solver (cached per N, approach window and IPOPT settings) serves every problem of
+Everything numeric about one problem (the robot parameters, x0, xF, T, m_a, s_a, m_d, s_d)
+is the NLP parameter vector ``p``, and the torque bounds are the per-call variable bounds,
+so one built solver (cached per N, the wedges' windows and IPOPT settings) serves every problem of
 that shape: 64 perturbed robots cost one build.
 
 Tolerances, chosen to match the JAX solver's float64 defaults (:class:`SolverOptions`:
@@ -48,6 +49,7 @@ from brachx.trajopt.problem import (
     STATE_DIM,
     Problem,
     approach_window,
+    departure_window,
     lower_bounds,
     trapezoid_weights,
 )
@@ -67,8 +69,8 @@ PARAM_SHAPES: dict[str, tuple[int, ...]] = {
     "hand_offset": (2,),
 }
 NUM_ROBOT = sum(int(np.prod(s)) for s in PARAM_SHAPES.values())  # 18
-# p = (robot (18,), x0 (4,), xF (4,), T, m_a, s_a)
-NUM_PARAMETERS = NUM_ROBOT + 2 * STATE_DIM + 3
+# p = (robot (18,), x0 (4,), xF (4,), T, m_a, s_a, m_d, s_d)
+NUM_PARAMETERS = NUM_ROBOT + 2 * STATE_DIM + 5
 
 DEFAULT_IPOPT: dict[str, float] = {
     "tol": 1e-8,  # overall scaled NLP error [-]
@@ -128,18 +130,27 @@ def robot_unpack(ca, flat) -> AcrobotParams:
 
 
 def parameter_vector(problem: Problem) -> np.ndarray:
-    """p (NUM_PARAMETERS,) float64 of one problem: robot, x0, xF, T, m_a, s_a (SI units)."""
-    scalars = (problem.horizon, problem.approach_margin, problem.approach_slope)
+    """p (NUM_PARAMETERS,) float64 of one problem: robot, x0, xF, T, m_a, s_a, m_d, s_d (SI
+    units)."""
+    scalars = (
+        problem.horizon,
+        problem.approach_margin,
+        problem.approach_slope,
+        problem.departure_margin,
+        problem.departure_slope,
+    )
     rest = [np.asarray(problem.x0, np.float64), np.asarray(problem.xf, np.float64)]
     return np.concatenate([robot_vector(problem.params), *rest, np.asarray(scalars, np.float64)])
 
 
-def _unpack(ca, p) -> tuple[AcrobotParams, Any, Any, Any, Any, Any]:
-    """Symbolic (params, x0 (4,), xF (4,), T, m_a, s_a) from p (the layout above)."""
+def _unpack(ca, p) -> tuple[AcrobotParams, Any, Any, Any, tuple[Any, Any], tuple[Any, Any]]:
+    """Symbolic (params, x0 (4,), xF (4,), T, (m_a, s_a), (m_d, s_d)) from p (the layout
+    above)."""
     i = NUM_ROBOT
     x0, xf = p[i : i + STATE_DIM], p[i + STATE_DIM : i + 2 * STATE_DIM]
     i += 2 * STATE_DIM
-    return robot_unpack(ca, p[:NUM_ROBOT]), x0, xf, p[i], p[i + 1], p[i + 2]
+    wedges = (p[i + 1], p[i + 2]), (p[i + 3], p[i + 4])
+    return robot_unpack(ca, p[:NUM_ROBOT]), x0, xf, p[i], *wedges
 
 
 def forward_dynamics(ca, p: AcrobotParams, x, u):
@@ -213,12 +224,14 @@ def nlpsol_options(settings: tuple[tuple[str, Any], ...]) -> dict[str, Any]:
     }
 
 
-_SOLVERS: dict[tuple, Any] = {}  # built solvers by (N, approach window, IPOPT settings)
+_SOLVERS: dict[tuple, Any] = {}  # built solvers by (N, the wedges' windows, IPOPT settings)
+
+Windows = tuple[tuple[bool, ...], tuple[bool, ...]]  # (approach (N,), departure (N,))
 
 
-def _solver(num_nodes: int, window: tuple[bool, ...], settings: tuple[tuple[str, Any], ...]):
-    """(IPOPT solver, seconds spent building it now: 0 when cached) for N, the approach
-    window (N,) bool and the IPOPT settings."""
+def _solver(num_nodes: int, window: Windows, settings: tuple[tuple[str, Any], ...]):
+    """(IPOPT solver, seconds spent building it now: 0 when cached) for N, the wedges'
+    windows (approach, departure; (N,) bool each) and the IPOPT settings."""
     key = (num_nodes, window, settings)
     if key in _SOLVERS:
         return _SOLVERS[key], 0.0
@@ -227,14 +240,14 @@ def _solver(num_nodes: int, window: tuple[bool, ...], settings: tuple[tuple[str,
     return _SOLVERS[key], time.perf_counter() - t0
 
 
-def _build(num_nodes: int, window: tuple[bool, ...], settings: tuple[tuple[str, Any], ...]):
+def _build(num_nodes: int, window: Windows, settings: tuple[tuple[str, Any], ...]):
     """The CasADi ``nlpsol`` (IPOPT, exact Hessian) of the NLP with N nodes, the approach
-    wedge at the nodes of ``window`` (N,) and the IPOPT options ``settings``."""
+    and departure wedges at the nodes of ``window`` and the IPOPT options ``settings``."""
     ca = casadi_module()
     n = num_nodes
     z = ca.SX.sym("z", n * NODE_DIM)
     p = ca.SX.sym("p", NUM_PARAMETERS)
-    params, x0, xf, horizon, margin, slope = _unpack(ca, p)
+    params, x0, xf, horizon, (margin, slope), (margin_d, slope_d) = _unpack(ca, p)
     w = ca.reshape(z, NODE_DIM, n)  # column k is node k: (x_k, u_k)
     xs = [w[:STATE_DIM, k] for k in range(n)]
     us = [w[STATE_DIM, k] for k in range(n)]
@@ -245,9 +258,14 @@ def _build(num_nodes: int, window: tuple[bool, ...], settings: tuple[tuple[str, 
     rows = [xs[k + 1] - xs[k] - 0.5 * dt * (f[k] + f[k + 1]) for k in range(n - 1)]
     rows += [xs[0] - x0, xs[-1] - xf]
     xh_f, zh_f = hand_xz(ca, params, xf[0], xf[1])
-    for k in np.flatnonzero(window):
+    xh_0, zh_0 = hand_xz(ca, params, x0[0], x0[1])
+    approach, departure = window
+    for k in range(n):
         xh, zh = hand_xz(ca, params, xs[k][0], xs[k][1])
-        rows.append((xh - xh_f) - margin - slope * (zh - zh_f))
+        if departure[k]:
+            rows.append((xh - xh_0) - margin_d + slope_d * (zh - zh_0))
+        elif approach[k]:
+            rows.append((xh - xh_f) - margin - slope * (zh - zh_f))
     opts = nlpsol_options(settings)
     nlp = {"x": z, "p": p, "f": objective, "g": ca.vertcat(*rows)}
     return ca.nlpsol("swing_ipopt", "ipopt", nlp, opts)
@@ -283,7 +301,11 @@ def solve_ipopt(
       a cached solver of the same shape was reused).
     """
     n = num_nodes
-    window = tuple(bool(v) for v in np.asarray(approach_window(problem, n)))
+    window = tuple(
+        tuple(bool(v) for v in np.asarray(f(problem, n)))
+        for f in (approach_window, departure_window)
+    )
+    rows = sum(a or d for a, d in zip(*window, strict=True))
     settings = (
         ("tol", float(tol)),
         ("constr_viol_tol", float(constr_viol_tol)),
@@ -300,8 +322,8 @@ def solve_ipopt(
     ubx = np.full((n, NODE_DIM), np.inf)
     lbx[:, STATE_DIM], ubx[:, STATE_DIM] = lo, float(problem.u_max)
     num_eq = STATE_DIM * (n + 1)
-    lbg = np.r_[np.zeros(num_eq), np.full(sum(window), -np.inf)]
-    ubg = np.zeros(num_eq + sum(window))
+    lbg = np.r_[np.zeros(num_eq), np.full(rows, -np.inf)]
+    ubg = np.zeros(num_eq + rows)
     t0 = time.perf_counter()
     out = solver(
         x0=z0.ravel(),

@@ -20,10 +20,10 @@ from brachx.trajopt.problem import (
     NODE_DIM,
     STATE_DIM,
     Problem,
-    approach_constraints,
-    approach_derivatives,
     dynamics,
     inequality_constraints,
+    path_constraints,
+    path_derivatives,
     trapezoid_weights,
 )
 
@@ -115,7 +115,7 @@ def gradient(
     grad = grad.at[0, :STATE_DIM].add(lam_t[4 * (n - 1) : 4 * n])
     grad = grad.at[-1, :STATE_DIM].add(lam_t[4 * n :])
     grad_u = 2.0 * trapezoid_weights(n, w.dtype) * dt * w[:, STATE_DIM] + nu_t[:n] - nu_t[n : 2 * n]
-    grad = grad + nu_t[2 * n :, None] * approach_derivatives(w, problem)[0]
+    grad = grad + nu_t[2 * n :, None] * path_derivatives(w, problem)[0]
     return grad.at[:, STATE_DIM].add(grad_u)
 
 
@@ -164,10 +164,10 @@ def path_hessian(w: jax.Array, problem: Problem, nu: jax.Array, rho: jax.Array) 
     """(N, 5, 5) generalised Hessian of the approach terms of the PHR penalty:
     ``rho grad g grad g^T + nu~ Hess g`` where ``nu~ = max(0, nu + rho g) > 0``."""
     n = w.shape[0]
-    g = approach_constraints(w[:, :STATE_DIM], problem)
+    g = path_constraints(w[:, :STATE_DIM], problem)
     nu_t = jnp.maximum(0.0, nu[2 * n :] + rho * g)
     on = (nu[2 * n :] + rho * g > 0).astype(w.dtype)
-    grad, hess = approach_derivatives(w, problem)
+    grad, hess = path_derivatives(w, problem)
     outer = jnp.einsum("ki,kj->kij", grad, grad)
     return rho * on[:, None, None] * outer + nu_t[:, None, None] * hess
 

@@ -8,6 +8,7 @@ The nonlinear program, exactly as Eq. (6) of the paper::
                 u_min <= u_k <= u_max                           k = 1 .. N
                 u_k >= u_r                            t_k <= t_r  (release, below)
                 dx_h(q_k) <= m_a + s_a dz_h(q_k)      t_k >= T - t_a  (approach, below)
+                ex_h(q_k) <= m_d - s_d ez_h(q_k)      t_k <= t_d      (departure, below)
 
 with ``t_k = (k - 1) T / (N - 1)``, ``dt = T / (N - 1)`` and ``f`` the simplified
 acrobot model :func:`brachx.robot.acrobot.forward_dynamics`.
@@ -18,7 +19,9 @@ Shapes (one problem; a batch adds a leading axis to every leaf)::
     U  (N, 1)   elbow torque at the nodes [N m]
     t  (N,)     node times [s]
     c  (4 N + 4,)  equality constraints: defects (N-1, 4) raveled, then x_1 - x0, x_N - xF
-    g  (3 N,)   inequality constraints g <= 0: U - u_max, then lo - U, then the approach
+    g  (3 N,)   inequality constraints g <= 0: U - u_max, then lo - U, then the path
+                constraints (the departure wedge at the first nodes, the approach wedge at
+                the last ones, -1 at the nodes between)
 
 Release floor (beyond the paper): ``lo_k = max(u_min, u_r)`` at the nodes with
 ``t_k <= t_r`` (``Problem.release_torque``, ``Problem.release_time``), else
@@ -39,6 +42,17 @@ fingers pointing up along the bar's near side; a plan that overshoots past the
 bar and comes back (robots with short links do, by up to 9 cm) drives the
 fingertips into the bar from underneath.  It enters the PHR term like the bounds,
 with its gradient and exact curvature in the node blocks of the Hessian.
+
+Departure side (beyond the paper): over the first ``t_d = Problem.departure_time``
+seconds the released hand leaves its old bar downwards before it moves ahead: with
+``ex_h, ez_h`` the grasp point's offsets from where it starts (the old bar),
+``ex_h <= m_d - s_d ez_h`` (``departure_margin``, ``departure_slope``; ``ez_h < 0`` as
+the hand drops, so it may move ahead by ``s_d`` per metre of drop).  The released
+fingers are still wrapped round the bar for the first tenths of a second; a plan that
+sweeps the hand ahead at the bar's height (a swing that starts wide, after a long gap, to
+end folded before a short one) hooks them on it and the robot hangs there (docs/courses.md).
+Both wedges are the same function of the node, so they share the path constraint's row of
+each node: the windows may not overlap (``t_d + t_a < T``).
 
 As in trajax, the optimal-control problem is two pure functions,
 :func:`dynamics` ``(x, u, t, params)`` and :func:`cost` ``(x, u, t, params)``;
@@ -124,6 +138,9 @@ class Problem(NamedTuple):
     approach_time: jax.Array  # () t_a: approach-side window before T; 0 = none [s]
     approach_margin: jax.Array  # () m_a: allowed overshoot of the hand past its target [m]
     approach_slope: jax.Array  # () s_a: near-side offset per metre below the target [-]
+    departure_time: jax.Array  # () t_d: departure-side window after 0; 0 = none [s]
+    departure_margin: jax.Array  # () m_d: allowed travel ahead at the old bar's height [m]
+    departure_slope: jax.Array  # () s_d: travel ahead allowed per metre of drop [-]
 
 
 # ---------------------------------------------------------------------------
@@ -193,22 +210,49 @@ def approach_window(problem: Problem, num_nodes: int) -> jax.Array:
     return (problem.approach_time > 0) & (t >= start - slack)
 
 
-def approach_constraints(x: jax.Array, problem: Problem) -> jax.Array:
-    """(N,) <= 0: ``dx_h - m_a - s_a dz_h`` in the window, -1 (inactive) elsewhere [m]."""
-    d = hand_xz(x[:, :2], problem.params) - hand_xz(problem.xf[:2], problem.params)
-    value = d[:, 0] - problem.approach_margin - problem.approach_slope * d[:, 1]
-    return jnp.where(approach_window(problem, x.shape[0]), value, -1.0)
+def departure_window(problem: Problem, num_nodes: int) -> jax.Array:
+    """(N,) bool: the nodes ``0 < t_k <= t_d`` of the departure-side constraint."""
+    t = node_times(problem.horizon, num_nodes)
+    slack = 1e-6 * problem.horizon
+    return (problem.departure_time > 0) & (t > slack) & (t <= problem.departure_time + slack)
 
 
-def approach_derivatives(w: jax.Array, problem: Problem) -> tuple[jax.Array, jax.Array]:
-    """Gradient (N, 5) and Hessian (N, 5, 5) of the approach constraints in w (closed form)."""
+def path_window(problem: Problem, num_nodes: int) -> jax.Array:
+    """(N,) bool: the nodes with a path constraint (either wedge's window)."""
+    return approach_window(problem, num_nodes) | departure_window(problem, num_nodes)
+
+
+def _wedges(problem: Problem, num_nodes: int):
+    """Per node (N,): the wedge's anchor state (N, 4), margin and slope k of the path
+    constraint ``dx - m - k dz <= 0`` (offsets from the anchor's hand position), and
+    whether the node has one.  Approach: anchor xF, (m_a, s_a); departure: anchor x0,
+    (m_d, -s_d)."""
+    app = approach_window(problem, num_nodes)
+    dep = departure_window(problem, num_nodes)
+    anchor = jnp.where(dep[:, None], problem.x0[None], problem.xf[None])
+    margin = jnp.where(dep, problem.departure_margin, problem.approach_margin)
+    slope = jnp.where(dep, -problem.departure_slope, problem.approach_slope)
+    return anchor, margin, slope, app | dep
+
+
+def path_constraints(x: jax.Array, problem: Problem) -> jax.Array:
+    """(N,) <= 0 the path constraints [m]: ``dx_h - m_a - s_a dz_h`` in the approach window,
+    ``ex_h - m_d + s_d ez_h`` in the departure window, -1 (inactive) elsewhere."""
+    anchor, margin, slope, on = _wedges(problem, x.shape[0])
+    d = hand_xz(x[:, :2], problem.params) - hand_xz(anchor[:, :2], problem.params)
+    value = d[:, 0] - margin - slope * d[:, 1]
+    return jnp.where(on, value, -1.0)
+
+
+def path_derivatives(w: jax.Array, problem: Problem) -> tuple[jax.Array, jax.Array]:
+    """Gradient (N, 5) and Hessian (N, 5, 5) of the path constraints in w (closed form)."""
     n = w.shape[0]
     p = problem.params
     q1, q12 = w[:, 0], w[:, 0] + w[:, 1]
     c1, c12 = p.length1 * jnp.cos(q1), p.length2 * jnp.cos(q12)
     s1, s12 = p.length1 * jnp.sin(q1), p.length2 * jnp.sin(q12)
-    k = problem.approach_slope
-    on = approach_window(problem, n).astype(w.dtype)
+    _, _, k, on = _wedges(problem, n)
+    on = on.astype(w.dtype)
     # g = x_h - k z_h + const: dx_h/dq = (c1 + c12, c12), dz_h/dq = (s1 + s12, s12)
     g1, g2 = c1 + c12 - k * (s1 + s12), c12 - k * s12
     h11, h22 = -s1 - s12 - k * (c1 + c12), -s12 - k * c12
@@ -221,7 +265,7 @@ def approach_derivatives(w: jax.Array, problem: Problem) -> tuple[jax.Array, jax
 
 def inequality_constraints(x: jax.Array, u: jax.Array, problem: Problem) -> jax.Array:
     """g (3N,) <= 0: the torque bounds (:func:`bound_constraints`), then the approach."""
-    return jnp.concatenate([bound_constraints(u, problem), approach_constraints(x, problem)])
+    return jnp.concatenate([bound_constraints(u, problem), path_constraints(x, problem)])
 
 
 def augmented_lagrangian(
@@ -268,19 +312,22 @@ def make_problem(
     dtype: jnp.dtype | None = None,
     release: tuple[float, float] = (0.0, 0.0),
     approach: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    departure: tuple[float, float, float] = (0.0, 0.0, 0.0),
 ) -> Problem:
     """One :class:`Problem` from concrete values (checked; ``u_min`` defaults to -u_max).
 
     ``release = (u_r [N m], t_r [s])``: the release floor ``u_k >= u_r`` for
     ``t_k <= t_r``; ``approach = (t_a [s], m_a [m], s_a [-])``: the approach wedge over
-    the last t_a (module docstring); a zero time turns either off.  See
-    :func:`brachx.trajopt.swing.release_floor` and :func:`brachx.trajopt.swing.approach_side`
-    for the ones the full model needs.
+    the last t_a; ``departure = (t_d [s], m_d [m], s_d [-])``: the departure wedge over the
+    first t_d (module docstring); a zero time turns any of them off.  See
+    :func:`brachx.trajopt.swing.release_floor`, :func:`brachx.trajopt.swing.approach_side`
+    and :func:`brachx.trajopt.swing.departure_side` for the ones the full model needs.
     """
     u_min = -u_max if u_min is None else u_min
     check_request(3, float(horizon), float(u_min), float(u_max))
     check_release(release, float(horizon), float(u_min), float(u_max))
     check_approach(approach, float(horizon))
+    check_departure(departure, approach, float(horizon))
     x0, xf = np.asarray(x0, np.float64), np.asarray(xf, np.float64)
     if x0.shape != (4,) or xf.shape != (4,) or not np.all(np.isfinite(np.r_[x0, xf])):
         raise TrajoptInputError(f"did not converge: x0 and xF must be finite (4,), got {x0}, {xf}")
@@ -298,6 +345,9 @@ def make_problem(
         approach_time=cast(approach[0]),
         approach_margin=cast(approach[1]),
         approach_slope=cast(approach[2]),
+        departure_time=cast(departure[0]),
+        departure_margin=cast(departure[1]),
+        departure_slope=cast(departure[2]),
     )
 
 
@@ -332,6 +382,30 @@ def check_approach(approach: tuple[float, float, float], horizon: float) -> None
         raise TrajoptInputError(f"did not converge: approach margin m_a = {m_a} m must be >= 0")
     if s_a < 0:
         raise TrajoptInputError(f"did not converge: approach slope s_a = {s_a} must be >= 0")
+
+
+def check_departure(
+    departure: tuple[float, float, float], approach: tuple[float, float, float], horizon: float
+) -> None:
+    """Raise :class:`TrajoptInputError` for a departure wedge outside the swing or over the
+    approach wedge's window (the two share each node's path constraint)."""
+    if len(departure) != 3:
+        raise TrajoptInputError(
+            f"did not converge: departure {departure!r} must be (t_d, m_d, s_d)"
+        )
+    t_d, m_d, s_d = (float(v) for v in departure)
+    if not (math.isfinite(t_d) and math.isfinite(m_d) and math.isfinite(s_d)):
+        raise TrajoptInputError(f"did not converge: departure {departure!r} must be finite")
+    t_a = float(approach[0])
+    if not 0.0 <= t_d < horizon - t_a:
+        raise TrajoptInputError(
+            f"did not converge: departure time t_d = {t_d} s must be in [0, T - t_a ="
+            f" {horizon - t_a} s) (its window may not meet the approach window)"
+        )
+    if m_d < 0:
+        raise TrajoptInputError(f"did not converge: departure margin m_d = {m_d} m must be >= 0")
+    if s_d < 0:
+        raise TrajoptInputError(f"did not converge: departure slope s_d = {s_d} must be >= 0")
 
 
 def rest_state(q: tuple[float, float]) -> np.ndarray:

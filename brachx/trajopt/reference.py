@@ -19,11 +19,11 @@ from brachx.trajopt.problem import (
     NODE_DIM,
     STATE_DIM,
     Problem,
-    approach_constraints,
-    approach_window,
     equality_constraints,
     lower_bounds,
     objective,
+    path_constraints,
+    path_window,
 )
 from brachx.trajopt.solver import initial_guess
 
@@ -35,7 +35,7 @@ class _Functions(NamedTuple):
     grad: Callable
     con: Callable
     jac: Callable
-    app: Callable  # the approach constraints of every node (scipy takes the window's)
+    app: Callable  # the path constraints of every node (scipy takes the windows')
     app_jac: Callable
 
 
@@ -56,7 +56,7 @@ def _functions(n: int) -> _Functions:
         return equality_constraints(*split(z), pr)
 
     def app(z, pr):
-        return approach_constraints(split(z)[0], pr)
+        return path_constraints(split(z)[0], pr)
 
     fns = (obj, jax.grad(obj), con, jax.jacfwd(con), app, jax.jacfwd(app))
     return _Functions(*map(jax.jit, fns))
@@ -89,7 +89,7 @@ def solve_reference(
     for g in (obj, grad, con, jac):  # compile outside the timed region
         jax.block_until_ready(g(z0))
     eq = {"type": "eq", "fun": lambda z: np.asarray(con(z)), "jac": lambda z: np.asarray(jac(z))}
-    window = np.asarray(approach_window(pr, n))
+    window = np.asarray(path_window(pr, n))
     # scipy wants the window's constraints only (>= 0); its rows are taken outside the jit
     app = lambda z: -np.asarray(f.app(z, pr))[window]  # noqa: E731
     ineq = {"type": "ineq", "fun": app}

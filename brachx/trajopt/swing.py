@@ -5,8 +5,8 @@ is the one source of truth); the boundary states are rest at the start posture (
 given start) and rest at the inverse-kinematics posture that puts the swinging hand on the
 next bar.
 
-Two constraints beyond the paper belong to the full model's hand (``hand_b = "servo"``);
-the simpler swing models get neither:
+Constraints beyond the paper belong to the full model's hand (``hand_b = "servo"``);
+the simpler swing models get none:
 
 * Release floor (``Problem.release_torque/release_time``): the elbow torque is at least
   :data:`RELEASE_TORQUE` [N m] at the nodes up to :data:`RELEASE_TIME` [s].  The
@@ -20,6 +20,11 @@ the simpler swing models get neither:
   farther on the near side per metre below it.  The open hand rises to the bar from below
   with its fingers up along the bar's near side; plans that overshoot and come back, or
   rise straight under it, strike the bar with the fingertips.
+* Departure wedge (``Problem.departure_*``, the course plans only): over the first
+  :data:`DEPARTURE_TIME` [s] the released hand drops off its old bar before it moves ahead,
+  at most :data:`DEPARTURE_MARGIN` [m] ahead at the bar's height and :data:`DEPARTURE_SLOPE`
+  [m/m] more per metre of drop.  Its fingers are still round the bar: a plan that sweeps the
+  hand ahead at the bar's height hooks their proximal links on it.
 """
 
 from __future__ import annotations
@@ -36,6 +41,11 @@ RELEASE_TIME = 0.04  # t_r [s]
 APPROACH_TIME = 0.3  # t_a [s]
 APPROACH_MARGIN = 0.0  # m_a [m]
 APPROACH_SLOPE = 0.2  # s_a [-]
+# The departure wedge of the course plans (swing_problem's default is none; the row's plans
+# start in the start posture and drop the hand first already): docs/courses.md.
+DEPARTURE_TIME = 0.15  # t_d [s]
+DEPARTURE_MARGIN = 0.005  # m_d [m]
+DEPARTURE_SLOPE = 0.5  # s_d [-]
 
 
 def release_floor(hand_b: str) -> tuple[float, float]:
@@ -54,6 +64,15 @@ def approach_side(hand_b: str) -> tuple[float, float, float]:
     return (APPROACH_TIME, APPROACH_MARGIN, APPROACH_SLOPE)
 
 
+def departure_side(hand_b: str) -> tuple[float, float, float]:
+    """(t_d [s], m_d [m], s_d [-]) of the course plans for ``hand_b``: the servo model (the
+    full model's hand) gets the departure wedge, the simpler models none (0, 0, 0)."""
+    swing_model.check_hand_b(hand_b)
+    if hand_b != "servo":
+        return (0.0, 0.0, 0.0)
+    return (DEPARTURE_TIME, DEPARTURE_MARGIN, DEPARTURE_SLOPE)
+
+
 def swing_problem(
     cfg: RobotConfig | None = None,
     q0: np.ndarray | None = None,
@@ -63,6 +82,7 @@ def swing_problem(
     hand_b: str = swing_model.DEFAULT_HAND_B,
     release: tuple[float, float] | None = None,
     approach: tuple[float, float, float] | None = None,
+    departure: tuple[float, float, float] | None = None,
     params: AcrobotParams | None = None,
     qf: np.ndarray | None = None,
 ) -> Problem:
@@ -74,7 +94,8 @@ def swing_problem(
     compiled swing model of ``cfg`` (``hand_b``: see
     :func:`brachx.robot.swing_model.derive_swing_spec`).  ``release`` (u_r, t_r) and
     ``approach`` (t_a, m_a, s_a) default to :func:`release_floor` and :func:`approach_side`
-    of ``hand_b``.  ``params`` are the robot's simplified-model parameters when the caller
+    of ``hand_b``; ``departure`` (t_d, m_d, s_d) to none (the course plans pass
+    :func:`departure_side`).  ``params`` are the robot's simplified-model parameters when the caller
     has built its swing model already (they are read from it otherwise).
     """
     cfg = cfg or default_robot()
@@ -88,4 +109,5 @@ def swing_problem(
         dtype=dtype,
         release=release_floor(hand_b) if release is None else release,
         approach=approach_side(hand_b) if approach is None else approach,
+        departure=(0.0, 0.0, 0.0) if departure is None else departure,
     )

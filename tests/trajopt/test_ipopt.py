@@ -32,9 +32,26 @@ def _servo() -> trajopt.Problem:
     return trajopt.swing_problem(horizon=0.8, hand_b="servo")
 
 
-def _al(pr: trajopt.Problem) -> trajopt.Solution:
+def _departure() -> trajopt.Problem:
+    """A course swing that starts wide (after a 0.5 m gap) and ends folded (before a 0.31 m
+    one), planned over 1.4 s with the departure wedge, which is active at its optimum."""
+    from brachx.robot import course
+    from brachx.robot.config import default_robot
+    from brachx.robot.perturb import swapped
+
+    cfg = default_robot()
+    rc = swapped(cfg)
+    wide = course.reach_posture(cfg.link_length1, cfg.link_length2, 0.5, 0.0)
+    folded = course.reach_posture(rc.link_length1, rc.link_length2, 0.31, 0.0)
+    return trajopt.swing_problem(
+        rc, course.swapped_frame(wide), 1.4, hand_b="servo", qf=folded,
+        departure=trajopt.departure_side("servo"),
+    )  # fmt: skip
+
+
+def _al(pr: trajopt.Problem, iterations: int = trajopt.DEFAULT_OPTIONS.max_iterations):
     """The JAX augmented-Lagrangian solution (eager: quicker here than compiling the jit)."""
-    return trajopt.solve(pr, trajopt.SolverOptions(num_nodes=N))
+    return trajopt.solve(pr, trajopt.SolverOptions(num_nodes=N, max_iterations=iterations))
 
 
 @needs_casadi
@@ -53,14 +70,19 @@ def test_casadi_dynamics_equal_the_jax_closed_form(make):
 
 
 @needs_casadi
-@pytest.mark.parametrize("make", [_paper, _servo], ids=["rigid", "servo"])
+@pytest.mark.parametrize("make", [_paper, _servo, _departure], ids=["rigid", "servo", "departure"])
 def test_ipopt_and_the_al_solver_find_the_same_optimum(make):
     pr = make()
-    if make is _servo:  # the floor and the wedge are active at the optimum
+    if make is not _paper:  # the floor and the wedge are active at the optimum
         assert bool(np.asarray(trajopt.approach_window(pr, N)).any())
         assert float(trajopt.lower_bounds(pr, N)[0]) == pytest.approx(1.0)
-    sol = _al(pr)
+    sol = _al(pr, 1000 if make is _departure else trajopt.DEFAULT_OPTIONS.max_iterations)
     assert bool(sol.converged), trajopt.report(sol)
+    if make is _departure:  # ... and so is the departure wedge, at its one node (t = 0.1 s)
+        on = np.asarray(trajopt.departure_window(pr, N))
+        assert on.sum() == 1
+        g = np.asarray(trajopt.path_constraints(sol.x, pr))[on]
+        assert np.abs(g).max() <= 1e-8
     res = ipopt.solve_ipopt(pr, N)
     assert res["success"], res["return_status"]
     assert res["x"].shape == (N, 4) and res["u"].shape == (N, 1)

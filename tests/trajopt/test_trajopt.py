@@ -92,10 +92,15 @@ def test_nlp_gradients_match_finite_differences():
         np.testing.assert_allclose(jac, fd, rtol=1e-6, atol=1e-6, err_msg=name)
 
 
-def test_structured_gradient_hessian_and_solve_match_dense():
-    # Servo robot with the release floor and the approach wedge over most nodes.
+@pytest.mark.parametrize("departure", [False, True], ids=["approach", "both wedges"])
+def test_structured_gradient_hessian_and_solve_match_dense(departure):
+    # Servo robot with the release floor and the approach wedge over most nodes, or the
+    # approach wedge over the last three nodes and the departure wedge over the first two.
     pr = _servo_nominal()._replace(u_max=jnp.asarray(0.5), u_min=jnp.asarray(-0.5))
     pr = pr._replace(release_torque=jnp.asarray(0.2), approach_time=jnp.asarray(0.5))
+    if departure:
+        a = jnp.asarray
+        pr = pr._replace(approach_time=a(0.3), departure_time=a(0.3), departure_slope=a(0.5))
     n = 7
     x, u, rng = _random_point(n, seed=3)
     w = jnp.concatenate([x, u], 1)
@@ -120,7 +125,12 @@ def test_structured_gradient_hessian_and_solve_match_dense():
 
     g_b, grad, diag, upper, grad_ref, exact = structured(w)
     on = np.asarray(nu + rho * g_b > 0)
-    assert on[2 * n :].any() and not on[2 * n :].all()  # some approach terms active, some not
+    assert on[2 * n :].any() and not on[2 * n :].all()  # some path terms active, some not
+    if departure:
+        np.testing.assert_array_equal(
+            np.asarray(trajopt.departure_window(pr, n)), [0, 1, 1, 0, 0, 0, 0]
+        )
+        assert on[2 * n + 1 : 2 * n + 3].any()  # a departure term in the Hessian
     np.testing.assert_allclose(grad, grad_ref, rtol=1e-11, atol=1e-10)
     dense = np.zeros((5 * n, 5 * n))
     for k in range(n):
@@ -183,7 +193,11 @@ def test_batch_is_per_problem_and_does_not_recompile():
 def test_solution_file_round_trips_problem_and_arrays(tmp_path):
     """save_solution / load_solution: the problem read back is the one solved (its re-solve
     gives the same J), and the arrays are the solution's, bit for bit."""
+    a = jnp.asarray  # a departure wedge, so that its fields travel too
     problem = _perturbed(1, seed=3)[0]
+    problem = problem._replace(
+        departure_time=a(0.1), departure_margin=a(0.01), departure_slope=a(2.0)
+    )
     sol = jax.tree.map(lambda a: a[0], _solve([problem]))
     path = trajopt.save_solution(tmp_path / "one.npz", problem, sol)
     back, data = trajopt.load_solution(path)
@@ -194,6 +208,10 @@ def test_solution_file_round_trips_problem_and_arrays(tmp_path):
     assert int(data["N"]) == N and bool(data["converged"])
     again = jax.tree.map(lambda a: a[0], _solve([back]))
     assert float(again.objective) == float(sol.objective)
+    # a file written before the departure wedge has none
+    old = {k: v for k, v in data.items() if not k.startswith("departure_")}
+    np.savez(tmp_path / "old.npz", **old)
+    assert float(trajopt.load_solution(tmp_path / "old.npz")[0].departure_time) == 0.0
     np.savez(tmp_path / "bad.npz", x=np.zeros(3))
     with pytest.raises(ValueError, match="bad.npz is not a swing solution"):
         trajopt.load_solution(tmp_path / "bad.npz")
@@ -449,6 +467,23 @@ def test_approach_wedge_keeps_the_hand_on_the_near_side_and_matches_slsqp():
     ref = trajopt.solve_reference(problems[0], N, method="SLSQP", init=init)
     assert ref["max_defect"] <= 1e-6 and ref["max_path_violation"] <= 1e-6, ref["message"]
     assert abs(float(sol.objective[0]) - ref["objective"]) <= 5e-3 * ref["objective"]
+
+
+def test_bad_departure_wedges_are_refused():
+    p = _nominal().params
+    for departure, word in (
+        ((0.6, 0.0, 0.5), "departure time"),  # meets the approach window (0.5 s on)
+        ((-0.1, 0.0, 0.5), "departure time"),
+        ((0.1, -0.01, 0.5), "margin"),
+        ((0.1, 0.0, -1.0), "slope"),
+        ((0.1, 0.0), "must be"),
+        ((0.1, float("nan"), 0.5), "finite"),
+    ):
+        with pytest.raises(trajopt.TrajoptInputError, match=word):
+            trajopt.make_problem(
+                p, np.zeros(4), np.zeros(4), 0.8, 12.0, approach=(0.3, 0.0, 0.2),
+                departure=departure,
+            )  # fmt: skip
 
 
 def test_bad_approach_wedges_are_refused():
