@@ -107,7 +107,9 @@ class Gains(NamedTuple):
     trigger_radius: jax.Array  # () grasp trigger distance [m] (paper: 0.10)
     hold_time: jax.Array  # () [s]
     release_time: jax.Array  # () [s]
-    swing_time: jax.Array  # () earliest end of a swing (the reference's T) [s]
+    # Earliest end of a swing (the reference's T) [s]: () for every swing, or (S,) swing by
+    # swing (the last entry for the swings after), as for let_go.
+    swing_time: jax.Array
     release_tilt: jax.Array  # () forward tilt of the released hand early in a swing [rad]
     secure_offset: jax.Array  # () new grip secure: grasp point this close to its bar; 0 off [m]
     secure_time: jax.Array  # () ... for this long before the old hand lets go [s]
@@ -226,6 +228,13 @@ def observe(lay: Layout, cs: CtrlState, qpos: jax.Array, qvel: jax.Array) -> jax
     return jnp.concatenate([cs.t_swing[None], q, dq])
 
 
+def per_swing(value: jax.Array, swing: jax.Array) -> jax.Array:
+    """() the entry of swing ``swing`` of a setting that is () for every swing or (S,) swing
+    by swing (the last entry for the swings after)."""
+    v = jnp.atleast_1d(value)
+    return v[jnp.clip(swing, 0, v.shape[0] - 1)]
+
+
 def regrasping(g: Gains, cs: CtrlState) -> jax.Array:
     """() bool: a re-grasp is under way (the new hand open, or re-closing on a stiff elbow)."""
     return (cs.phase == HOLD) & (cs.t_regrasp >= 0) & (cs.t_regrasp < 2 * g.regrasp_open)
@@ -295,8 +304,7 @@ def control(
     tau_servo = servo.wrist_servo(tilt[s], dtilt[s], target, g.wrist_kp, g.wrist_kd)
     # Flight: from g.let_go into the swing the holding hand is open and its wrist holds the
     # angle it had at the let-go (the flight model's lock, brachx.robot.flight.FlightLocks).
-    lets = jnp.atleast_1d(g.let_go)
-    let_go_at = lets[jnp.clip(cs.swing, 0, lets.shape[0] - 1)]
+    let_go_at = per_swing(g.let_go, cs.swing)
     let_go = (cs.phase == SWING) & ~cs.flying & (cs.t_swing >= let_go_at)
     flying = cs.flying | let_go
     in_flight = flying & (cs.phase == SWING)
@@ -337,7 +345,7 @@ def control(
     newly = (~cs.triggered) & (dist < g.trigger_radius) & (cs.phase == SWING)
     triggered = cs.triggered | newly
     t_trigger = jnp.where(newly, cs.t_swing, cs.t_trigger)
-    to_hold = (cs.phase == SWING) & triggered & (cs.t_swing >= g.swing_time)
+    to_hold = (cs.phase == SWING) & triggered & (cs.t_swing >= per_swing(g.swing_time, cs.swing))
     off = g.secure_offset <= 0
     t_secure = jnp.where((cs.phase == HOLD) & (dist < g.secure_offset), cs.t_secure + dt, 0.0)
     secure = off | (t_secure >= g.secure_time)

@@ -514,8 +514,12 @@ def finalize(state: State) -> State:
 def steps_for(n_swings: int, gains: br.Gains, spec: EnvSpec, dt: float, margin: float = 0.2) -> int:
     """Physics steps for ``n_swings`` nominal cycles plus the last hold check [-] (a cycle
     with a secure handover may wait up to ``secure_wait`` longer, and each of its re-grasps
-    adds ``regrasp_open`` and another ``hold_time``)."""
-    cycle = float(gains.swing_time) + float(gains.hold_time) + float(gains.release_time)
+    adds ``regrasp_open`` and another ``hold_time``).  A ``swing_time`` swing by swing ((S,),
+    or (n, S) episode by episode) counts the longest episode's swings."""
+    per = np.atleast_2d(np.asarray(gains.swing_time, np.float64))  # (n | 1, S | 1)
+    k = np.minimum(np.arange(n_swings), per.shape[1] - 1)
+    swings = float(per[:, k].sum(axis=1).max()) / max(n_swings, 1)  # mean swing [s]
+    cycle = swings + float(gains.hold_time) + float(gains.release_time)
     if float(gains.secure_offset) > 0:
         cycle += float(gains.secure_wait)
         if float(gains.regrasp_open) > 0:  # each re-grasp: open, then a whole hold again

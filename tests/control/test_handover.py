@@ -233,3 +233,27 @@ def test_the_hold_check_judges_the_grip_a_regrasp_reclosed():
     on = advance(state, ctrl, cs._replace(t_phase=f(0.602)), sensed)
     assert float(on.stats.slip[k]) >= 0.02 and float(on.stats.regrasps[k]) == 0.0
     assert bool(on.check.settled[hand_b]) and float(on.check.t_hold[hand_b]) > 0.6
+
+
+@pytest.mark.parametrize("swing, end", [(0, 0.8), (1, 1.4), (3, 1.4)])
+def test_a_swing_ends_at_its_own_swing_time_once_triggered(swing, end):
+    """``Gains.swing_time`` swing by swing (a course plan's horizon each): a triggered swing
+    begins its hold at its own entry (the last entry for the swings after)."""
+    m = mjcf.build_full_model()
+    lay = br.layout(m)
+    qpos, qvel = jnp.asarray(m.key_qpos[0], jnp.float32), jnp.zeros(m.nv)
+    bars = jnp.asarray([[0.0, 1.6], [0.4, 1.6], [0.8, 1.6]])
+    g = br.default_gains()._replace(swing_time=jnp.asarray([0.8, 1.4], jnp.float32))
+    gp = jnp.asarray([[0.4, 0.0, 1.6], [0.8, 0.0, 1.6]])  # the swinging hand on its bar
+    close = lambda q, dq: grasp.close_torques(q, dq, 1.2)  # noqa: E731
+    cs0 = br.initial_state(2)._replace(swing=jnp.int32(swing))
+
+    @jax.jit
+    def hold_starts():
+        def step(cs, _):
+            _, nxt = br.control(lay, g, close, cs, qpos, qvel, gp, bars, DT, jnp.float32(0.0))
+            return nxt, (nxt.phase == br.HOLD) & (cs.phase == br.SWING)
+
+        return jnp.argmax(jax.lax.scan(step, cs0, None, length=1000)[1])
+
+    assert float(hold_starts()) * DT == pytest.approx(end, abs=2 * DT)
