@@ -443,13 +443,19 @@ class BrachiationEnv:
         gains: br.Gains,
         n_steps: int,
         record_every: int = 0,
+        until: Callable[[State], jax.Array] | None = None,
+        chunk: int = 100,
     ) -> tuple[State, Trace | None]:
         """Run ``policy(obs (5,), ctrl) -> elbow torque`` for ``n_steps`` in a ``lax.scan``
         (``ctrl`` the :class:`brachx.control.brachiation.CtrlState`: a policy reads the holding
         hand, or the swing index for per-swing plans, from it).
 
         With ``record_every`` = k > 0 a :class:`Trace` of every k-th step is
-        returned (for replay and plots); otherwise ``None``.
+        returned (for replay and plots); otherwise ``None``.  Without a record, ``until``
+        (a state -> bool, e.g. :func:`settled`) ends the episode early: it is checked every
+        ``chunk`` steps and the episode stops there (under ``vmap`` the loop runs until every
+        episode has stopped, each held where it did; the last ``n_steps % chunk`` steps run
+        for all).  ``until`` must hold only once nothing it reports can change.
         """
         s0 = self.reset(jax.random.key(0), params, gains)
 
@@ -460,7 +466,19 @@ class BrachiationEnv:
             return s, (s.data.qpos, obs, a, s.ctrl.phase, s.ctrl.swing)
 
         if record_every <= 0:
-            s, _ = jax.lax.scan(lambda c, x: (one(c, x)[0], None), s0, None, length=n_steps)
+            stepped = lambda c, x: (one(c, x)[0], None)  # noqa: E731
+            if until is None:
+                s, _ = jax.lax.scan(stepped, s0, None, length=n_steps)
+                return finalize(s), None
+            full = n_steps // chunk
+
+            def body(c):
+                return jax.lax.scan(stepped, c[0], None, length=chunk)[0], c[1] + 1
+
+            s, _ = jax.lax.while_loop(
+                lambda c: (c[1] < full) & ~until(c[0]), body, (s0, jnp.int32(0))
+            )
+            s, _ = jax.lax.scan(stepped, s, None, length=n_steps - full * chunk)
             return finalize(s), None
 
         def chunk(s, _):
@@ -509,6 +527,18 @@ def finalize(state: State) -> State:
     st = state.stats
     open_ = st.started & ~st.decided
     return state._replace(stats=st._replace(cause=jnp.where(open_, UNFINISHED, st.cause)))
+
+
+def settled(n_swings: int) -> Callable[[State], jax.Array]:
+    """``until`` of :meth:`BrachiationEnv.rollout` for an episode measured over its first
+    ``n_swings`` swings: () bool, it has ended (a hand lost its bar, a fault) or every one
+    of those swings is decided (a decided swing's statistics are final: its energy and
+    cycle were summed before its hold check ended, during the next swing)."""
+
+    def until(state: State) -> jax.Array:
+        return state.done | state.stats.decided[:n_swings].all()
+
+    return until
 
 
 def steps_for(n_swings: int, gains: br.Gains, spec: EnvSpec, dt: float, margin: float = 0.2) -> int:

@@ -38,33 +38,44 @@ class Result(dict):
 _ROLLOUTS: dict[Any, Callable] = {}
 
 
-def _compiled_rollout(env, policy, policy_axes, axes, n_steps: int) -> Callable:
+def _compiled_rollout(
+    env, policy, policy_axes, axes, n_steps: int, n_swings: int, gains_axes: Any = None
+) -> Callable:
     """One ``jit(vmap(rollout))`` per (env, policy, batch layout, length), reused across cells.
 
     Robots, start angles, policy parameters and gains are traced arguments, so every cell
-    of a grid (any perturbation size, any gains) runs the same compiled program.
+    of a grid (any perturbation size, any gains) runs the same compiled program.  The gains
+    are shared by the batch (``gains_axes`` None) or, where a prefix tree of
+    :class:`~brachx.control.brachiation.Gains` says 0, episode by episode.  A batch stops
+    once each of its episodes has ended or decided its first ``n_swings`` swings
+    (:func:`brachx.envs.brachiation.settled`; ``n_steps`` is the budget of the slowest).
     """
     leaves, treedef = jax.tree.flatten(axes, is_leaf=lambda a: a is None)
+    g_leaves, g_def = jax.tree.flatten(gains_axes, is_leaf=lambda a: a is None)
     key = (id(env), id(policy), policy_axes, tuple(leaves), treedef, int(n_steps))
+    key += (int(n_swings), tuple(g_leaves), g_def)
     if key not in _ROLLOUTS:
+        until = E.settled(n_swings)
 
         def episode(m_, q_, pp, g):
             pol = lambda obs, cs: policy(pp, obs, cs)  # noqa: E731
-            return env.rollout(pol, E.EnvParams(m_, q_), g, n_steps)[0]
+            return env.rollout(pol, E.EnvParams(m_, q_), g, n_steps, until=until)[0]
 
-        _ROLLOUTS[key] = jax.jit(jax.vmap(episode, in_axes=(axes, 0, policy_axes, None)))
+        _ROLLOUTS[key] = jax.jit(jax.vmap(episode, in_axes=(axes, 0, policy_axes, gains_axes)))
         # keep env and policy alive while their ids key the cache
         _ROLLOUTS[(key, "refs")] = (env, policy)
     return _ROLLOUTS[key]
 
 
-def _chunk_args(mx, axes, q0, policy_params, policy_axes, gains, idx: np.ndarray) -> tuple:
+def _chunk_args(
+    mx, axes, q0, policy_params, policy_axes, gains, idx: np.ndarray, gains_axes: Any = None
+) -> tuple:
     """The rollout's arguments for the episodes ``idx`` of a cell."""
     return (
         take(mx, axes, idx),
         jnp.asarray(q0[idx], jnp.float32),
         _take_params(policy_params, policy_axes, idx),
-        gains,
+        _take_params(gains, gains_axes, idx),
     )
 
 
@@ -77,10 +88,13 @@ def _program(
     n: int,
     n_swings: int,
     chunk: int,
+    gains_axes: Any = None,
+    n_steps: int | None = None,
 ) -> tuple[Callable, int, int]:
-    """(compiled rollout, steps, chunk) of a cell of ``n`` episodes of ``n_swings`` swings."""
-    n_steps = E.steps_for(n_swings, gains, env.spec, env.dt)
-    roll = _compiled_rollout(env, policy, policy_axes, axes, n_steps)
+    """(compiled rollout, steps, chunk) of a cell of ``n`` episodes of ``n_swings`` swings
+    (``n_steps`` None: :func:`brachx.envs.brachiation.steps_for` the gains)."""
+    n_steps = E.steps_for(n_swings, gains, env.spec, env.dt) if n_steps is None else n_steps
+    roll = _compiled_rollout(env, policy, policy_axes, axes, n_steps, n_swings, gains_axes)
     return roll, n_steps, max(1, min(chunk, n))
 
 
@@ -95,14 +109,20 @@ def prepare(
     q0: np.ndarray,  # (n, 2) [rad]
     n_swings: int,
     chunk: int = 64,
+    gains_axes: Any = None,
+    n_steps: int | None = None,
 ) -> Future:
     """Start compiling, in a background thread, the program :func:`run` will use for these
-    arguments (the same as :func:`run`'s); ``policy_params`` may be placeholders of the real
-    parameters' types (e.g. nominal plans for the PD plans still to be solved).  Returns the
-    Future of the executable; :func:`run` waits for it."""
+    arguments (the same as :func:`run`'s); ``policy_params`` and ``gains`` may be
+    placeholders of the real ones' types (e.g. nominal plans for the PD plans still to be
+    solved; give ``n_steps`` where the real gains' step budget is not known yet).  Returns
+    the Future of the executable; :func:`run` waits for it."""
     n = int(q0.shape[0])
-    roll, _, chunk = _program(env, policy, policy_axes, axes, gains, n, n_swings, chunk)
-    args = _chunk_args(mx, axes, q0, policy_params, policy_axes, gains, np.arange(chunk) % n)
+    roll, _, chunk = _program(
+        env, policy, policy_axes, axes, gains, n, n_swings, chunk, gains_axes, n_steps
+    )
+    idx = np.arange(chunk) % n
+    args = _chunk_args(mx, axes, q0, policy_params, policy_axes, gains, idx, gains_axes)
     return ahead.executable(roll, args, background=True)
 
 
@@ -150,22 +170,29 @@ def run(
     n_swings: int,
     chunk: int = 64,
     progress: Callable[[int], None] | None = None,
+    gains_axes: Any = None,
+    n_steps: int | None = None,
 ) -> tuple[Result, dict[str, float]]:
     """Evaluate ``policy(pp, obs, ctrl)`` on every robot of the batch; (arrays, timings).
 
     ``policy_params`` is either shared (``policy_axes = None``) or carries a
     leading episode axis (``policy_axes = 0``), e.g. per-episode PD plans; ``policy_axes``
     may also be a prefix tree of both (as for :func:`switched_policy`).  ``progress``
-    is called with the number of episodes of each chunk as it finishes.
+    is called with the number of episodes of each chunk as it finishes.  ``gains_axes``:
+    the gains shared (None) or, where a prefix tree of the Gains says 0, episode by episode
+    (a course's plan horizons as ``swing_time``, say).  ``n_steps``: the physics steps of
+    every episode (None: :func:`brachx.envs.brachiation.steps_for` the gains).
     """
     n = int(q0.shape[0])
-    roll, n_steps, chunk = _program(env, policy, policy_axes, axes, gains, n, n_swings, chunk)
+    roll, n_steps, chunk = _program(
+        env, policy, policy_axes, axes, gains, n, n_swings, chunk, gains_axes, n_steps
+    )
     out: list[E.State] = []
     t_compile = t_run = 0.0
     for start in range(0, n, chunk):
         idx = np.arange(start, start + chunk) % n  # pad the last chunk by wrapping
         t0 = time.perf_counter()
-        args = _chunk_args(mx, axes, q0, policy_params, policy_axes, gains, idx)
+        args = _chunk_args(mx, axes, q0, policy_params, policy_axes, gains, idx, gains_axes)
         s = jax.block_until_ready(ahead.call(roll, *args))
         dt = time.perf_counter() - t0
         if start == 0:

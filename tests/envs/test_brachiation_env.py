@@ -191,3 +191,12 @@ def test_run_until_returns_the_first_state_that_meets_its_stop(batch, quick_comp
     assert bool(out.stats.caught[0]) and not bool(out.stats.decided[0])  # its check runs on
     short = seg(jnp.int32(100))
     assert int(short.steps) == 100 and int(short.ctrl.swing) == 0
+
+
+def test_an_episode_is_settled_once_it_ended_or_decided_its_measured_swings(batch):
+    """``settled(n)``, the early stop of the evaluation rollouts: the nominal episode has
+    decided its two swings (not its third, still open); the missed one has ended."""
+    _, state, _, _, _ = batch
+    ep = lambda i: jax.tree.map(lambda a: a[i], state)  # noqa: E731
+    assert bool(E.settled(2)(ep(0))) and not bool(E.settled(3)(ep(0)))
+    assert bool(ep(3).done) and bool(E.settled(3)(ep(3)))
