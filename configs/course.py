@@ -11,7 +11,9 @@ from pathlib import Path
 
 import ml_collections
 
+from brachx import trajopt
 from brachx.control import brachiation as br
+from brachx.control import plans
 from brachx.robot.course import CourseSpec
 from brachx.utils.configs import load_config
 
@@ -29,6 +31,10 @@ def get_config() -> ml_collections.ConfigDict:
     # end of the hold; 0 s turns it off (needed for gail controllers) [m, s]
     c.secure_offset = br.COURSE_SECURE_OFFSET
     c.regrasp_open = br.COURSE_REGRASP_OPEN
+    # PD plans: the horizons tried in turn (each swing gets the first at which its plan
+    # converges) [s], and the departure wedge of the released hand [s, m, -]
+    c.plan_horizons = ",".join(f"{h:g}" for h in plans.COURSE_HORIZONS)
+    c.departure_time, c.departure_margin, c.departure_slope = trajopt.departure_side("servo")
     c.controllers = "pd"  # comma-separated: pd (planned per swing), gail, gail@DIR
     c.scales = "0,1"  # robot perturbation sizes, x the paper's ranges [-]
     c.episodes = 128  # courses per cell (one episode each) [-]

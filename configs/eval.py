@@ -58,6 +58,7 @@ def get_config() -> ml_collections.ConfigDict:
     c.plan_model = DEFAULT_HAND_B  # swing model of the PD plans: servo, upright or rigid
     c.release_tilt_deg = servo.RELEASE_TILT_DEG  # forward tilt of the released hand [deg]
     c.trigger_radius = br.TRIGGER_RADIUS  # grasp trigger distance of the hand to its bar [m]
+    c.trigger_window = br.TRIGGER_WINDOW  # the trigger arms this long before a swing's end [s]
     c.check_time = EnvSpec.check_time  # success: the new hand keeps its bar this long [s]
     c.fall_distance = EnvSpec.fall_distance  # grasp point this far from the bar: dropped [m]
     c.max_slip = EnvSpec.max_slip  # success: grasp-point travel over the hold check [m]

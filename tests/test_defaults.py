@@ -79,12 +79,21 @@ def test_full_model_configs_take_the_controller_and_success_test_defaults(name):
     assert (float(g.secure_offset), float(g.secure_wait)) == (br.SECURE_OFFSET, br.SECURE_WAIT)
     assert c.regrasp_open == (br.COURSE_REGRASP_OPEN if course else br.REGRASP_OPEN)
     assert c.regrasp_tries == br.REGRASP_TRIES
+    assert c.trigger_window == br.TRIGGER_WINDOW
+    assert float(g.trigger_window) == br.TRIGGER_WINDOW
     assert (float(g.regrasp_open), float(g.regrasp_tries)) == (br.REGRASP_OPEN, br.REGRASP_TRIES)
     assert c.release_tilt_deg == servo.RELEASE_TILT_DEG
     for field in ("check_time", "fall_distance", "max_slip", "max_slip_roll"):
         assert c[field] == getattr(EnvSpec(), field), field
     assert c.plan_model == swing_model.DEFAULT_HAND_B
     assert c.gail_handover == DEFAULT_HANDOVER
+    if course:  # the course plans' horizons and departure wedge, written once
+        from brachx import trajopt
+        from brachx.control import plans
+
+        assert tuple(float(v) for v in c.plan_horizons.split(",")) == plans.COURSE_HORIZONS
+        dep = (c.departure_time, c.departure_margin, c.departure_slope)
+        assert dep == trajopt.departure_side("servo")
 
 
 def test_derived_configs_keep_the_eval_fields_they_do_not_set():

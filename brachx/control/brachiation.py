@@ -62,6 +62,9 @@ FEEDFORWARD = 0.0  # [-]
 # to the closed chain of the two grips instead of pushing the new hand off its bar.
 HOLD_KP = PD_KP  # [N m/rad]
 TRIGGER_RADIUS = 0.10  # grasp trigger distance of the swinging hand to its bar (paper) [m]
+# The trigger arms this long before the swing's earliest end (Gains.swing_time); longer than
+# any swing, the default: armed from the start (the paper).
+TRIGGER_WINDOW = 10.0  # [s]
 HOLD_TIME = 1.0  # both hands hold this long before the old hand lets go [s]
 # Secure handover (HOLD above); offset 0 turns it off: the paper's timed release, the default.
 SECURE_OFFSET = 0.0  # [m]
@@ -105,6 +108,7 @@ class Gains(NamedTuple):
     wrist_kd: jax.Array  # () swinging-wrist damping [N m s/rad]
     finger_limit: jax.Array  # () finger torque limit [N m]
     trigger_radius: jax.Array  # () grasp trigger distance [m] (paper: 0.10)
+    trigger_window: jax.Array  # () the trigger arms this long before swing_time [s]
     hold_time: jax.Array  # () [s]
     release_time: jax.Array  # () [s]
     # Earliest end of a swing (the reference's T) [s]: () for every swing, or (S,) swing by
@@ -342,10 +346,12 @@ def control(
 
     # Phase transitions.
     dist = jnp.linalg.norm(grasp_points[s, jnp.array([0, 2])] - bar_xz[cs.target_bar])
-    newly = (~cs.triggered) & (dist < g.trigger_radius) & (cs.phase == SWING)
+    swing_end = per_swing(g.swing_time, cs.swing)
+    armed = cs.t_swing >= swing_end - g.trigger_window
+    newly = (~cs.triggered) & (dist < g.trigger_radius) & (cs.phase == SWING) & armed
     triggered = cs.triggered | newly
     t_trigger = jnp.where(newly, cs.t_swing, cs.t_trigger)
-    to_hold = (cs.phase == SWING) & triggered & (cs.t_swing >= per_swing(g.swing_time, cs.swing))
+    to_hold = (cs.phase == SWING) & triggered & (cs.t_swing >= swing_end)
     off = g.secure_offset <= 0
     t_secure = jnp.where((cs.phase == HOLD) & (dist < g.secure_offset), cs.t_secure + dt, 0.0)
     secure = off | (t_secure >= g.secure_time)
@@ -464,6 +470,7 @@ def default_gains(
         wrist_kd=f(servo.WRIST_KD),
         finger_limit=f(finger_limit),
         trigger_radius=f(TRIGGER_RADIUS),
+        trigger_window=f(TRIGGER_WINDOW),
         hold_time=f(HOLD_TIME),
         release_time=f(0.0),
         swing_time=f(swing_time),

@@ -15,6 +15,7 @@ pytrees with a leading (n, 2) axis, indexed by the holding hand.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 
@@ -29,6 +30,13 @@ from brachx.control import lqr, pd
 from brachx.robot import course, swing_model
 from brachx.robot.config import RobotConfig, default_robot
 from brachx.robot.perturb import swapped
+
+# Horizons of the course plans, tried in turn: a folding swing (below) gets the first at which
+# its plan converges, the others the first (docs/courses.md, "Planning per gap") [s].
+COURSE_HORIZONS = (trajopt.DEFAULT_HORIZON,)
+# A course swing folds when it starts with its hands at least this far apart and ends with
+# them closer (a short gap after a long one): it gets the departure wedge [m].
+FOLD_DISTANCE = 0.355
 
 # Batch sizes of the course solves: every stage of a request runs in chunks of the smallest that
 # holds all its plans (the largest for more), so a few compiled solvers serve every request and
@@ -162,9 +170,10 @@ def course_problems(
     q0: np.ndarray,
     bars: np.ndarray,
     n_swings: int,
-    horizon: float = trajopt.DEFAULT_HORIZON,
+    horizon: float | np.ndarray = trajopt.DEFAULT_HORIZON,
     u_max: float | None = None,
     hand_b: str = swing_model.DEFAULT_HAND_B,
+    departure: tuple[float, float, float] | None = None,
 ) -> list[trajopt.Problem]:
     """The ``n_swings`` swing problems of robot ``cfg`` along the course ``bars`` (B, 2).
 
@@ -174,23 +183,37 @@ def course_problems(
     starts at rest at ``q0`` (the episode's start); swing k > 0 at rest where swing k - 1's
     catch left the robot: its end posture seen from the new holding hand
     (:func:`brachx.robot.course.swapped_frame`; with both hands on their bars the posture
-    is fixed by the two bars).
+    is fixed by the two bars).  ``horizon`` [s] is every swing's, or (n_swings,) swing by
+    swing; ``departure`` the departure wedge (t_d, m_d, s_d) of the swings that fold
+    (:func:`folds`; None: :func:`brachx.trajopt.departure_side` of ``hand_b``).
     """
     frames = (cfg, swapped(cfg))
     params = [swing_model.acrobot_params(swing_model.build_swing_model(c, hand_b)) for c in frames]
     offsets = course.gaps(bars)
+    horizons = np.broadcast_to(np.asarray(horizon, float), (n_swings,))
+    dep = trajopt.departure_side(hand_b) if departure is None else departure
     out, start = [], tuple(np.asarray(q0, float))
     for k in range(n_swings):
         rc = frames[k % 2]
         dx, dz = offsets[k + 1]
         target = course.reach_posture(rc.link_length1, rc.link_length2, float(dx), float(dz))
+        wedge = dep if folds(rc.link_length1, rc.link_length2, start, target) else None
         out.append(
             trajopt.swing_problem(
-                rc, start, horizon, u_max or None, hand_b=hand_b, params=params[k % 2], qf=target
+                rc, start, float(horizons[k]), u_max or None, hand_b=hand_b,
+                params=params[k % 2], qf=target, departure=wedge,
             )
-        )
+        )  # fmt: skip
         start = course.swapped_frame(target)
     return out
+
+
+def folds(l1: float, l2: float, start: tuple[float, float], target: tuple[float, float]) -> bool:
+    """Whether a swing from posture ``start`` to ``target`` (q1, q2) [rad] of links ``l1``,
+    ``l2`` [m] folds: its hands at least :data:`FOLD_DISTANCE` apart at the start and closer
+    at the end."""
+    apart = lambda q: math.sqrt(l1 * l1 + l2 * l2 + 2 * l1 * l2 * math.cos(q[1]))  # noqa: E731
+    return apart(start) >= FOLD_DISTANCE > apart(target)
 
 
 def course_references(
@@ -198,7 +221,7 @@ def course_references(
     q0: np.ndarray,
     courses: np.ndarray,
     n_swings: int,
-    horizon: float = trajopt.DEFAULT_HORIZON,
+    horizons: tuple[float, ...] = COURSE_HORIZONS,
     num_nodes: int = trajopt.DEFAULT_NUM_NODES,
     u_max: float | None = None,
     max_iterations: int = 250,
@@ -207,45 +230,69 @@ def course_references(
     retry: bool = True,
     relax: bool = True,
     progress: Callable[[int], None] | None = None,
+    departure: tuple[float, float, float] | None = None,
+    long_iterations: int = 500,
 ) -> tuple[pd.Reference, np.ndarray, dict[str, float]]:
     """Plans of every swing of every episode's course in one batched solve: references with
     leading axes (n, n_swings), converged flags (n, n_swings) and timings [s].
 
     Episode i is robot ``cfgs[i]`` starting at ``q0[i]`` on ``courses[i]`` (B, 2); see
-    :func:`course_problems`.  Track them with :func:`course_pd_policy`.  ``progress`` is
-    called with the plans of each chunk of the first stage as it finishes.  Every stage runs
-    in chunks of ``chunk`` plans (None: :func:`course_chunk` of all the request's plans).
+    :func:`course_problems` (``departure`` is the departure wedge of its folding swings).  A
+    folding swing gets the first of ``horizons`` [s] at which its plan converges, with
+    ``long_iterations`` at the longer ones; the others the first (each plan's own horizon
+    is its reference's last node time, ``ref.t[..., -1]``).  Track them with
+    :func:`course_pd_policy`, with :func:`course_swing_times` as the controller's earliest
+    swing ends.  ``progress`` is called with the plans of each chunk of the first stage as
+    it finishes.  Every stage runs in chunks of ``chunk`` plans (None: :func:`course_chunk`
+    of all the request's plans).
     """
     n = len(cfgs)
+    if not horizons:
+        raise trajopt.TrajoptInputError("did not converge: no horizon to plan the swings with")
     t0 = time.perf_counter()
     with enable_x64():
-        problems = [
-            p
-            for c, q, b in zip(cfgs, q0, courses, strict=True)
-            for p in course_problems(c, q, b, n_swings, horizon, u_max, hand_b)
+        by_horizon = [
+            [
+                p
+                for c, q, b in zip(cfgs, q0, courses, strict=True)
+                for p in course_problems(c, q, b, n_swings, h, u_max, hand_b, departure)
+            ]
+            for h in horizons
         ]
+        problems = by_horizon[0]
         nominal = trajopt.swing_problem(
-            default_robot(), None, horizon, u_max or None, hand_b=hand_b
+            default_robot(), None, horizons[0], u_max or None, hand_b=hand_b
         )
         chunk = course_chunk(len(problems)) if chunk is None else chunk
-        # 1. every plan with the approach wedge, from the nominal plan, no retries.
+        # 1. every plan at the first horizon with both wedges, from the nominal plan, no
+        # retries.
         flat, conv, timings = solve_plans(
             problems, nominal, num_nodes, max_iterations, chunk, False,
             time.perf_counter() - t0, pad=True, progress=progress,
         )  # fmt: skip
-        # 2. The wedge's slope is what short gaps (< 0.38 m) cannot meet within the
-        # iteration budget (docs/courses.md): their failures get the wedge without its slope
-        # (the hand still may not pass the bar's vertical line), in the same compiled solver;
-        # 3. what still fails, with the retries of :func:`solve_plans`.
+        # 2. The folding failures at each longer horizon in turn (a swing that starts wide, after a
+        # long gap, and ends folded before a short one cannot leave its old bar downwards
+        # and fold in 0.8 s: docs/courses.md);
+        # 3. The approach wedge's slope is what short gaps (< 0.38 m) cannot meet within the
+        # iteration budget (docs/courses.md): what still fails gets the wedge without its
+        # slope (the hand still may not pass the bar's vertical line), at each horizon, in
+        # the same compiled solver;
+        # 4. what still fails, at the first horizon, with the retries of :func:`solve_plans`.
         timings["relaxed"] = 0.0
-        loose = lambda p: p._replace(approach_slope=p.approach_slope * 0) if relax else p  # noqa: E731
-        for stage_retry in [False] * relax + [True] * retry:
-            failed = np.flatnonzero(~conv)
+        timings["longer"] = 0.0
+        loose = lambda p: p._replace(approach_slope=p.approach_slope * 0)  # noqa: E731
+        keep = lambda p: p  # noqa: E731
+        folding = np.array([float(p.departure_time) > 0 for p in problems])
+        stages = [(i, keep, False) for i in range(1, len(horizons))]
+        stages += [(i, loose, False) for i in range(len(horizons))] if relax else []
+        stages += [(0, loose if relax else keep, True)] if retry else []
+        for i, shape, stage_retry in stages:
+            failed = np.flatnonzero(~conv & (folding | (i == 0)))
             if not failed.size:
-                break
+                continue
             sub, sub_conv, sub_t = solve_plans(
-                [loose(problems[i]) for i in failed], loose(nominal), num_nodes,
-                max_iterations, chunk, stage_retry, pad=True,
+                [shape(by_horizon[i][j]) for j in failed], shape(nominal), num_nodes,
+                long_iterations if i > 0 else max_iterations, chunk, stage_retry, pad=True,
             )  # fmt: skip
             ok = failed[sub_conv]
             flat = jax.tree.map(
@@ -254,11 +301,18 @@ def course_references(
             )  # fmt: skip
             conv = conv.copy()
             conv[ok] = True
-            timings["relaxed"] += float(ok.size) if relax else 0.0
+            timings["relaxed"] += float(ok.size) if shape is loose else 0.0
+            timings["longer"] += float(ok.size) if i > 0 else 0.0
             timings["retry_s"] += sub_t["retry_s"]
         timings["total_s"] = time.perf_counter() - t0
     ref = jax.tree.map(lambda a: a.reshape((n, n_swings) + a.shape[1:]), flat)
     return ref, conv.reshape(n, n_swings), timings
+
+
+def course_swing_times(refs: pd.Reference) -> np.ndarray:
+    """(n, n_swings) float32: each course plan's horizon [s], the controller's earliest end
+    of that swing (``Gains.swing_time`` episode by episode, swing by swing)."""
+    return np.asarray(refs.t[..., -1], np.float32)
 
 
 def course_trackers(
@@ -266,22 +320,24 @@ def course_trackers(
     q0: np.ndarray,
     courses: np.ndarray,
     refs: pd.Reference,
-    horizon: float = trajopt.DEFAULT_HORIZON,
     u_max: float | None = None,
     hand_b: str = swing_model.DEFAULT_HAND_B,
     weights: lqr.LQRWeights | None = None,
     chunk: int = 256,
+    departure: tuple[float, float, float] | None = None,
 ) -> lqr.Tracker:
     """Time-varying LQR trackers (:mod:`brachx.control.lqr`) of the course plans ``refs``
     (leading axes (n, n_swings), from :func:`course_references` with the same arguments),
-    linearised on each swing's own problem; leading axes (n, n_swings).  Plans that did
-    not converge get gains too (their swings fail as "no plan")."""
+    linearised on each swing's own problem (at its own horizon); leading axes
+    (n, n_swings).  Plans that did not converge get gains too (their swings fail as "no
+    plan")."""
     n, n_swings = refs.t.shape[:2]
     with enable_x64():
+        horizons = course_swing_times(refs).astype(float)  # each plan's own
         problems = [
             p
-            for c, q, b in zip(cfgs, q0, courses, strict=True)
-            for p in course_problems(c, q, b, n_swings, horizon, u_max, hand_b)
+            for c, q, b, h in zip(cfgs, q0, courses, horizons, strict=True)
+            for p in course_problems(c, q, b, n_swings, h, u_max, hand_b, departure)
         ]
         batch = trajopt.stack_problems(problems)
         w = jax.tree.map(lambda a: jnp.asarray(a, jnp.float64), weights or lqr.default_weights())

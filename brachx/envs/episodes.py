@@ -6,10 +6,10 @@ The eval, Table 1 and fine-tune jobs (``configs/eval.py`` and the configs derive
 read these fields: ``swings``, ``bar_count``, ``kp``, ``kd``, ``feedforward``, ``hold_kp``,
 ``hold_time``,
 ``secure_offset``, ``secure_time``, ``secure_wait``, ``regrasp_open``, ``regrasp_tries``,
-``trigger_radius``, ``release_tilt_deg``, ``check_time``, ``fall_distance``, ``max_slip``
-and ``max_slip_roll``.  Their defaults are :class:`~brachx.envs.brachiation.EnvSpec`'s and
-:func:`~brachx.control.brachiation.default_gains`'s.
-"""
+``trigger_radius``, ``trigger_window``, ``release_tilt_deg``, ``check_time``,
+``fall_distance``, ``max_slip`` and ``max_slip_roll``.  Their defaults are
+:class:`~brachx.envs.brachiation.EnvSpec`'s and
+:func:`~brachx.control.brachiation.default_gains`'s."""
 
 from __future__ import annotations
 
@@ -80,6 +80,8 @@ class EpisodeSetup:
             roll_kp=jnp.float32(config.roll_kp),
             roll_kd=jnp.float32(config.roll_kd),
             trigger_radius=jnp.float32(config.trigger_radius),
+            # a run's config written before this field: armed from the start, as it ran
+            trigger_window=jnp.float32(config.get("trigger_window", br.TRIGGER_WINDOW)),
             release_tilt=jnp.float32(math.radians(float(config.release_tilt_deg))),
         )
         return cls(base, spec, gains, grasp_fn)

@@ -26,9 +26,13 @@ import time
 from pathlib import Path
 from typing import Any
 
+import jax.numpy as jnp
 import numpy as np
 
+from brachx import trajopt
+from brachx.control import brachiation as br
 from brachx.control import plans
+from brachx.envs import brachiation as E
 from brachx.eval import rollouts
 from brachx.eval.runner import Runner
 from brachx.learn import gail
@@ -156,6 +160,32 @@ def course_summary(
     }
 
 
+def plan_settings(config) -> tuple[tuple[float, ...], tuple[float, float, float]]:
+    """The PD plans' horizons, tried in turn [s], and departure wedge (t_d [s], m_d [m],
+    s_d [-]) of a course config.  A run's config written before these fields had one
+    horizon of 0.8 s and no departure wedge, and is replayed so."""
+    horizons = str(config.get("plan_horizons", f"{trajopt.DEFAULT_HORIZON:g}")).split(",")
+    dep = (config.get(f"departure_{k}", 0.0) for k in ("time", "margin", "slope"))
+    return tuple(float(v) for v in horizons), tuple(float(v) for v in dep)
+
+
+def course_gains(gains: br.Gains, swing_times: np.ndarray | float) -> br.Gains:
+    """``gains`` with the swings' earliest ends ``swing_times`` [s]: (n, swings), each course
+    plan's horizon (:func:`brachx.control.plans.course_swing_times`), or one for all."""
+    return gains._replace(swing_time=jnp.asarray(swing_times, jnp.float32))
+
+
+# Gains axes of a rollout whose swing ends are episode by episode (course_gains).
+PER_EPISODE_SWING_TIME = br.Gains(*[None] * len(br.Gains._fields))._replace(swing_time=0)
+
+
+def step_budget(config, gains: br.Gains, env) -> int:
+    """Physics steps of a course cell's episodes: every swing budgeted at the longest plan
+    horizon (one compiled rollout, whichever horizons the plans get)."""
+    longest = max(plan_settings(config)[0])
+    return E.steps_for(int(config.handholds), course_gains(gains, longest), env.spec, env.dt)
+
+
 def planned_swings(conv: np.ndarray) -> np.ndarray:
     """(n,) the leading swings of each episode with a converged plan, from the plans'
     converged flags (n, swings): a course fails at its first swing without a plan."""
@@ -186,37 +216,46 @@ class CourseRunner(Runner):
         angles_only = bool(c.angles_only) if angles_only is None else angles_only
         courses = courses_of(c, self.bars)
         cell = self.setup.course_cell(courses, scale, int(c.seed), angles_only)
-        h = int(c.handholds)
+        h, n = int(c.handholds), len(cell.cfgs)
+        horizons, dep = plan_settings(c)
+        budget = step_budget(c, self.gains, cell.env)
         info: dict[str, Any] = {}
 
-        def rollout_args(policy, pp) -> tuple:  # of rollouts.run and rollouts.prepare
-            g, ch = self.gains, int(c.chunk)
-            return (cell.env, policy, pp, 0, g, cell.mx, cell.axes, cell.q0, h, ch)
+        def rollout_args(policy, pp, g) -> tuple:  # of rollouts.run and rollouts.prepare
+            return (cell.env, policy, pp, 0, g, cell.mx, cell.axes, cell.q0, h, int(c.chunk))
 
+        # PD and LQR: each swing's earliest end is its plan's horizon, episode by episode
+        planned = {"gains_axes": PER_EPISODE_SWING_TIME, "n_steps": budget}
         if controller == "pd":  # the rollout compiles while the plans solve
-            stand_in = plans.nominal_references(self.nominal_ref, len(cell.cfgs), h)
-            rollouts.prepare(*rollout_args(self._course_pd, stand_in))
+            stand_in = plans.nominal_references(self.nominal_ref, n, h)
+            g_in = course_gains(self.gains, np.full((n, h), max(horizons)))
+            rollouts.prepare(*rollout_args(self._course_pd, stand_in, g_in), **planned)
         if controller in ("pd", "lqr"):
             with Progress(len(courses) * h, "plan", f"{controller} {scale:g}x plans") as bar:
                 refs, conv, tim = plans.course_references(
-                    cell.cfgs, cell.q0, courses, h, hand_b=c.plan_model,
-                    progress=lambda k: bar.update("", k),
+                    cell.cfgs, cell.q0, courses, h, horizons, hand_b=c.plan_model,
+                    progress=lambda k: bar.update("", k), departure=dep,
                 )  # fmt: skip
             info["plans_converged"] = int(conv.sum())
             info["plans"] = int(conv.size)
             info["plans_relaxed"] = int(tim["relaxed"])
+            info["plans_longer"] = int(tim["longer"])
             info["plan_s_per_trajectory"] = tim["per_trajectory_ms"] / 1e3
             info["plan_total_s"] = tim["total_s"]
             policy, pp = self._course_pd, refs
+            gains, kw = course_gains(self.gains, plans.course_swing_times(refs)), planned
             if controller == "lqr":
                 t1 = time.perf_counter()
-                pp = plans.course_trackers(cell.cfgs, cell.q0, courses, refs, hand_b=c.plan_model)
+                pp = plans.course_trackers(
+                    cell.cfgs, cell.q0, courses, refs, hand_b=c.plan_model, departure=dep
+                )
                 policy = self._course_lqr
                 info["lqr_gains_s"] = time.perf_counter() - t1
         else:
             policy, pp = self.gail(controller), gail.contexts(cell.cfgs)
-            conv = np.ones((len(cell.cfgs), h), bool)
-        res, timings = rollouts.run(*rollout_args(policy, pp), progress)
+            conv = np.ones((n, h), bool)
+            gains, kw = self.gains, {"n_steps": budget}
+        res, timings = rollouts.run(*rollout_args(policy, pp, gains), progress, **kw)
         # A swing without a converged plan is a failure of that swing ("no plan"); the
         # episode counts as failed there even if the robot got further.
         no_plan = ~conv

@@ -154,19 +154,28 @@ class CellEpisodes:
         self.gains = setup.gains
         self.swings = int(config.swings)
         self.n_steps = E.steps_for(self.swings, self.gains, self.env.spec, self.env.dt)
+        # the episodes' own gains: a course plan's horizon is its swing's earliest end
+        self.episode_gains: Callable[[int], br.Gains] = lambda i: self.gains
         nominal = pd.load_reference()
         self.plan_swings = np.full(self.n, self.swings)
+        if self.courses is not None:
+            self.n_steps = courses.step_budget(config, self.gains, self.env)
         if self.courses is not None and controller in ("pd", "lqr"):
+            horizons, dep = courses.plan_settings(config)
             refs, conv, _ = plans.course_references(
-                self.cfgs, self.q0, self.courses, self.swings, hand_b=config.plan_model
-            )
+                self.cfgs, self.q0, self.courses, self.swings, horizons,
+                hand_b=config.plan_model, departure=dep,
+            )  # fmt: skip
             self.params = refs
             self.plan_swings = courses.planned_swings(conv)
             self.policy = plans.course_pd_policy(self.gains)
+            ends = plans.course_swing_times(refs)
+            self.episode_gains = lambda i: courses.course_gains(self.gains, ends[i])
             if controller == "lqr":
                 self.params = plans.course_trackers(
-                    self.cfgs, self.q0, self.courses, refs, hand_b=config.plan_model
-                )
+                    self.cfgs, self.q0, self.courses, refs, hand_b=config.plan_model,
+                    departure=dep,
+                )  # fmt: skip
                 self.policy = plans.course_lqr_policy(self.gains)
             self.plot_refs = lambda i: (jax.tree.map(lambda a: a[i], refs), None)
         elif controller == "pd":
@@ -219,7 +228,7 @@ class CellEpisodes:
             mx=mx,
             axes=axes,
             env=self.env,
-            gains=self.gains,
+            gains=self.episode_gains(i),
             policy=self.policy,
             params=jax.tree.map(lambda a: jnp.asarray(a)[i : i + 1], self.params),
             plan_swings=int(self.plan_swings[i]),

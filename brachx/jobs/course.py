@@ -22,7 +22,16 @@ from brachx.eval.courses import BINS, CONTROLLERS, CourseRunner, read_course, sp
 from brachx.jobs import eval as eval_job
 from brachx.robot import course
 from brachx.robot.config import ConfigError
-from brachx.utils.checks import ConflictError, Int, Names, Real, check_fields, check_order
+from brachx.trajopt import approach_side
+from brachx.utils.checks import (
+    ConflictError,
+    Int,
+    Names,
+    Numbers,
+    Real,
+    check_fields,
+    check_order,
+)
 from brachx.utils.configs import names
 from brachx.utils.stats import fmt_mean, fmt_rate
 
@@ -37,6 +46,10 @@ FIELDS: dict[str, Any] = {
     "gap_max": Real(lo=0, lo_open=True, hi=1),  # [m]
     "step_min": Real(lo=-0.5, hi=0.5),  # [m]
     "step_max": Real(lo=-0.5, hi=0.5),  # [m]
+    "plan_horizons": Numbers(lo=0.1, hi=5),  # [s], tried in turn
+    "departure_time": Real(lo=0, hi=1),  # [s]; 0 off
+    "departure_margin": Real(lo=0, hi=0.2),  # [m]
+    "departure_slope": Real(lo=0, hi=10),  # [-]
 }
 FREE = (*eval_job.FREE, "course")
 
@@ -61,6 +74,8 @@ def validate(config) -> dict[str, Any]:
                 f"config.handholds={config.handholds!r}, config.step_min={config.step_min!r},"
                 f" config.step_max={config.step_max!r}: {err}"
             ) from None
+    horizons = FIELDS["plan_horizons"].values(config, "plan_horizons")
+    check_windows(config, horizons)
     ctrls = names(config, "controllers")
     eval_job.check_regrasp(config, ctrls)
     eval_job.check_checkpoints(config, ctrls)
@@ -68,7 +83,22 @@ def validate(config) -> dict[str, Any]:
         "controllers": ctrls,
         "scales": FIELDS["scales"].values(config, "scales"),
         "bars": bars,
+        "plan_horizons": tuple(horizons),
     }
+
+
+def check_windows(config, horizons: list[float]) -> None:
+    """Every plan horizon holds the departure window and the approach window (the plan
+    model's) one after the other: a ConflictError naming the fields otherwise."""
+    t_a = approach_side(str(config.plan_model))[0]
+    for h in horizons:
+        if not float(config.departure_time) < h - t_a:
+            raise ConflictError(
+                f"config.plan_horizons={config.plan_horizons!r},"
+                f" config.departure_time={config.departure_time!r}: a {h:g} s plan has"
+                f" {h - t_a:g} s before its {t_a:g} s approach window, and the departure"
+                " window must end before it"
+            )
 
 
 def _row(ctrl: str, scale: float, s: dict[str, Any]) -> str:

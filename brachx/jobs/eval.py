@@ -80,6 +80,7 @@ FIELDS: dict[str, Any] = {
     "plan_model": Choice(HAND_B_MODES),
     "release_tilt_deg": Real(lo=-90.0, hi=90.0),
     "trigger_radius": Real(lo=0, lo_open=True, hi=1),  # [m]
+    "trigger_window": Real(lo=0, lo_open=True, hi=10),  # [s]
     "check_time": Real(lo=0, lo_open=True, hi=10),  # [s]
     "fall_distance": Real(lo=0, lo_open=True, hi=1),  # [m]
     "max_slip": Real(lo=0, lo_open=True, hi=1),  # [m]

@@ -41,9 +41,10 @@ RELEASE_TIME = 0.04  # t_r [s]
 APPROACH_TIME = 0.3  # t_a [s]
 APPROACH_MARGIN = 0.0  # m_a [m]
 APPROACH_SLOPE = 0.2  # s_a [-]
-# The departure wedge of the course plans (swing_problem's default is none; the row's plans
-# start in the start posture and drop the hand first already): docs/courses.md.
-DEPARTURE_TIME = 0.15  # t_d [s]
+# The departure wedge of the course plans' folding swings (swing_problem's default is none).
+# Off (t_d = 0) by default: with it, and the longer horizons it needs, fewer tuning courses
+# complete (docs/courses.md, "Planning per gap"); the margin and slope are those measured.
+DEPARTURE_TIME = 0.0  # t_d [s]
 DEPARTURE_MARGIN = 0.005  # m_d [m]
 DEPARTURE_SLOPE = 0.5  # s_d [-]
 

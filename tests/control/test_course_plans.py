@@ -56,3 +56,40 @@ def test_a_course_request_is_solved_in_the_smallest_chunk_that_holds_it():
     # a few plans (a test's) in a batch of 8; a job's cells (9 plans or more) in chunks of 64
     assert [plans.course_chunk(m) for m in (1, 4, 8, 9, 64, 512)] == [8, 8, 8, 64, 64, 64]
     assert plans.COURSE_CHUNKS == tuple(sorted(plans.COURSE_CHUNKS))
+
+
+def test_a_swing_that_cannot_leave_its_bar_downwards_in_time_gets_the_longer_horizon():
+    """After a 0.5 m gap the robot hangs wide; folding to a 0.31 m gap in 0.8 s sweeps the
+    released hand ahead at its old bar's height (it hooks there). With the departure wedge
+    that swing has no 0.8 s plan and gets 1.4 s, its hand dropping off the bar first; the
+    swing before keeps 0.8 s."""
+    from brachx.robot import mjcf
+    from brachx.robot.config import default_robot
+
+    cfg = default_robot()
+    bars = np.array([[-0.424, 1.6], [0.0, 1.6], [0.5, 1.6], [0.81, 1.6]])
+    q0 = np.array([mjcf.start_posture(cfg)])
+    wedge = (0.15, *trajopt.departure_side("servo")[1:])  # the measured margin and slope
+    refs, conv, tim = plans.course_references([cfg], q0, bars[None], 2, (0.8, 1.4), departure=wedge)
+    assert conv.all() and tim["longer"] == 1
+    np.testing.assert_allclose(plans.course_swing_times(refs), [[0.8, 1.4]], atol=1e-6)
+    t_d, m_d, s_d = wedge
+    with enable_x64():
+        p = plans.course_problems(cfg, q0[0], bars, 2, np.array([0.8, 1.4]), departure=wedge)[1]
+        assert float(p.departure_time) == t_d
+        x = np.asarray(refs.x[0, 1], np.float64)
+        hand = np.asarray(trajopt.hand_xz(x[:, :2], p.params))
+    ex, ez = (hand - hand[0]).T
+    early = np.asarray(refs.t[0, 1]) <= t_d + 1e-6
+    assert (ex[early] <= m_d - s_d * ez[early] + 1e-6).all()
+
+
+def test_a_swing_folds_from_hands_apart_to_hands_close():
+    l1 = l2 = 0.3
+    posture = lambda gap: course.reach_posture(l1, l2, gap, 0.0)  # noqa: E731
+    start = lambda gap: course.swapped_frame(posture(gap))  # noqa: E731
+    assert plans.folds(l1, l2, start(0.5), posture(0.31))
+    assert plans.folds(l1, l2, start(plans.FOLD_DISTANCE), posture(0.35))
+    assert not plans.folds(l1, l2, start(0.34), posture(0.31))  # short after short
+    assert not plans.folds(l1, l2, start(0.5), posture(0.36))
+    assert not plans.folds(l1, l2, start(0.31), posture(0.5))

@@ -257,3 +257,26 @@ def test_a_swing_ends_at_its_own_swing_time_once_triggered(swing, end):
         return jnp.argmax(jax.lax.scan(step, cs0, None, length=1000)[1])
 
     assert float(hold_starts()) * DT == pytest.approx(end, abs=2 * DT)
+
+
+@pytest.mark.parametrize("window, armed", [(br.TRIGGER_WINDOW, 0.0), (0.4, 1.0)])
+def test_the_trigger_arms_its_window_before_the_swing_ends(window, armed):
+    """With the swinging hand on its bar from the start, the grasp triggers at once (the
+    default: armed all swing) or only ``trigger_window`` before a 1.4 s swing's end."""
+    m = mjcf.build_full_model()
+    lay = br.layout(m)
+    qpos, qvel = jnp.asarray(m.key_qpos[0], jnp.float32), jnp.zeros(m.nv)
+    bars = jnp.asarray([[0.0, 1.6], [0.4, 1.6], [0.8, 1.6]])
+    g = br.default_gains()._replace(swing_time=jnp.float32(1.4), trigger_window=jnp.float32(window))
+    gp = jnp.asarray([[0.4, 0.0, 1.6], [0.8, 0.0, 1.6]])
+    close = lambda q, dq: grasp.close_torques(q, dq, 1.2)  # noqa: E731
+
+    @jax.jit
+    def trigger_at():
+        def step(cs, _):
+            _, nxt = br.control(lay, g, close, cs, qpos, qvel, gp, bars, DT, jnp.float32(0.0))
+            return nxt, nxt.triggered & ~cs.triggered
+
+        return jnp.argmax(jax.lax.scan(step, br.initial_state(2), None, length=800)[1])
+
+    assert float(trigger_at()) * DT == pytest.approx(armed, abs=2 * DT)

@@ -115,6 +115,28 @@ def test_a_regrasp_without_the_secure_handover_or_with_gail_is_refused(
     assert not (tmp_path / "w").exists()
 
 
+@pytest.mark.parametrize(
+    "over, words",
+    [
+        (dict(plan_horizons="0.8,-1"), "config.plan_horizons"),
+        (dict(plan_horizons="0.8,x"), "config.plan_horizons"),
+        (dict(departure_time=float("nan")), "config.departure_time=nan"),
+        (dict(departure_slope=-0.5), "config.departure_slope=-0.5"),
+        (
+            dict(plan_horizons="0.8,0.4", departure_time=0.15),
+            "config.plan_horizons='0.8,0.4', config.departure_time=0.15: a 0.4 s plan",
+        ),
+    ],
+)
+def test_bad_plan_horizons_or_departure_wedges_are_refused(tmp_path, capsys, over, words):
+    c = _config()
+    c.update(over)
+    code = cli.train(c, tmp_path / "w")
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and "\n" not in err and words in err, err
+    assert not (tmp_path / "w").exists()
+
+
 def test_a_course_episode_replays_in_mjx_and_in_mujoco_c(job, tmp_path, capsys, monkeypatch):
     """The replay tool rebuilds episode 0 of the course cell (its course, robot and per-swing
     plans), reproduces the recorded outcome in MJX, runs it in MuJoCo C, and plots every

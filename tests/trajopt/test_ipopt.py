@@ -45,7 +45,7 @@ def _departure() -> trajopt.Problem:
     folded = course.reach_posture(rc.link_length1, rc.link_length2, 0.31, 0.0)
     return trajopt.swing_problem(
         rc, course.swapped_frame(wide), 1.4, hand_b="servo", qf=folded,
-        departure=trajopt.departure_side("servo"),
+        departure=(0.15, *trajopt.departure_side("servo")[1:]),
     )  # fmt: skip
 
 
