@@ -123,7 +123,7 @@ class Solution(NamedTuple):
     max_defect: jax.Array  # () max |x_{k+1} - x_k - dt/2 (f_k + f_{k+1})| [rad, rad/s]
     max_boundary: jax.Array  # () max |x_1 - x0|, |x_N - xF| [rad, rad/s]
     max_bound_violation: jax.Array  # () max(0, u - u_max, lo - u) [N m]
-    max_path_violation: jax.Array  # () max(0, approach constraint) [m]
+    max_path_violation: jax.Array  # () max(0, path constraint: either wedge) [m]
     stationarity: jax.Array  # () |grad_z Lagrangian|_inf with (lam, nu) at the last check [-]
     iterations: jax.Array  # () int: Newton steps and multiplier updates taken [-]
     outer_iterations: jax.Array  # () int: multiplier updates [-]
@@ -487,7 +487,7 @@ def report(sol: Solution) -> str:
         f"J = {float(sol.objective):.6g} N^2 m^2 s, max|defect| = {float(sol.max_defect):.2e},"
         f" max|boundary| = {float(sol.max_boundary):.2e},"
         f" bound violation = {float(sol.max_bound_violation):.2e} N m,"
-        f" approach violation = {float(sol.max_path_violation):.2e} m,"
+        f" path violation = {float(sol.max_path_violation):.2e} m,"
         f" stationarity = {float(sol.stationarity):.2e}, iterations = {int(sol.iterations)}"
     )
     if bool(sol.converged):
