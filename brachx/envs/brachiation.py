@@ -452,10 +452,9 @@ class BrachiationEnv:
 
         With ``record_every`` = k > 0 a :class:`Trace` of every k-th step is
         returned (for replay and plots); otherwise ``None``.  Without a record, ``until``
-        (a state -> bool, e.g. :func:`settled`) ends the episode early: it is checked every
-        ``chunk`` steps and the episode stops there (under ``vmap`` the loop runs until every
-        episode has stopped, each held where it did; the last ``n_steps % chunk`` steps run
-        for all).  ``until`` must hold only once nothing it reports can change.
+        (state -> bool, :func:`brachx.eval.rollouts.settled`), checked every ``chunk`` steps,
+        stops the episode there (under ``vmap`` each is held where it stopped; the last
+        ``n_steps % chunk`` steps run for all).
         """
         s0 = self.reset(jax.random.key(0), params, gains)
 
@@ -529,27 +528,13 @@ def finalize(state: State) -> State:
     return state._replace(stats=st._replace(cause=jnp.where(open_, UNFINISHED, st.cause)))
 
 
-def settled(n_swings: int) -> Callable[[State], jax.Array]:
-    """``until`` of :meth:`BrachiationEnv.rollout` for an episode measured over its first
-    ``n_swings`` swings: () bool, it has ended (a hand lost its bar, a fault) or every one
-    of those swings is decided (a decided swing's statistics are final: its energy and
-    cycle were summed before its hold check ended, during the next swing)."""
-
-    def until(state: State) -> jax.Array:
-        return state.done | state.stats.decided[:n_swings].all()
-
-    return until
-
-
 def steps_for(n_swings: int, gains: br.Gains, spec: EnvSpec, dt: float, margin: float = 0.2) -> int:
     """Physics steps for ``n_swings`` nominal cycles plus the last hold check [-] (a cycle
     with a secure handover may wait up to ``secure_wait`` longer, and each of its re-grasps
-    adds ``regrasp_open`` and another ``hold_time``).  A ``swing_time`` swing by swing ((S,),
-    or (n, S) episode by episode) counts the longest episode's swings."""
-    per = np.atleast_2d(np.asarray(gains.swing_time, np.float64))  # (n | 1, S | 1)
-    k = np.minimum(np.arange(n_swings), per.shape[1] - 1)
-    swings = float(per[:, k].sum(axis=1).max()) / max(n_swings, 1)  # mean swing [s]
-    cycle = swings + float(gains.hold_time) + float(gains.release_time)
+    adds ``regrasp_open`` and another ``hold_time``); every swing at the longest
+    ``swing_time`` where it is given swing by swing."""
+    swing = float(np.max(np.asarray(gains.swing_time)))
+    cycle = swing + float(gains.hold_time) + float(gains.release_time)
     if float(gains.secure_offset) > 0:
         cycle += float(gains.secure_wait)
         if float(gains.regrasp_open) > 0:  # each re-grasp: open, then a whole hold again

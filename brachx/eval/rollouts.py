@@ -38,6 +38,18 @@ class Result(dict):
 _ROLLOUTS: dict[Any, Callable] = {}
 
 
+def settled(n_swings: int) -> Callable[[E.State], jax.Array]:
+    """``until`` of :meth:`~brachx.envs.brachiation.BrachiationEnv.rollout` for an episode
+    measured over its first ``n_swings`` swings: () bool, it has ended (a hand lost its bar,
+    a fault) or decided all of them (a decided swing's statistics are final: its energy and
+    cycle were summed before its hold check ended, during the next swing)."""
+
+    def until(state: E.State) -> jax.Array:
+        return state.done | state.stats.decided[:n_swings].all()
+
+    return until
+
+
 def _compiled_rollout(
     env, policy, policy_axes, axes, n_steps: int, n_swings: int, gains_axes: Any = None
 ) -> Callable:
@@ -48,14 +60,14 @@ def _compiled_rollout(
     are shared by the batch (``gains_axes`` None) or, where a prefix tree of
     :class:`~brachx.control.brachiation.Gains` says 0, episode by episode.  A batch stops
     once each of its episodes has ended or decided its first ``n_swings`` swings
-    (:func:`brachx.envs.brachiation.settled`; ``n_steps`` is the budget of the slowest).
+    (:func:`settled`; ``n_steps`` is the budget of the slowest).
     """
     leaves, treedef = jax.tree.flatten(axes, is_leaf=lambda a: a is None)
     g_leaves, g_def = jax.tree.flatten(gains_axes, is_leaf=lambda a: a is None)
     key = (id(env), id(policy), policy_axes, tuple(leaves), treedef, int(n_steps))
     key += (int(n_swings), tuple(g_leaves), g_def)
     if key not in _ROLLOUTS:
-        until = E.settled(n_swings)
+        until = settled(n_swings)
 
         def episode(m_, q_, pp, g):
             pol = lambda obs, cs: policy(pp, obs, cs)  # noqa: E731

@@ -198,5 +198,5 @@ def test_an_episode_is_settled_once_it_ended_or_decided_its_measured_swings(batc
     decided its two swings (not its third, still open); the missed one has ended."""
     _, state, _, _, _ = batch
     ep = lambda i: jax.tree.map(lambda a: a[i], state)  # noqa: E731
-    assert bool(E.settled(2)(ep(0))) and not bool(E.settled(3)(ep(0)))
-    assert bool(ep(3).done) and bool(E.settled(3)(ep(3)))
+    assert bool(ev.settled(2)(ep(0))) and not bool(ev.settled(3)(ep(0)))
+    assert bool(ep(3).done) and bool(ev.settled(3)(ep(3)))
