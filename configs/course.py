@@ -4,7 +4,8 @@ Every episode brachiates along its own course of ``handholds`` bars, gaps and he
 drawn uniformly from the ranges below (brachx/jobs/course.py, docs/courses.md).  The
 success-test and checkpoint fields are the eval job's (configs/eval.py), so their defaults
 are written once; the tracking of the per-gap plans has its own (feedforward, compliant hold,
-damped holding wrist, re-grasp of an unseated grip: ``brachx.control.brachiation.COURSE_*``).
+damped holding wrist, re-grasp of an unseated grip, a 45 deg release tilt:
+``brachx.control.brachiation.COURSE_*``).
 """
 
 from pathlib import Path
@@ -31,6 +32,8 @@ def get_config() -> ml_collections.ConfigDict:
     # end of the hold; 0 s turns it off (needed for gail controllers) [m, s]
     c.secure_offset = br.COURSE_SECURE_OFFSET
     c.regrasp_open = br.COURSE_REGRASP_OPEN
+    # the released hand's forward tilt early in a swing [deg]
+    c.release_tilt_deg = br.COURSE_RELEASE_TILT_DEG
     # PD plans: the horizons tried in turn (each swing gets the first at which its plan
     # converges) [s], and the departure wedge of the released hand [s, m, -]
     c.plan_horizons = ",".join(f"{h:g}" for h in plans.COURSE_HORIZONS)

@@ -82,7 +82,7 @@ def test_full_model_configs_take_the_controller_and_success_test_defaults(name):
     assert c.trigger_window == br.TRIGGER_WINDOW
     assert float(g.trigger_window) == br.TRIGGER_WINDOW
     assert (float(g.regrasp_open), float(g.regrasp_tries)) == (br.REGRASP_OPEN, br.REGRASP_TRIES)
-    assert c.release_tilt_deg == servo.RELEASE_TILT_DEG
+    assert c.release_tilt_deg == (br.COURSE_RELEASE_TILT_DEG if course else servo.RELEASE_TILT_DEG)
     for field in ("check_time", "fall_distance", "max_slip", "max_slip_roll"):
         assert c[field] == getattr(EnvSpec(), field), field
     assert c.plan_model == swing_model.DEFAULT_HAND_B

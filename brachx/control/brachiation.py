@@ -94,6 +94,10 @@ COURSE_ROLL_KD = 0.1  # [N m s/rad]
 # evaluation courses completed against 37.5 % without it.
 COURSE_SECURE_OFFSET = 0.01  # [m]
 COURSE_REGRASP_OPEN = 0.1  # [s]
+# ... and the released hand tilted 45 deg forward early in a swing instead of 30
+# (servo.RELEASE_TILT_DEG): its fingers hook the old bar less when a swing folds after a
+# long gap (docs/courses.md, "Short gaps after long ones").
+COURSE_RELEASE_TILT_DEG = 45.0  # [deg]
 
 
 class Gains(NamedTuple):
