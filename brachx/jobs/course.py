@@ -83,7 +83,6 @@ def validate(config) -> dict[str, Any]:
         "controllers": ctrls,
         "scales": FIELDS["scales"].values(config, "scales"),
         "bars": bars,
-        "plan_horizons": tuple(horizons),
     }
 
 

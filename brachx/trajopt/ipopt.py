@@ -260,7 +260,7 @@ def _build(num_nodes: int, window: Windows, settings: tuple[tuple[str, Any], ...
     xh_f, zh_f = hand_xz(ca, params, xf[0], xf[1])
     xh_0, zh_0 = hand_xz(ca, params, x0[0], x0[1])
     approach, departure = window
-    for k in range(n):
+    for k in np.flatnonzero(np.logical_or(approach, departure)):
         xh, zh = hand_xz(ca, params, xs[k][0], xs[k][1])
         if departure[k]:
             rows.append((xh - xh_0) - margin_d + slope_d * (zh - zh_0))

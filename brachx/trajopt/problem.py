@@ -367,21 +367,32 @@ def check_release(release: tuple[float, float], horizon: float, u_min: float, u_
         )
 
 
+def _check_wedge(
+    name: str, sub: str, wedge: tuple[float, float, float], end: float, end_text: str
+) -> None:
+    """Raise :class:`TrajoptInputError` for a wedge ``name`` (symbols with subscript ``sub``)
+    that is not three finite numbers, with its time in [0, ``end``) (``end_text`` names that
+    end) and its margin and slope >= 0."""
+    if len(wedge) != 3:
+        raise TrajoptInputError(
+            f"did not converge: {name} {wedge!r} must be (t_{sub}, m_{sub}, s_{sub})"
+        )
+    t, m, k = (float(v) for v in wedge)
+    if not (math.isfinite(t) and math.isfinite(m) and math.isfinite(k)):
+        raise TrajoptInputError(f"did not converge: {name} {wedge!r} must be finite")
+    if not 0.0 <= t < end:
+        raise TrajoptInputError(
+            f"did not converge: {name} time t_{sub} = {t} s must be in [0, {end_text})"
+        )
+    if m < 0:
+        raise TrajoptInputError(f"did not converge: {name} margin m_{sub} = {m} m must be >= 0")
+    if k < 0:
+        raise TrajoptInputError(f"did not converge: {name} slope s_{sub} = {k} must be >= 0")
+
+
 def check_approach(approach: tuple[float, float, float], horizon: float) -> None:
     """Raise :class:`TrajoptInputError` for an approach wedge outside the swing."""
-    if len(approach) != 3:
-        raise TrajoptInputError(f"did not converge: approach {approach!r} must be (t_a, m_a, s_a)")
-    t_a, m_a, s_a = (float(v) for v in approach)
-    if not (math.isfinite(t_a) and math.isfinite(m_a) and math.isfinite(s_a)):
-        raise TrajoptInputError(f"did not converge: approach {approach!r} must be finite")
-    if not 0.0 <= t_a < horizon:
-        raise TrajoptInputError(
-            f"did not converge: approach time t_a = {t_a} s must be in [0, T = {horizon} s)"
-        )
-    if m_a < 0:
-        raise TrajoptInputError(f"did not converge: approach margin m_a = {m_a} m must be >= 0")
-    if s_a < 0:
-        raise TrajoptInputError(f"did not converge: approach slope s_a = {s_a} must be >= 0")
+    _check_wedge("approach", "a", approach, horizon, f"T = {horizon} s")
 
 
 def check_departure(
@@ -389,23 +400,9 @@ def check_departure(
 ) -> None:
     """Raise :class:`TrajoptInputError` for a departure wedge outside the swing or over the
     approach wedge's window (the two share each node's path constraint)."""
-    if len(departure) != 3:
-        raise TrajoptInputError(
-            f"did not converge: departure {departure!r} must be (t_d, m_d, s_d)"
-        )
-    t_d, m_d, s_d = (float(v) for v in departure)
-    if not (math.isfinite(t_d) and math.isfinite(m_d) and math.isfinite(s_d)):
-        raise TrajoptInputError(f"did not converge: departure {departure!r} must be finite")
-    t_a = float(approach[0])
-    if not 0.0 <= t_d < horizon - t_a:
-        raise TrajoptInputError(
-            f"did not converge: departure time t_d = {t_d} s must be in [0, T - t_a ="
-            f" {horizon - t_a} s) (its window may not meet the approach window)"
-        )
-    if m_d < 0:
-        raise TrajoptInputError(f"did not converge: departure margin m_d = {m_d} m must be >= 0")
-    if s_d < 0:
-        raise TrajoptInputError(f"did not converge: departure slope s_d = {s_d} must be >= 0")
+    end = horizon - float(approach[0])
+    text = f"T - t_a = {end} s) (its window may not meet the approach window"
+    _check_wedge("departure", "d", departure, end, text)
 
 
 def rest_state(q: tuple[float, float]) -> np.ndarray:

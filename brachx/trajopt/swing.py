@@ -49,29 +49,28 @@ DEPARTURE_MARGIN = 0.005  # m_d [m]
 DEPARTURE_SLOPE = 0.5  # s_d [-]
 
 
+def _servo_only(hand_b: str, values: tuple[float, ...]) -> tuple[float, ...]:
+    """``values`` for the servo model (the full model's hand), zeros for the simpler ones."""
+    swing_model.check_hand_b(hand_b)
+    return values if hand_b == "servo" else (0.0,) * len(values)
+
+
 def release_floor(hand_b: str) -> tuple[float, float]:
     """(u_r [N m], t_r [s]) of the swing plans for ``hand_b``: the servo model (the full
     model's hand) gets the release floor, the simpler models none (0, 0)."""
-    swing_model.check_hand_b(hand_b)
-    return (RELEASE_TORQUE, RELEASE_TIME) if hand_b == "servo" else (0.0, 0.0)
+    return _servo_only(hand_b, (RELEASE_TORQUE, RELEASE_TIME))
 
 
 def approach_side(hand_b: str) -> tuple[float, float, float]:
     """(t_a [s], m_a [m], s_a [-]) of the swing plans for ``hand_b``: the servo model (the
     full model's hand) gets the approach wedge, the simpler models none (0, 0, 0)."""
-    swing_model.check_hand_b(hand_b)
-    if hand_b != "servo":
-        return (0.0, 0.0, 0.0)
-    return (APPROACH_TIME, APPROACH_MARGIN, APPROACH_SLOPE)
+    return _servo_only(hand_b, (APPROACH_TIME, APPROACH_MARGIN, APPROACH_SLOPE))
 
 
 def departure_side(hand_b: str) -> tuple[float, float, float]:
     """(t_d [s], m_d [m], s_d [-]) of the course plans for ``hand_b``: the servo model (the
     full model's hand) gets the departure wedge, the simpler models none (0, 0, 0)."""
-    swing_model.check_hand_b(hand_b)
-    if hand_b != "servo":
-        return (0.0, 0.0, 0.0)
-    return (DEPARTURE_TIME, DEPARTURE_MARGIN, DEPARTURE_SLOPE)
+    return _servo_only(hand_b, (DEPARTURE_TIME, DEPARTURE_MARGIN, DEPARTURE_SLOPE))
 
 
 def swing_problem(
