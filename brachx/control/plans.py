@@ -208,6 +208,13 @@ def course_problems(
     return out
 
 
+def relaxed(p: trajopt.Problem) -> trajopt.Problem:
+    """``p`` (one problem or a stack) with the approach wedge but without its slope: the
+    hand still may not pass the bar's vertical line.  What short gaps (< 0.38 m) need when
+    the sloped wedge does not converge within the budget (docs/courses.md)."""
+    return p._replace(approach_slope=p.approach_slope * 0)
+
+
 def folds(l1: float, l2: float, start: tuple[float, float], target: tuple[float, float]) -> bool:
     """Whether a swing from posture ``start`` to ``target`` (q1, q2) [rad] of links ``l1``,
     ``l2`` [m] folds: its hands at least :data:`FOLD_DISTANCE` apart at the start and closer
@@ -280,7 +287,7 @@ def course_references(
         # 4. what still fails, at the first horizon, with the retries of :func:`solve_plans`.
         timings["relaxed"] = 0.0
         timings["longer"] = 0.0
-        loose = lambda p: p._replace(approach_slope=p.approach_slope * 0)  # noqa: E731
+        loose = relaxed
         keep = lambda p: p  # noqa: E731
         folding = np.array([float(p.departure_time) > 0 for p in problems])
         stages = [(i, keep, False) for i in range(1, len(horizons))]

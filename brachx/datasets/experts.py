@@ -19,6 +19,13 @@ Pipeline of :func:`build_dataset`:
    stacks, so one ``vmap`` over an ``in_axes`` pytree runs all K rollouts in
    one ``lax.scan``.  :func:`brachx.robot.batch.check_batched_model` verifies that every slice
    equals ``mjx.put_model`` of the robot's own compiled model.
+Targets (``ExpertSettings.targets``): ``"row"`` swings every robot to the next bar of its row
+(the paper's); ``"course"`` gives expert k a single swing of a course drawn over the gap and
+height-step ranges (:func:`brachx.robot.course.draw_swings`): a share ``first_fraction``
+from the perturbed start posture, the rest from where the catch of a drawn previous gap
+left the robot, each to its own bar (``bar_offset``), the experts of a policy conditioned on
+the next bar.
+
 5. Everything goes into one ``.npz`` (schema: :data:`SCHEMA`, loader
    :func:`load_experts`).  A problem that did not converge keeps its
    perturbation, objective and violation, but its trajectory arrays are NaN
@@ -39,8 +46,8 @@ import numpy as np
 from mujoco import mjx
 
 from brachx import trajopt
-from brachx.control import pd
-from brachx.robot import servo, swing_model
+from brachx.control import pd, plans
+from brachx.robot import course, servo, swing_model
 from brachx.robot.batch import batched_mjx_model
 from brachx.robot.config import RobotConfig, default_robot
 from brachx.robot.perturb import (
@@ -87,11 +94,14 @@ SCHEMA: dict[str, tuple[str, str, str]] = {
     "t_opt": ("(N,)", "s", "collocation node times"),
     "x_opt": ("(K, N, 4)", "rad, rad/s", "optimal states x* at the nodes"),
     "u_opt": ("(K, N, 1)", "N m", "optimal torques u* at the nodes"),
+    "bar_offset": ("(K, 2)", "m", "offset (dx, dz) of the target bar from the holding bar"),
     "hand_error": ("(K,)", "m", "distance of hand B from the target bar axis at t = T (x-z)"),
     "tracking_rms": ("(K,)", "rad", "RMS of q - q_des over the rollout (both joints)"),
     "config_json": ("()", "-", "the resolved experiment config (JSON)"),
 }
 
+
+TARGETS = ("row", "course")  # ExpertSettings.targets
 
 # Stored in float32 by save_experts (float32 MJX rollouts; the bulk of the file).
 FLOAT32_FIELDS = ("states", "torques")
@@ -118,11 +128,42 @@ class ExpertSettings:
     # the swing model's swinging hand: "servo" (on its servoed wrist, as in the full model),
     # "upright" (a point mass at the wrist) or "rigid"
     hand_b: str = swing_model.DEFAULT_HAND_B
+    # "row": every swing to the robot's next bar of its row; "course": single swings of
+    # courses drawn over the ranges below (brachx.robot.course.draw_swings, seed ``seed``)
+    targets: str = "row"
+    gap_min: float = course.CourseSpec.gap_min  # horizontal distance to the target bar [m]
+    gap_max: float = course.CourseSpec.gap_max  # [m]
+    step_min: float = course.CourseSpec.step_min  # height of the target bar above the holding [m]
+    step_max: float = course.CourseSpec.step_max  # [m]
+    first_fraction: float = course.FIRST_FRACTION  # share of courses' first swings [-]
 
     @property
     def ranges(self) -> Ranges:
         """The perturbation ranges."""
         return Ranges(self.mass_range, self.length_range, self.angle_range_deg)
+
+    @property
+    def course_spec(self) -> course.CourseSpec:
+        """The gap and height-step ranges of ``"course"`` targets."""
+        return course.CourseSpec(1, self.gap_min, self.gap_max, self.step_min, self.step_max)
+
+
+def swing_targets(
+    settings: ExpertSettings, cfgs: list[RobotConfig], pert, base: RobotConfig
+) -> tuple[np.ndarray, np.ndarray]:
+    """(starts (K, 2) [rad], bar offsets (K, 2) [m]) of the experts' swings
+    (``settings.targets``): the perturbed start posture and the row's next bar, or single
+    swings of drawn courses."""
+    first = np.array([start_angles(c, pert.angle_offset[i]) for i, c in enumerate(cfgs)])
+    if settings.targets == "row":
+        return first, np.tile([base.spacing, 0.0], (len(cfgs), 1))
+    if settings.targets != "course":
+        raise trajopt.TrajoptInputError(f"targets = {settings.targets!r}: one of {TARGETS}")
+    lengths = np.array([[c.link_length1, c.link_length2] for c in cfgs])
+    drawn = course.draw_swings(
+        settings.course_spec, lengths, first, settings.seed, settings.first_fraction, base
+    )
+    return drawn.start, drawn.bar
 
 
 def track(
@@ -214,19 +255,20 @@ def build_dataset(
     swing_model.check_hand_b(settings.hand_b)
     models = [swing_model.build_swing_model(c, settings.hand_b) for c in cfgs]
     limit = settings.torque_limit or base.elbow_torque_limit
-    problems = trajopt.stack_problems(
-        [
+    starts, bars = swing_targets(settings, cfgs, pert, base)
+    row = settings.targets == "row"
+    problems = []
+    for c, m, q0, (dx, dz) in zip(cfgs, models, starts, bars, strict=True):
+        qf = None if row else course.reach_posture(c.link_length1, c.link_length2, dx, dz)
+        folds = not row and plans.folds(c.link_length1, c.link_length2, tuple(q0), qf)
+        problems.append(
             trajopt.swing_problem(
-                c,
-                start_angles(c, pert.angle_offset[i]),
-                settings.horizon,
-                limit,
-                hand_b=settings.hand_b,
-                params=swing_model.acrobot_params(m),
+                c, q0, settings.horizon, limit, hand_b=settings.hand_b,
+                params=swing_model.acrobot_params(m), qf=qf,
+                departure=trajopt.departure_side(settings.hand_b) if folds else None,
             )
-            for i, (c, m) in enumerate(zip(cfgs, models, strict=True))
-        ]
-    )
+        )  # fmt: skip
+    problems = trajopt.stack_problems(problems)
     timings["build models"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -254,9 +296,12 @@ def build_dataset(
     with Progress(n_chunks, "chunk", "experts: solve", initial=done, enabled=progress) as bar:
         sol = _solve_chunks(solver, problems, guess or (), k, size, store, bar)
     if settings.retry:
+        # course swings to short gaps: the retries without the approach wedge's slope, as the
+        # course plans (brachx.control.plans.relaxed)
         sol, stage = trajopt.retry_failures(
-            problems, sol, options, retry_line=guess is not None, first_size=size
-        )
+            problems if row else plans.relaxed(problems), sol, options,
+            retry_line=guess is not None, first_size=size,
+        )  # fmt: skip
     else:
         stage = np.where(np.asarray(sol.converged), 0, -1)
     sol = jax.block_until_ready(sol)
@@ -269,14 +314,14 @@ def build_dataset(
     gains = pd.PDGains(kp=jnp.asarray(settings.kp), kd=jnp.asarray(settings.kd))
     n_steps = int(round(settings.horizon / models[0].opt.timestep))
     hand_site = models[0].site("grasp_b").id
-    target_xz = jnp.asarray([base.spacing, base.bar_height])
+    target_xz = jnp.asarray(bars + [0.0, base.bar_height])  # (K, 2)
     rollout = jax.jit(
         jax.vmap(
-            lambda m, r, x0: track(m, r, gains, limit, x0, n_steps, hand_site, target_xz),
-            in_axes=(in_axes, pd.Reference(None, 0, 0, 0), 0),
+            lambda m, r, x0, bar: track(m, r, gains, limit, x0, n_steps, hand_site, bar),
+            in_axes=(in_axes, pd.Reference(None, 0, 0, 0), 0, 0),
         )
     )
-    out = jax.block_until_ready(rollout(mx, ref, problems.x0))
+    out = jax.block_until_ready(rollout(mx, ref, problems.x0, target_xz))
     timings["track in MJX (compile + run)"] = time.perf_counter() - t0
 
     conv = np.asarray(sol.converged)
@@ -300,6 +345,7 @@ def build_dataset(
         "t_opt": np.asarray(sol.t[0]),
         "x_opt": nan_rows(np.asarray(sol.x)),
         "u_opt": nan_rows(np.asarray(sol.u)),
+        "bar_offset": np.asarray(bars, np.float64),
         "hand_error": nan_rows(np.asarray(out["hand_error"], np.float64)),
         "tracking_rms": nan_rows(np.asarray(out["tracking_rms"], np.float64)),
         "timings": timings,
@@ -342,6 +388,8 @@ def load_experts(path: str | Path, converged_only: bool = True) -> ExpertData:
     with np.load(path) as f:
         arrays = {k: f[k] for k in f.files}
     config = json.loads(str(arrays.pop("config_json")))
+    if "bar_offset" not in arrays and "x0" in arrays:  # an older file: row swings
+        arrays["bar_offset"] = np.tile([default_robot().spacing, 0.0], (len(arrays["x0"]), 1))
     missing = set(SCHEMA) - set(arrays) - {"config_json"}
     if missing:
         raise ValueError(f"{path}: not an experts file, missing {sorted(missing)}")

@@ -58,13 +58,7 @@ def validate(config) -> dict[str, Any]:
     """Checked settings (one-line errors naming the field and value): the domains, the
     course ranges, the explicit course and the checkpoints (nothing compiled)."""
     check_fields(config, FIELDS, FREE)
-    check_order(config, "gap_min", "gap_max")
-    check_order(config, "step_min", "step_max")
-    problem = course.spec_problem(spec_of(config))
-    if problem:
-        fields, why = problem
-        named = ", ".join(f"config.{f}={config[f]!r}" for f in fields)
-        raise ConflictError(f"{named}: {why}")
+    check_ranges(config, spec_of(config))
     bars = read_course(str(config.course), int(config.handholds))
     if bars is None:
         try:  # the floor: a long run of downward steps
@@ -84,6 +78,19 @@ def validate(config) -> dict[str, Any]:
         "scales": FIELDS["scales"].values(config, "scales"),
         "bars": bars,
     }
+
+
+def check_ranges(config, spec: course.CourseSpec) -> None:
+    """The gap and height-step fields of ``config`` (``spec`` drawn from them) ordered, and
+    every bar they can draw within the nominal robot's reach and fold: a ConflictError
+    naming the fields otherwise (the course job's and the course experts')."""
+    check_order(config, "gap_min", "gap_max")
+    check_order(config, "step_min", "step_max")
+    problem = course.spec_problem(spec)
+    if problem:
+        fields, why = problem
+        named = ", ".join(f"config.{f}={config[f]!r}" for f in fields)
+        raise ConflictError(f"{named}: {why}")
 
 
 def check_windows(config, horizons: list[float]) -> None:

@@ -16,7 +16,8 @@ from typing import Any
 import numpy as np
 
 from brachx import trajopt
-from brachx.datasets.experts import ExpertSettings, build_dataset, save_experts
+from brachx.datasets.experts import TARGETS, ExpertSettings, build_dataset, save_experts
+from brachx.jobs.course import check_ranges
 from brachx.robot.config import default_robot
 from brachx.robot.swing_model import HAND_B_MODES
 from brachx.utils.checks import (
@@ -49,13 +50,23 @@ FIELDS = {
     "retry": Flag(),
     "solve_chunk": Int(1, 100_000),  # problems per batched solve (a resumable unit)
     "hand_b": Choice(HAND_B_MODES),
+    "targets": Choice(TARGETS),
+    # course targets: the ranges are checked as a course's (brachx.robot.course.CourseSpec)
+    "gap_min": Real(lo=0, lo_open=True, hi=10),  # [m]
+    "gap_max": Real(lo=0, lo_open=True, hi=10),  # [m]
+    "step_min": Real(lo=-10, hi=10),  # [m]
+    "step_max": Real(lo=-10, hi=10),  # [m]
+    "first_fraction": Real(lo=0, hi=1),
 }
 FREE = ("job",)
 
 
 def validate(c: Any) -> None:
-    """Every field against its domain (:data:`FIELDS`)."""
+    """Every field against its domain (:data:`FIELDS`), and course targets' ranges as the
+    course job's (:func:`brachx.jobs.course.check_ranges`)."""
     check_fields(c, FIELDS, FREE)
+    if c.targets == "course":
+        check_ranges(c, settings_from(ExpertSettings, c).course_spec)
 
 
 def run(config: Any, workdir: str | Path) -> dict[str, Any]:

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -39,6 +40,10 @@ FLOOR_CLEARANCE = 0.3  # the bar axis must be this far above the hanging robot's
 # A flight gap (crossed by a ricochetal move, brachx.trajopt.ricochet) may put its bar up to
 # this many times l1 + l2 from the one before; whether a move crosses it is the NLP's to say.
 FLIGHT_REACH = 2.0  # [-]
+# Of the single swings drawn over a course distribution (:func:`draw_swings`, the conditioned
+# policy's experts), this share is a course's first swing, from the row's start posture; the
+# rest start where the catch of a drawn previous gap left the robot.
+FIRST_FRACTION = 0.25  # [-]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -246,3 +251,61 @@ def swapped_frame(q: tuple[float, float]) -> tuple[float, float]:
     once it holds: q1' = q1 + q2 + pi (wrapped), q2' = -q2."""
     q1 = math.remainder(q[0] + q[1] + math.pi, 2 * math.pi)
     return (q1, -q[1])
+
+
+class Swings(NamedTuple):
+    """Single swings drawn over a course distribution (:func:`draw_swings`)."""
+
+    start: np.ndarray  # (n, 2) start posture (q1, q2) at rest, in the holding frame [rad]
+    bar: np.ndarray  # (n, 2) offset (dx, dz) of the target bar from the holding bar [m]
+    first: np.ndarray  # (n,) bool: a course's first swing (from the row's start posture)
+
+
+def draw_swings(
+    spec: CourseSpec,
+    lengths: np.ndarray,
+    first_starts: np.ndarray,
+    seed: int,
+    first_fraction: float = FIRST_FRACTION,
+    cfg: RobotConfig | None = None,
+) -> Swings:
+    """n single swings of courses drawn from ``spec`` with ``seed``, swing i by the robot of
+    link lengths ``lengths[i]`` (n, 2) [m] (the holding link first).
+
+    A share ``first_fraction`` are a course's first swing: from ``first_starts[i]`` (n, 2)
+    [rad] (the row's start posture, perturbed as an episode's start) to a drawn gap.  The
+    others are later swings: they start at rest where the catch of a drawn previous gap left
+    the robot, that gap's inverse kinematics in the other hand's frame (links swapped) seen
+    from this hand (:func:`swapped_frame`), as :func:`brachx.control.plans.course_problems`
+    chains them.  Gaps and height steps are uniform over ``spec``'s ranges; ``spec`` is
+    checked against ``cfg`` (default: the nominal robot) as :func:`draw_courses` does.
+    """
+    spec = spec.validate()
+    problem = spec_problem(spec, cfg or default_robot())
+    if problem:
+        raise ConfigError(f"CourseSpec.{'/'.join(problem[0])}: {problem[1]}")
+    if not 0.0 <= first_fraction <= 1.0:
+        raise ConfigError(f"first_fraction = {first_fraction!r} must be in [0, 1]")
+    lengths = np.asarray(lengths, np.float64)
+    n = lengths.shape[0]
+    keys = jax.random.split(jax.random.key(seed), 5)
+    u = lambda key, lo, hi: np.asarray(  # noqa: E731
+        jax.random.uniform(key, (n,), jnp.float32, lo, hi), np.float64
+    )
+    first = u(keys[0], 0.0, 1.0) < first_fraction
+    bar = np.stack(
+        [u(keys[1], spec.gap_min, spec.gap_max), u(keys[2], spec.step_min, spec.step_max)], 1
+    )
+    prev = np.stack(
+        [u(keys[3], spec.gap_min, spec.gap_max), u(keys[4], spec.step_min, spec.step_max)], 1
+    )
+    start = np.array(
+        [
+            first_starts[i]
+            if first[i]
+            else swapped_frame(reach_posture(lengths[i, 1], lengths[i, 0], *prev[i]))
+            for i in range(n)
+        ],
+        np.float64,
+    )
+    return Swings(start=start, bar=bar, first=first)

@@ -12,6 +12,7 @@ import pytest
 from brachx.app import cli
 from brachx.control import pd
 from brachx.datasets import experts
+from brachx.robot.config import default_robot
 from brachx.utils.configs import load_config
 from brachx.utils.paths import CONFIGS_DIR, REPO_ROOT
 
@@ -102,3 +103,42 @@ def test_experts_job_tiny_and_resumed_after_a_kill(tmp_path, kill_when, capsys):
     assert resumed.config == data.config
     for key, v in data.arrays.items():
         np.testing.assert_array_equal(resumed.arrays[key], v, err_msg=key)
+
+
+def test_course_experts_swing_from_their_starts_to_their_own_bars(tmp_path, capsys):
+    """``targets=course``: each expert swings a drawn swing of a course, from a course's start
+    or from where a drawn catch left it, and its plan ends with the hand on its own bar."""
+    c = _tiny_config()
+    c.update(targets="course", gap_min=0.36, gap_max=0.5, first_fraction=0.5, seed=3)
+    assert cli.train(c, tmp_path) == 0
+    a = experts.load_experts(tmp_path / "experts.npz", converged_only=False).arrays
+    bar = a["bar_offset"]
+    assert bar.shape == (3, 2) and len({tuple(b) for b in bar}) == 3
+    assert np.all((bar[:, 0] >= 0.36) & (bar[:, 0] <= 0.5))
+    assert np.all((bar[:, 1] >= -0.08) & (bar[:, 1] <= 0.08))
+    assert np.all(a["converged"]), capsys.readouterr().out[-2000:]
+    (l1, l2), (q1, q2) = a["link_length"].T, a["xF"][:, :2].T
+    x = l1 * np.sin(q1) + l2 * np.sin(q1 + q2)
+    hand = np.stack([x, -l1 * np.cos(q1) - l2 * np.cos(q1 + q2)], 1)
+    np.testing.assert_allclose(hand, bar, atol=1e-9)  # the target posture reaches the bar
+    np.testing.assert_allclose(a["x_opt"][:, -1], a["xF"], atol=1e-6)
+    assert np.all(a["hand_error"] < 0.10)  # PD's rollout ends near its own bar
+    # a file from before course targets holds row swings: the next bar of the row
+    row = experts.load_experts(experts.SHIPPED_EXPERTS).arrays["bar_offset"]
+    np.testing.assert_allclose(row, np.tile([default_robot().spacing, 0.0], (len(row), 1)))
+
+
+@pytest.mark.parametrize(
+    "over, words",
+    [
+        (dict(gap_min=0.5, gap_max=0.4), "config.gap_min=0.5 must not exceed config.gap_max=0.4"),
+        (dict(gap_max=0.7), "config.gap_max=0.7, config.step_min=-0.08, config.step_max=0.08"),
+    ],
+)
+def test_course_targets_with_bad_ranges_are_refused(tmp_path, capsys, over, words):
+    c = _tiny_config()
+    c.update(targets="course", **over)
+    assert cli.train(c, tmp_path / "run") == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and words in err, err
+    assert not (tmp_path / "run").exists()

@@ -111,3 +111,35 @@ def test_a_flight_gap_is_refused_unless_flights_are_allowed():
     bars[2:, 0] += far - 0.75 + 0.01
     with pytest.raises(ConfigError, match=f"bar 2 at .* is beyond any flight.* = {far:.4f} m"):
         course.check_course(bars, cfg, flight=True)
+
+
+def _hand(l1: float, l2: float, q) -> tuple[float, float]:
+    """The swinging grasp point (x, z) from the holding bar of links l1 (holding), l2 [m]."""
+    x = l1 * math.sin(q[0]) + l2 * math.sin(q[0] + q[1])
+    return (x, -l1 * math.cos(q[0]) - l2 * math.cos(q[0] + q[1]))
+
+
+def test_drawn_swings_start_where_the_last_catch_left_the_robot():
+    spec = course.CourseSpec(gap_min=0.32, gap_max=0.5, step_min=-0.05, step_max=0.07)
+    rng = np.random.default_rng(0)
+    lengths = 0.3 + rng.uniform(-0.03, 0.03, (400, 2))
+    firsts = rng.uniform(-1.0, 1.0, (400, 2))
+    s = course.draw_swings(spec, lengths, firsts, seed=4, first_fraction=0.25)
+    assert s.start.shape == s.bar.shape == (400, 2) and s.first.shape == (400,)
+    assert 0.18 < s.first.mean() < 0.32  # about the share asked for
+    assert np.all((s.bar[:, 0] >= 0.32) & (s.bar[:, 0] <= 0.5))
+    assert np.all((s.bar[:, 1] >= -0.05) & (s.bar[:, 1] <= 0.07))
+    np.testing.assert_array_equal(s.start[s.first], firsts[s.first])
+    later = np.flatnonzero(~s.first)
+    for i in later:
+        # the released hand starts on the bar before: behind and within the drawn ranges
+        dx, dz = _hand(lengths[i, 0], lengths[i, 1], s.start[i])
+        assert 0.32 - 1e-9 <= -dx <= 0.5 + 1e-9 and -0.05 - 1e-9 <= -dz <= 0.07 + 1e-9
+    assert len({tuple(np.round(s.start[i], 6)) for i in later}) == later.size  # not copies
+    again = course.draw_swings(spec, lengths, firsts, seed=4)
+    np.testing.assert_array_equal(again.bar, s.bar)
+    assert not np.allclose(course.draw_swings(spec, lengths, firsts, seed=5).bar, s.bar)
+    with pytest.raises(ConfigError, match="first_fraction = 1.5"):
+        course.draw_swings(spec, lengths, firsts, seed=4, first_fraction=1.5)
+    with pytest.raises(ConfigError, match="CourseSpec.gap_max/step_min/step_max: .* beyond"):
+        course.draw_swings(course.CourseSpec(gap_min=0.55, gap_max=0.7), lengths, firsts, 0)
