@@ -93,9 +93,10 @@ def check_dt(s) -> dict[str, float]:
             mx, x0, jnp.zeros((1, env.num_steps, 1))
         )
         k = int(round(st.swing_time / env.control_dt)) - 1
-        met = swing_env.swing_metrics(jax.tree.map(lambda a: a[0], rec), pool.target_xz, env)
+        bar = pool.target_xz[0]
+        met = swing_env.swing_metrics(jax.tree.map(lambda a: a[0], rec), bar, env)
         out[f"hand_err_at_T_{dt * 1e3:.0f}ms"] = float(
-            np.linalg.norm(np.asarray(rec["hand"][0, k]) - np.asarray(pool.target_xz))
+            np.linalg.norm(np.asarray(rec["hand"][0, k]) - np.asarray(bar))
         )
         out[f"success_{dt * 1e3:.0f}ms"] = float(met["success"])
         out[f"energy_{dt * 1e3:.0f}ms"] = float(met["energy"])

@@ -181,8 +181,8 @@ class SwingBraxEnv(Env):
         t_after = (k + 1) * s.control_dt
         obs = swing.observation(d_new, t_after, self._context(state.info["robot"]))
         dist, speed = swing.hand_kinematics(
-            swing.grasp_xz(d_new, site)[None], swing.grasp_xz(d, site), self.pool.target_xz,
-            s.control_dt,
+            swing.grasp_xz(d_new, site)[None], swing.grasp_xz(d, site),
+            self.pool.target_xz[state.info["robot"]], s.control_dt,
         )  # fmt: skip
         finite = jnp.all(jnp.isfinite(d_new.qpos)) & jnp.all(jnp.isfinite(obs))
         success = swing.catches(dist[0], speed[0], t_after, s) & finite

@@ -12,6 +12,13 @@ its timestep raised from 2 ms to ``sim_dt`` (implicitfast integrator; see
 docs/gail.md for the accuracy check) and the torque held for ``substeps``
 simulation steps (control period ``substeps * sim_dt``).
 
+Course swings (the conditioned policy's training): a pool built with a
+:class:`brachx.robot.course.CourseSpec` gives each robot its own swing of a course
+(:func:`brachx.robot.course.draw_swings`): its start posture and its target bar's offset
+``bar`` (dx, dz) from the holding bar, which a policy with bar inputs reads after the robot
+context (:data:`INPUT_NAMES`, :func:`pool_inputs`); without one every robot swings along
+the row (target one ``spacing`` ahead at the same height).
+
 Perturbed robots: building and compiling an MjModel costs about 40 ms, so a
 :class:`RobotPool` of P robots (link masses x U(1 - r_m, 1 + r_m), link
 lengths + U(-r_l, r_l)) is built once per training run and stacked with
@@ -40,7 +47,7 @@ import jax.numpy as jnp
 import numpy as np
 from mujoco import mjx
 
-from brachx.robot import mjcf, servo, sim, swing_model
+from brachx.robot import course, mjcf, servo, sim, swing_model
 from brachx.robot.batch import batched_mjx_model, take
 from brachx.robot.config import RobotConfig, default_robot
 from brachx.robot.perturb import (
@@ -59,6 +66,10 @@ OBS_DIM = 5  # [t, q1, q2, dq1, dq2]
 # Holding frame: link 1 is the holding hand's link (see :func:`holding_context`).
 CONTEXT_NAMES = ("l1", "l2", "m1", "m2")  # link lengths [m], link masses [kg] (RobotConfig)
 CONTEXT_DIM = len(CONTEXT_NAMES)
+# The target bar's offset from the holding bar [m], the inputs of a policy conditioned on the
+# next bar (after the robot context).
+BAR_NAMES = ("bar_dx", "bar_dz")
+INPUT_NAMES = CONTEXT_NAMES + BAR_NAMES  # every input a policy may append, in this order
 
 
 def robot_context(cfg: RobotConfig) -> np.ndarray:
@@ -108,8 +119,9 @@ class RobotPool(NamedTuple):
     mass_scale: np.ndarray  # (P, 2) [-]
     length_offset: np.ndarray  # (P, 2) [m]
     context: jax.Array  # (P, 4) robot context, :func:`robot_context` of each robot
+    bar: jax.Array  # (P, 2) offset (dx, dz) of each robot's target bar from its holding bar [m]
     hand_site: int  # site id of grasp_b
-    target_xz: jax.Array  # (2,) target bar axis (x, z) [m]
+    target_xz: jax.Array  # (P, 2) each robot's target bar axis (x, z) [m]
     build_s: float  # wall time of the build [s]
 
 
@@ -119,16 +131,26 @@ def build_pool(
     sim_dt: float,
     ranges: Ranges = PAPER_RANGES,
     base: RobotConfig | None = None,
+    swings: course.CourseSpec | None = None,
 ) -> RobotPool:
     """Build ``size`` perturbed swing models (robot 0 nominal), timestep ``sim_dt``; link masses
-    and lengths perturbed over ``ranges`` (its angle range is drawn per epoch, not here)."""
+    and lengths perturbed over ``ranges`` (its angle range is drawn per epoch, not here).
+    With ``swings``, each robot swings its own swing of a course drawn from that distribution
+    (:func:`brachx.robot.course.draw_swings`, ``seed`` again); else along the row."""
     pert = sample_perturbations(jax.random.key(seed), size, ranges)
     pert = Perturbation(
         mass_scale=np.concatenate([np.ones((1, 2)), pert.mass_scale[1:]]),
         length_offset=np.concatenate([np.zeros((1, 2)), pert.length_offset[1:]]),
         angle_offset=np.zeros((size, 2)),
     )
-    return pool_of(pert, sim_dt, ranges, base)
+    if swings is None:
+        return pool_of(pert, sim_dt, ranges, base)
+    base = base or default_robot()
+    cfgs = [perturbed_robot(base, pert, i) for i in range(size)]
+    lengths = np.array([[c.link_length1, c.link_length2] for c in cfgs])
+    first = np.array([mjcf.start_posture(c) for c in cfgs], np.float64)
+    drawn = course.draw_swings(swings, lengths, first, seed, cfg=base)
+    return pool_of(pert, sim_dt, ranges, base, drawn.start, drawn.bar)
 
 
 def pool_of(
@@ -136,13 +158,17 @@ def pool_of(
     sim_dt: float,
     ranges: Ranges = PAPER_RANGES,
     base: RobotConfig | None = None,
+    q_start: np.ndarray | None = None,
+    bar: np.ndarray | None = None,
 ) -> RobotPool:
-    """The swing models of the perturbations ``pert`` (start postures + their angle offsets);
-    ``ranges`` normalise the perturbation magnitudes (the curriculum's scale)."""
+    """The swing models of the perturbations ``pert``; ``ranges`` normalise the perturbation
+    magnitudes (the curriculum's scale).  Robot i starts at ``q_start[i]`` (P, 2) [rad]
+    (None: its start posture + its angle offset) and swings to the bar ``bar[i]`` (P, 2) [m]
+    from its holding bar (None: the row's next bar, ``spacing`` ahead at the same height)."""
     t0 = time.perf_counter()
     base = base or default_robot()
     size = pert.mass_scale.shape[0]
-    models, q_start, context = [], [], []
+    models, starts, context = [], [], []
     for i in range(size):
         cfg = perturbed_robot(base, pert, i)
         context.append(robot_context(cfg))
@@ -150,7 +176,9 @@ def pool_of(
         m = swing_model.build_swing_model(cfg, hand_b="servo")
         m.opt.timestep = sim_dt
         models.append(m)
-        q_start.append(np.asarray(mjcf.start_posture(cfg)) + pert.angle_offset[i])
+        starts.append(np.asarray(mjcf.start_posture(cfg)) + pert.angle_offset[i])
+    q_start = np.asarray(starts) if q_start is None else np.asarray(q_start, np.float64)
+    bar = np.tile([base.spacing, 0.0], (size, 1)) if bar is None else np.asarray(bar, np.float64)
     mx, in_axes = batched_mjx_model(models)
     norm = np.concatenate(
         [
@@ -162,15 +190,22 @@ def pool_of(
     return RobotPool(
         mx=mx,
         in_axes=in_axes,
-        q_start=jnp.asarray(np.asarray(q_start), jnp.float32),
+        q_start=jnp.asarray(q_start, jnp.float32),
         magnitude=jnp.asarray(norm.max(axis=1), jnp.float32),
         mass_scale=pert.mass_scale,
         length_offset=pert.length_offset,
         context=jnp.asarray(np.stack(context), jnp.float32),
+        bar=jnp.asarray(bar, jnp.float32),
         hand_site=int(models[0].site("grasp_b").id),
-        target_xz=jnp.asarray([base.spacing, base.bar_height], jnp.float32),
+        target_xz=jnp.asarray(bar + [0.0, base.bar_height], jnp.float32),
         build_s=time.perf_counter() - t0,
     )
+
+
+def pool_inputs(pool: RobotPool, idx: jax.Array, n: int) -> jax.Array:
+    """(len(idx), n) the first ``n`` of :data:`INPUT_NAMES` for robots ``idx`` of ``pool``:
+    nothing (0), the robot context (4), or the context and the target bar's offset (6)."""
+    return jnp.concatenate([pool.context[idx], pool.bar[idx]], axis=-1)[:, :n]
 
 
 def select(pool: RobotPool, idx: jax.Array) -> mjx.Model:

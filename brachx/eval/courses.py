@@ -10,7 +10,9 @@ Controllers (by name):
 * ``gail``      the shipped learned swing policy (``gail_checkpoint``; it reads no bar
                 position: it was trained on the equal row, and is here as the baseline a
                 conditioned policy has to beat);
-* ``gail@DIR``  the learned policy of checkpoint ``DIR``.
+* ``gail@DIR``  the learned policy of checkpoint ``DIR``; a policy conditioned on the next
+                bar (``bar_inputs``, docs/courses.md) reads each swing's target bar
+                offset from its holding bar (:func:`brachx.learn.gail.contexts`).
 
 :class:`CourseRunner` is a :class:`brachx.eval.runner.Runner` whose cells draw their
 courses from the job's :class:`brachx.robot.course.CourseSpec` (or take the one explicit
@@ -252,7 +254,7 @@ class CourseRunner(Runner):
                 policy = self._course_lqr
                 info["lqr_gains_s"] = time.perf_counter() - t1
         else:
-            policy, pp = self.gail(controller), gail.contexts(cell.cfgs)
+            policy, pp = self.gail(controller), gail.contexts(cell.cfgs, courses)
             conv = np.ones((n, h), bool)
             gains, kw = self.gains, {"n_steps": budget}
         res, timings = rollouts.run(*rollout_args(policy, pp, gains), progress, **kw)

@@ -40,7 +40,9 @@ from brachx.learn.gail import (
     save_policy,
 )
 from brachx.learn.gail.checkpoint import REMAKE, manager, policy_arrays
+from brachx.learn.gail.inputs import course_spec
 from brachx.learn.gail.settings import GENERATOR_FIELDS, REWARD_TYPES
+from brachx.robot.course import CourseSpec
 from brachx.robot.perturb import PAPER_RANGES
 from brachx.utils.checkpoints import committed
 from brachx.utils.checks import (
@@ -98,6 +100,7 @@ FIELDS: dict[str, Any] = {
     "success_early": Real(lo=0, hi=10),  # [s]; at most swing_time
     "hidden": Widths(),
     "robot_inputs": Flag(),
+    "bar_inputs": Flag(),
     "disc_hidden": Widths(),
     "init_std": Real(lo=1e-6, hi=10),  # [N m]; its log is a parameter
     "noise_corr_time": Real(lo=0, hi=10),  # [s]
@@ -200,6 +203,7 @@ class _Run(NamedTuple):
     chunk: Callable  # jitted: ``every`` epochs
     chunk_tail: Callable  # jitted: ``every`` epochs of which the first n_left count
     init: Callable  # jitted trainer.init
+    swings: CourseSpec | None  # the experts' course distribution (None: the row)
 
 
 @functools.lru_cache(maxsize=2)
@@ -207,8 +211,9 @@ def _compiled_run(s: Settings, experts_file: str, every: int) -> _Run:
     """Pool, experts, trainer and the jitted chunks of a run; cached so that a run resumed in
     the same process (or the same settings trained again) builds and compiles nothing twice."""
     data = experts.load_experts(experts_file)
-    expert = expert_pairs(data, s.robot_inputs)
-    pool = build_pool(s)
+    expert = expert_pairs(data, s.robot_inputs, s.bar_inputs)
+    swings = course_spec(data)  # course experts: every pool robot on a swing of a course
+    pool = build_pool(s, swings=swings)
     dagger = make_dagger(s, data) if s.uses_dagger else None
     tr = make_trainer(s, pool, expert, dagger)
 
@@ -226,7 +231,7 @@ def _compiled_run(s: Settings, experts_file: str, every: int) -> _Run:
 
         return jax.lax.scan(body, state, jnp.arange(every))
 
-    return _Run(pool, expert, tr, chunk, chunk_tail, jax.jit(tr.init))
+    return _Run(pool, expert, tr, chunk, chunk_tail, jax.jit(tr.init), swings)
 
 
 def run(config: Any, workdir: str | os.PathLike) -> dict[str, Any]:
@@ -379,7 +384,9 @@ def run(config: Any, workdir: str | os.PathLike) -> dict[str, Any]:
         t0 = time.perf_counter()
         # held-out robots (other pool seeds) at the paper's ranges and at 1.5x them
         for name, scale, k in (("eval_in", 1.0, 1), ("eval_1.5x", 1.5, 2)):
-            held = build_pool(s, range_scale=scale, seed=s.pool_seed + 1000 * k)
+            held = build_pool(
+                s, range_scale=scale, seed=s.pool_seed + 1000 * k, swings=compiled.swings
+            )
             ev = evaluate(
                 policy,
                 held,

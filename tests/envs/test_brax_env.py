@@ -103,10 +103,11 @@ def test_steps_are_the_rollouts_physics(swing_run):
     mine = np.concatenate([s0.obs[None], obs[: H - 1]], axis=0)  # (H, 4, 9)
     np.testing.assert_allclose(np.moveaxis(mine, 0, 1), ref["obs"], atol=2e-5, rtol=1e-5)
     np.testing.assert_allclose(metrics["energy"][:H].T, ref["work"], atol=1e-6, rtol=1e-4)
-    met = jax.vmap(lambda r: swing.swing_metrics(r, pool.target_xz, s))(ref)
+    bars = pool.target_xz[jnp.asarray(IDX)]
+    met = jax.vmap(lambda r, bar: swing.swing_metrics(r, bar, s))(ref, bars)
     np.testing.assert_array_equal(metrics["success"][:H].sum(0) > 0, np.asarray(met["success"]))
-    dist, _ = jax.vmap(lambda h, h0: swing.hand_kinematics(h, h0, pool.target_xz, s.control_dt))(
-        ref["hand"], ref["hand0"]
+    dist, _ = jax.vmap(lambda h, h0, bar: swing.hand_kinematics(h, h0, bar, s.control_dt))(
+        ref["hand"], ref["hand0"], bars
     )
     np.testing.assert_allclose(-reward[:H].T, dist, atol=1e-5)
 

@@ -24,7 +24,9 @@ from brachx.datasets import experts
 from brachx.envs import swing as swing_env
 from brachx.jobs import gail as gail_job
 from brachx.learn import gail
+from brachx.robot import course as course_lib
 from brachx.robot.config import default_robot
+from brachx.robot.course import CourseSpec
 from brachx.robot.perturb import Ranges
 from brachx.utils.configs import config_dict, load_config
 from brachx.utils.errors import CheckpointError
@@ -406,3 +408,59 @@ def test_after_the_handover_the_elbow_is_damped(tmp_path):
     assert float(damp(ctx, obs.at[0].set(0.5), br.initial_state(2))) != pytest.approx(
         -2.0 * 2.0, abs=1e-6
     )
+
+
+def test_bar_inputs_reach_experts_pool_and_the_full_model_policy(tmp_path):
+    """A policy conditioned on the next bar: the experts' pairs carry each expert's own bar
+    after the robot context, a course pool gives each robot its own swing and bar, and in the
+    full model the policy reads the bar of the swing under way."""
+    data = experts.load_experts(small_experts_path())
+    bars = np.stack([np.linspace(0.3, 0.5, 16), np.linspace(-0.08, 0.08, 16)], 1)
+    data = data._replace(arrays={**data.arrays, "bar_offset": bars})
+    e11 = gail.expert_pairs(data, robot_inputs=True, bar_inputs=True)
+    e9 = gail.expert_pairs(data, robot_inputs=True)
+    assert e11.obs.shape[1] == 11
+    np.testing.assert_array_equal(np.asarray(e11.obs[:, :9]), np.asarray(e9.obs))
+    steps = data.states.shape[1] - 1
+    np.testing.assert_allclose(np.asarray(e11.obs[::steps, 9:]), bars, rtol=1e-6)
+    with pytest.raises(ValueError, match="bar_inputs = True needs robot_inputs = True"):
+        gail.Settings.from_config(tiny_config(bar_inputs=True, robot_inputs=False))
+
+    spec = CourseSpec(gap_min=0.35, gap_max=0.45)
+    pool = swing_env.build_pool(6, 2, 0.004, Ranges(0.2, 0.03), swings=spec)
+    b = np.asarray(pool.bar)
+    assert np.all((b[:, 0] >= 0.35) & (b[:, 0] <= 0.45)) and len(np.unique(b[:, 0])) == 6
+    np.testing.assert_allclose(np.asarray(pool.target_xz), b + [0, default_robot().bar_height])
+    idx = jnp.asarray([4, 1])
+    full = np.asarray(swing_env.pool_inputs(pool, idx, 6))
+    np.testing.assert_array_equal(full[:, :4], np.asarray(pool.context)[[4, 1]])
+    np.testing.assert_array_equal(full[:, 4:], b[[4, 1]])
+    assert swing_env.pool_inputs(pool, idx, 0).shape == (2, 0)
+    row = swing_env.build_pool(2, 2, 0.004, Ranges(0.2, 0.03))  # the row: one spacing ahead
+    np.testing.assert_allclose(np.asarray(row.bar), [[default_robot().spacing, 0.0]] * 2)
+
+    p = _random_policy(context=swing_env.INPUT_NAMES, torque_scale=0.1)  # never clipped
+    gail.save_policy(tmp_path / "pol", p)
+    q = gail.load_policy(tmp_path / "pol")
+    assert q.context == swing_env.INPUT_NAMES and q.in_dim == 11
+    meta = json.loads((tmp_path / "pol" / "meta.json").read_text())
+    assert meta["obs_names"][9:] == ["bar_dx", "bar_dz"] and "target bar" in meta["inputs"]
+    courses = course_lib.draw_courses(CourseSpec(handholds=3), 2, 5)
+    ctx = gail.contexts([default_robot()] * 2, courses)
+    assert ctx.shape == (2, 4 + 2 * 3)
+    np.testing.assert_allclose(ctx[1, 4:].reshape(3, 2), course_lib.gaps(courses[1])[1:], rtol=1e-6)
+    pol = gail.gail_policy(str(tmp_path / "pol"))
+    obs = jnp.asarray([0.3, -0.5, -1.2, 1.0, 2.0])
+    torques = []
+    for k in range(4):  # swing 3 and after: the last bar
+        ctrl = br.initial_state(2)._replace(swing=jnp.int32(k))
+        tk = float(pol(jnp.asarray(ctx[1]), obs, ctrl))
+        want = jnp.concatenate(
+            [obs, jnp.asarray(ctx[1, :4]), jnp.asarray(ctx[1, 4 + 2 * min(k, 2) :][:2])]
+        )
+        assert float(q(want)[0]) == pytest.approx(tk, abs=1e-6)
+        torques.append(tk)
+    assert torques[0] != torques[1] and torques[3] == torques[2]
+    # along the row every swing reads (spacing, 0)
+    row_ctx = gail.contexts([default_robot()])[0]
+    np.testing.assert_allclose(row_ctx[4:], [default_robot().spacing, 0.0], rtol=1e-6)

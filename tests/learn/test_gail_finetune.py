@@ -126,7 +126,7 @@ def test_job_rolls_out_on_the_full_model_labels_both_hands_and_exports(finetuned
     x0, y0 = x[:n0], y[:n0]
     refs, conv, _ = plans.plan_references(cfgs, q0, hand_b=str(c.plan_model))
     assert conv.all()
-    ctx = gail.contexts(cfgs)  # hand A holding; hand B holding swaps the links
+    ctx = gail.contexts(cfgs)[:, :4]  # hand A holding; hand B holding swaps the links
     robot, holding = np.full(n0, -1), np.full(n0, -1)
     for i in range(2):
         for h, cx in enumerate((ctx[i], swing_env.robot_context(swapped(cfgs[i])))):

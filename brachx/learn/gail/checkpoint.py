@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from brachx.envs.swing import CONTEXT_NAMES, OBS_DIM
+from brachx.envs.swing import CONTEXT_NAMES, INPUT_NAMES, OBS_DIM
 from brachx.learn.gail.networks import MLP, OBS_NAMES, GailPolicy
 from brachx.utils.checkpoints import (
     META,
@@ -56,6 +56,11 @@ def policy_meta(p: GailPolicy, info: dict | None = None) -> dict:
             ", then link lengths l1, l2 (m) and masses m1, m2 (kg), holding hand first"
             if p.context
             else ""
+        )
+        + (
+            ", then the target bar's offset dx, dz (m) from the holding bar"
+            if len(p.context) > len(CONTEXT_NAMES)
+            else ""
         ),
         "outputs": "elbow torque (N m): torque_scale * MLP((obs - obs_mean) / obs_std), clipped",
         "obs_names": list(OBS_NAMES) + list(p.context),
@@ -77,10 +82,10 @@ def _check_meta(meta: Any, where: Path) -> dict:
     names = meta.get("obs_names")
     if not isinstance(names, list) or tuple(names[:OBS_DIM]) != OBS_NAMES:
         raise CheckpointError(f"incompatible {KIND} checkpoint at {where}: inputs {names!r}")
-    if tuple(names[OBS_DIM:]) not in ((), CONTEXT_NAMES):
+    if tuple(names[OBS_DIM:]) not in ((), CONTEXT_NAMES, INPUT_NAMES):
         raise CheckpointError(
             f"incompatible {KIND} checkpoint at {where}: robot inputs {names[OBS_DIM:]!r},"
-            f" this brachx knows {list(CONTEXT_NAMES)}"
+            f" this brachx knows {list(INPUT_NAMES)} (or its first {len(CONTEXT_NAMES)})"
         )
     if meta.get("in_dim") != len(names) or meta.get("out_dim") != 1:
         raise CheckpointError(f"incompatible {KIND} checkpoint at {where}: wrong input/output size")
@@ -165,7 +170,8 @@ def _restore_meta(mgr: Any, step: int, path: Path) -> Any:
 def load_policy(path: str | os.PathLike) -> GailPolicy:
     """The policy at ``path``: ``policy(obs (..., D)) -> tau (..., 1)`` [N m], jittable.
 
-    D = ``policy.in_dim``: 5, or 9 for a policy with robot inputs (``policy.context``).
+    D = ``policy.in_dim``: 5, 9 for a policy with robot inputs, 11 with bar inputs too
+    (``policy.context``).
 
     ``path`` is an exported policy (``meta.json`` + ``state/``) or a training
     checkpoint directory (``<workdir>/checkpoints``; its latest step is used).

@@ -3,7 +3,9 @@
 In the full model the policy reads the brachiation controller's observation
 (:func:`brachx.control.brachiation.observe`: [t since the swing began, q1, q2, dq1, dq2]
 in the holding frame) and, for a policy with robot inputs, the episode's robot
-(:func:`brachx.envs.swing.robot_context`) turned to the holding frame.  It drives the
+(:func:`brachx.envs.swing.robot_context`) turned to the holding frame; a policy conditioned
+on the next bar then reads the current swing's target bar offset (dx, dz) from the holding
+bar.  The per-episode input that carries both is :func:`contexts`.  It drives the
 elbow for the first ``handover`` seconds of a swing (it was trained on swings of 1.0 s);
 after that, through the hold, the release and the hang from the new bar, the elbow is
 only damped, ``-kd * dq2``.
@@ -18,11 +20,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from brachx.control.brachiation import PD_KD, CtrlState
-from brachx.envs.swing import holding_context, robot_context
+from brachx.control.brachiation import PD_KD, CtrlState, per_swing
+from brachx.envs.swing import CONTEXT_DIM, holding_context, robot_context
 from brachx.learn.gail.checkpoint import load_policy
 from brachx.learn.gail.networks import GailPolicy
 from brachx.robot.config import RobotConfig, default_robot
+from brachx.robot.course import gaps
 
 DEFAULT_HANDOVER = 1.0  # [s]: the policy's training horizon
 DEFAULT_KD = PD_KD  # elbow damping after the handover [N m s/rad]: the PD's Kd
@@ -36,13 +39,23 @@ def check_handover(handover: float) -> float:
 
 
 def policy_input(
-    net: GailPolicy, obs: jax.Array, holding: jax.Array, context: jax.Array
+    net: GailPolicy,
+    obs: jax.Array,
+    holding: jax.Array,
+    context: jax.Array,
+    swing: jax.Array | int = 0,
 ) -> jax.Array:
     """What ``net`` reads in the full model: ``obs`` (5,), then for a policy with robot
-    inputs the robot's ``context`` (4,) in the holding frame."""
+    inputs the robot part of ``context`` (4 + 2 S,) (:func:`contexts`) in the holding frame,
+    then for a policy with bar inputs the target bar offset of swing ``swing`` (the last
+    of the S for the swings after)."""
     if not net.context:
         return obs
-    return jnp.concatenate([obs, holding_context(jnp.asarray(context), holding)])
+    ctx = jnp.asarray(context)
+    parts = [obs, holding_context(ctx[:CONTEXT_DIM], holding)]
+    if len(net.context) > CONTEXT_DIM:
+        parts.append(per_swing(ctx[CONTEXT_DIM:].reshape(-1, 2), swing))
+    return jnp.concatenate(parts)
 
 
 def elbow_torque(
@@ -52,10 +65,12 @@ def elbow_torque(
     holding: jax.Array,
     kd: float | jax.Array = DEFAULT_KD,
     handover: float = DEFAULT_HANDOVER,
+    swing: jax.Array | int = 0,
 ) -> jax.Array:
     """Elbow torque () [N m] of ``net`` in the full model (``net`` may be traced, e.g. while
-    it is fine-tuned): the policy up to ``handover`` [s] into the swing, then ``-kd dq2``."""
-    tau = jnp.reshape(net(policy_input(net, obs, holding, context)), ())
+    it is fine-tuned) in swing ``swing``: the policy up to ``handover`` [s] into the swing,
+    then ``-kd dq2``."""
+    tau = jnp.reshape(net(policy_input(net, obs, holding, context, swing)), ())
     return jnp.where(obs[0] <= handover, tau, -kd * obs[4])
 
 
@@ -63,14 +78,15 @@ def net_policy(
     kd: float | jax.Array = DEFAULT_KD, handover: float = DEFAULT_HANDOVER
 ) -> Callable[[tuple[GailPolicy, jax.Array], jax.Array, CtrlState | None], jax.Array]:
     """The full-model swing controller of any policy network as ``policy((net, context
-    (4,)), obs (5,), ctrl) -> torque`` [N m]: the network is a parameter, not a constant,
+    (4 + 2 S,)), obs (5,), ctrl) -> torque`` [N m]: the network is a parameter, not a constant,
     so policies of one architecture (one pytree structure) share one compiled rollout."""
     check_handover(handover)
 
     def policy(params, obs: jax.Array, ctrl: CtrlState | None = None) -> jax.Array:
         net, context = params
         h = jnp.int32(0) if ctrl is None else ctrl.holding
-        return elbow_torque(net, context, obs, h, kd, handover)
+        k = jnp.int32(0) if ctrl is None else ctrl.swing
+        return elbow_torque(net, context, obs, h, kd, handover, k)
 
     return policy
 
@@ -78,11 +94,11 @@ def net_policy(
 def gail_policy(
     checkpoint: str, kd: float | jax.Array = DEFAULT_KD, handover: float = DEFAULT_HANDOVER
 ) -> Callable[[jax.Array, jax.Array, jax.Array | None], jax.Array]:
-    """The policy of ``checkpoint`` as ``policy(context (4,), obs (5,), ctrl) -> torque``
+    """The policy of ``checkpoint`` as ``policy(context (4 + 2 S,), obs (5,), ctrl) -> torque``
     (``ctrl`` the :class:`brachx.control.brachiation.CtrlState`; ``None`` means hand A holds).
 
-    ``context`` is the episode's :func:`brachx.envs.swing.robot_context` (a policy with the
-    paper's 5-D input ignores it); see :func:`contexts`.
+    ``context`` is the episode's row of :func:`contexts` (a policy with the paper's 5-D input
+    ignores it).
     """
     return bound_policy(load_policy(checkpoint), kd, handover)
 
@@ -90,21 +106,28 @@ def gail_policy(
 def bound_policy(
     net: GailPolicy, kd: float | jax.Array = DEFAULT_KD, handover: float = DEFAULT_HANDOVER
 ) -> Callable[[jax.Array, jax.Array, jax.Array | None], jax.Array]:
-    """A loaded network as ``policy(context (4,), obs (5,), ctrl) -> torque`` (see
+    """A loaded network as ``policy(context (4 + 2 S,), obs (5,), ctrl) -> torque`` (see
     :func:`gail_policy`): :func:`net_policy` with ``net`` bound."""
     pol = net_policy(kd, handover)
     return lambda context, obs, ctrl=None: pol((net, context), obs, ctrl)
 
 
-def contexts(cfgs: list[RobotConfig]) -> np.ndarray:
-    """(n, 4) robot contexts of the episodes' robots, the per-episode input of
-    :func:`gail_policy`."""
-    return np.stack([robot_context(c) for c in cfgs])
+def contexts(cfgs: list[RobotConfig], courses: np.ndarray | None = None) -> np.ndarray:
+    """(n, 4 + 2 S) per-episode inputs of :func:`gail_policy`: the robot context of each
+    episode's robot, then the offset (dx, dz) [m] of each swing's target bar from its holding
+    bar: S = 1, (spacing, 0) for every swing along the row, or the H swings of ``courses``
+    (n, H + 2, 2) (swing k hangs from bar k + 1, :mod:`brachx.robot.course`)."""
+    robots = np.stack([robot_context(c) for c in cfgs])
+    if courses is None:
+        bars = np.array([[c.spacing, 0.0] for c in cfgs])
+    else:
+        bars = np.stack([gaps(b)[1:].reshape(-1) for b in courses])
+    return np.concatenate([robots, bars], axis=1).astype(np.float32)
 
 
 def gail_swing(checkpoint: str, kd: float | jax.Array = DEFAULT_KD, cfg: RobotConfig | None = None):
     """The policy of ``checkpoint`` for one robot ``cfg`` (default: the nominal robot) as
     ``swing_fn(obs (5,), ctrl) -> elbow torque`` [N m]."""
     pol = gail_policy(checkpoint, kd)
-    context = jnp.asarray(robot_context(cfg or default_robot()))
+    context = jnp.asarray(contexts([cfg or default_robot()])[0])
     return lambda obs, ctrl=None: pol(context, obs, ctrl)

@@ -82,7 +82,8 @@ class Dagger(NamedTuple):
 
 
 def expert_pool(data: experts.ExpertData, sim_dt: float) -> RobotPool:
-    """The expert dataset's own robots, robot k = expert k, starting at its ``x0`` posture.
+    """The expert dataset's own robots, robot k = expert k, starting at its ``x0`` posture
+    and swinging to its bar (``bar_offset``).
 
     For DAgger relabelling (:func:`expert_torque`): a rollout on robot k from
     ``q_start[k]`` with no angle perturbation starts where expert k started.
@@ -94,7 +95,8 @@ def expert_pool(data: experts.ExpertData, sim_dt: float) -> RobotPool:
         angle_offset=np.asarray(a["angle_offset"], np.float64),
     )
     ranges = Ranges(float(cfg["mass_range"]), float(cfg["length_range"]))
-    return pool_of(pert, sim_dt, ranges)
+    x0 = np.asarray(a["x0"], np.float64)[:, :2]
+    return pool_of(pert, sim_dt, ranges, q_start=x0, bar=np.asarray(a["bar_offset"], np.float64))
 
 
 def make_dagger(s: Settings, data: experts.ExpertData) -> Dagger:

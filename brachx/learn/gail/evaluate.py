@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from brachx.envs import swing as swing_env
-from brachx.envs.swing import CONTEXT_NAMES, RobotPool
+from brachx.envs.swing import INPUT_NAMES, RobotPool
 from brachx.learn.gail.networks import GailPolicy
 from brachx.learn.gail.settings import Settings
 
@@ -34,26 +34,28 @@ def evaluate(
 
     in_axes, site = pool.in_axes, pool.hand_site
 
-    if policy.context not in ((), CONTEXT_NAMES):
-        raise ValueError(f"policy inputs {policy.context!r}: this pool provides {CONTEXT_NAMES}")
     n_ctx = len(policy.context)
+    if policy.context != INPUT_NAMES[:n_ctx]:
+        raise ValueError(f"policy inputs {policy.context!r}: this pool provides {INPUT_NAMES}")
 
     @jax.jit
-    def run(policy, mx_all, q_start, magnitude, target_xz, context, rng):
+    def run(policy, arrays, rng):
         # the pool's arrays are arguments (not constants), so another pool of the
         # same size reuses the compiled program (persistent cache)
-        p = pool._replace(mx=mx_all, q_start=q_start, magnitude=magnitude, target_xz=target_xz)
+        p = pool._replace(**arrays)
         idx, x0 = swing_env.sample_starts(rng, p, n, jnp.ones(()), ang)
         mx = swing_env.select(p, idx)
         noise = jnp.zeros((n, env.num_steps, 1))
         one = lambda m, x, e, c: swing_env.rollout(  # noqa: E731
             m, x, lambda o, _: policy(o), e, env, site, c
         )
-        ctx = context[idx][:, :n_ctx]
+        ctx = swing_env.pool_inputs(p, idx, n_ctx)
         rec = jax.vmap(one, in_axes=(in_axes, 0, 0, 0))(mx, x0, noise, ctx)
-        return jax.vmap(lambda r: swing_env.swing_metrics(r, target_xz, env))(rec)
+        return jax.vmap(lambda r, bar: swing_env.swing_metrics(r, bar, env))(rec, p.target_xz[idx])
 
-    m = run(policy, pool.mx, pool.q_start, pool.magnitude, pool.target_xz, pool.context, rng)
+    arrays = ("mx", "q_start", "magnitude", "context", "bar", "target_xz")
+    traced = {k: getattr(pool, k) for k in arrays}
+    m = run(policy, traced, rng)
     m = jax.tree.map(np.asarray, m)
     ok = m["success"]
     return {

@@ -26,8 +26,8 @@ from brachx.envs.swing import OBS_DIM
 
 OBS_NAMES = ("t", "q1", "q2", "dq1", "dq2")
 # Floors of the normalisation statistics: t, q [s | rad], dq [rad/s], then the robot
-# context l1, l2 [m], m1, m2 [kg].
-STD_FLOOR = np.array([0.05, 0.05, 0.05, 0.2, 0.2, 0.005, 0.005, 0.02, 0.02])
+# context l1, l2 [m], m1, m2 [kg], then the target bar's offset dx, dz [m].
+STD_FLOOR = np.array([0.05, 0.05, 0.05, 0.2, 0.2, 0.005, 0.005, 0.02, 0.02, 0.01, 0.01])
 TORQUE_SCALE_FLOOR = 0.5
 
 

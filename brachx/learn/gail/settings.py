@@ -13,7 +13,7 @@ import dataclasses
 from typing import Any
 
 from brachx import trajopt
-from brachx.envs.swing import CONTEXT_NAMES, OBS_DIM, EnvSettings
+from brachx.envs.swing import BAR_NAMES, CONTEXT_NAMES, OBS_DIM, EnvSettings
 from brachx.robot.config import RobotConfig
 from brachx.robot.perturb import PAPER_RANGES, Ranges
 from brachx.utils.checks import Choice, Flag, Int, Real, Widths, check_fields
@@ -77,6 +77,10 @@ class Settings:
     # policy and discriminator also see the robot's link lengths and masses (9-D input, not
     # the paper's 5-D [t, q, dq]); False = paper
     robot_inputs: bool = True
+    # policy and discriminator also see the target bar's offset (dx, dz) from the holding bar
+    # after the robot inputs (11-D): the policy conditioned on the next bar, trained on course
+    # experts (``targets="course"`` of the experts job); needs robot_inputs
+    bar_inputs: bool = False
     disc_hidden: tuple[int, ...] = (128, 128)  # discriminator hidden widths [-]
     init_std: float = 0.1  # initial exploration std of the torque [N m]
     noise_corr_time: float = 0.1  # AR(1) exploration noise correlation time; 0 = white [s]
@@ -138,8 +142,8 @@ class Settings:
 
     @property
     def context(self) -> tuple[str, ...]:
-        """Names of the robot inputs appended to [t, q, dq] (empty: the paper's input)."""
-        return CONTEXT_NAMES if self.robot_inputs else ()
+        """Names of the robot (and bar) inputs appended to [t, q, dq] (empty: the paper's)."""
+        return (CONTEXT_NAMES if self.robot_inputs else ()) + (BAR_NAMES if self.bar_inputs else ())
 
     @property
     def obs_dim(self) -> int:
@@ -173,6 +177,8 @@ class Settings:
         """``self`` if consistent, else a one-line ValueError naming the field and value."""
         if self.num_envs < 1 or self.pool_size < 1 or self.epochs < 0:
             raise ValueError("num_envs and pool_size must be >= 1 and epochs >= 0")
+        if self.bar_inputs and not self.robot_inputs:
+            raise ValueError("bar_inputs = True needs robot_inputs = True (they follow them)")
         if self.reward_type not in REWARD_TYPES:
             raise ValueError(f"reward_type {self.reward_type!r}: choose one of {REWARD_TYPES}")
         if self.horizon < self.swing_time or self.env.num_steps < 2:

@@ -210,9 +210,10 @@ def make_trainer(
         sd = jnp.exp(log_std(pi))
         act = lambda obs, eps: pi_mean(pi, obs, nrm) + sd * eps  # noqa: E731
         one = lambda m, x, e, c: swing_env.rollout(m, x, act, e, env, p.hand_site, c)  # noqa: E731
-        ctx = p.context[idx][:, : dim - OBS_DIM]  # (n, 4) or (n, 0)
+        ctx = swing_env.pool_inputs(p, idx, dim - OBS_DIM)  # (n, 0), (n, 4) or (n, 6)
         mx = swing_env.select(p, idx)
-        return jax.vmap(one, in_axes=(p.in_axes, 0, 0, 0))(mx, x0, noise, ctx)
+        rec = jax.vmap(one, in_axes=(p.in_axes, 0, 0, 0))(mx, x0, noise, ctx)
+        return rec | {"target": p.target_xz[idx]}  # (n, 2) each swing's bar [m]
 
     def expert_rollouts(pi, key, n, nrm=None):
         """n stochastic swings of the policy on expert robots from the experts' starts, and the
@@ -366,7 +367,7 @@ def make_trainer(
         idx, x0 = swing_env.sample_starts(k_start, pool, n, scale, angle_range)
         noise = exploration(k_noise, n) if stochastic else jnp.zeros((n, n_steps, 1))
         rec = policy_swings(pi, pool, idx, x0, noise, nrm)
-        met = jax.vmap(lambda r: swing_env.swing_metrics(r, pool.target_xz, env))(rec)
+        met = jax.vmap(lambda r: swing_env.swing_metrics(r, r["target"], env))(rec)
         return rec, met
 
     def value_of(vp, obs, nrm=None):
@@ -496,8 +497,8 @@ def make_trainer(
         r_gail = jax.nn.softplus(logit) if s.reward_type == "softplus" else logit
         r_gail = jnp.pad(r_gail, ((0, 0), (0, n_steps - n_gail)))
         dist, speed = jax.vmap(
-            lambda h, h0: swing_env.hand_kinematics(h, h0, pool.target_xz, env.control_dt)
-        )(rec["hand"], rec["hand0"])
+            lambda h, h0, bar: swing_env.hand_kinematics(h, h0, bar, env.control_dt)
+        )(rec["hand"], rec["hand0"], rec["target"])
         t_after = (jnp.arange(n_steps) + 1) * env.control_dt
         window = t_after >= s.swing_time - s.success_early
         r_arrive = window * jnp.exp(
