@@ -11,6 +11,7 @@ from pathlib import Path
 
 import ml_collections
 
+from brachx.robot.course import CourseSpec
 from brachx.utils.configs import load_config
 
 
@@ -35,4 +36,11 @@ def get_config() -> ml_collections.ConfigDict:
     c.fit_batch = 4096  # labelled states per step [-]
     c.fit_lr = 1e-4  # Adam step size [-]
     c.save_labels = False  # also write the labelled aggregate, <workdir>/labels.npz
+    # courses instead of the row (a policy conditioned on the next bar): handholds per
+    # episode (0 = one swing of the row) and the course job's gap and height-step ranges
+    c.handholds = 0
+    c.gap_min = CourseSpec.gap_min  # [m]
+    c.gap_max = CourseSpec.gap_max  # [m]
+    c.step_min = CourseSpec.step_min  # [m]
+    c.step_max = CourseSpec.step_max  # [m]
     return c

@@ -80,6 +80,9 @@ def validate(config) -> dict[str, Any]:
     }
 
 
+RANGE_FIELDS = ("gap_min", "gap_max", "step_min", "step_max")  # checked by check_ranges
+
+
 def check_ranges(config, spec: course.CourseSpec) -> None:
     """The gap and height-step fields of ``config`` (``spec`` drawn from them) ordered, and
     every bar they can draw within the nominal robot's reach and fold: a ConflictError

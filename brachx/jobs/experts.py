@@ -17,7 +17,7 @@ import numpy as np
 
 from brachx import trajopt
 from brachx.datasets.experts import TARGETS, ExpertSettings, build_dataset, save_experts
-from brachx.jobs.course import check_ranges
+from brachx.jobs import course as course_job
 from brachx.robot.config import default_robot
 from brachx.robot.swing_model import HAND_B_MODES
 from brachx.utils.checks import (
@@ -51,11 +51,8 @@ FIELDS = {
     "solve_chunk": Int(1, 100_000),  # problems per batched solve (a resumable unit)
     "hand_b": Choice(HAND_B_MODES),
     "targets": Choice(TARGETS),
-    # course targets: the ranges are checked as a course's (brachx.robot.course.CourseSpec)
-    "gap_min": Real(lo=0, lo_open=True, hi=10),  # [m]
-    "gap_max": Real(lo=0, lo_open=True, hi=10),  # [m]
-    "step_min": Real(lo=-10, hi=10),  # [m]
-    "step_max": Real(lo=-10, hi=10),  # [m]
+    # course targets: the ranges are the course job's
+    **{k: course_job.FIELDS[k] for k in course_job.RANGE_FIELDS},
     "first_fraction": Real(lo=0, hi=1),
 }
 FREE = ("job",)
@@ -66,7 +63,7 @@ def validate(c: Any) -> None:
     course job's (:func:`brachx.jobs.course.check_ranges`)."""
     check_fields(c, FIELDS, FREE)
     if c.targets == "course":
-        check_ranges(c, settings_from(ExpertSettings, c).course_spec)
+        course_job.check_ranges(c, settings_from(ExpertSettings, c).course_spec)
 
 
 def run(config: Any, workdir: str | Path) -> dict[str, Any]:

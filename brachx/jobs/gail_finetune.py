@@ -6,6 +6,8 @@ are the ones ``eval.py`` runs.  Outputs in the workdir: ``policy/`` (the fine-tu
 the GAIL checkpoint format, loadable by :func:`brachx.learn.gail.load_policy` and as
 ``gail@DIR`` in ``eval.py``), ``rounds.csv``, ``metrics.json`` and, with ``save_labels``,
 ``labels.npz`` (the aggregate: inputs ``x`` (N, D), PD's torques ``y`` (N,) [N m]).
+With ``handholds`` > 0 every episode runs a course of that many handholds, drawn from the
+gap and height-step ranges with the round's seed (for a policy conditioned on the next bar).
 
 After every round the policy, the aggregate and the round's row are kept in
 ``<workdir>/rounds/`` (the row last, atomically: a round is done when its row is there), so
@@ -26,11 +28,13 @@ import jax
 import numpy as np
 
 from brachx.envs.episodes import EpisodeSetup
+from brachx.jobs import course as course_job
 from brachx.jobs import eval as eval_job
 from brachx.learn.gail import load_policy, save_policy
 from brachx.learn.gail.finetune import Labelled, collect, fit
 from brachx.learn.grasp_net import grasp_controller
 from brachx.robot.config import RobotConfig
+from brachx.robot.course import CourseSpec, draw_courses
 from brachx.utils.checks import MAX_SEED, Flag, Int, Names, Real
 from brachx.utils.configs import config_dict
 from brachx.utils.files import atomic_path
@@ -51,13 +55,26 @@ FIELDS: dict[str, Any] = {
     "fit_batch": Int(1, 1_048_576),
     "fit_lr": Real(lo=0, lo_open=True, hi=1),
     "save_labels": Flag(),
+    # courses (the policy conditioned on the next bar): handholds per episode, 0 = one swing
+    # of the row; the gap and height-step ranges are the course job's
+    "handholds": Int(0, 100),
+    **{k: course_job.FIELDS[k] for k in course_job.RANGE_FIELDS},
 }
 FREE = eval_job.FREE
 
 
 def validate(config) -> dict[str, Any]:
     """Checked settings (one-line errors naming the field and value)."""
-    return eval_job.validate_with(config, FIELDS, FREE)
+    settings = eval_job.validate_with(config, FIELDS, FREE)
+    if int(config.handholds) > 0:
+        course_job.check_ranges(config, _spec(config))
+    return settings
+
+
+def _spec(config) -> CourseSpec:
+    return CourseSpec(
+        int(config.handholds), config.gap_min, config.gap_max, config.step_min, config.step_max
+    )
 
 
 def _round_dir(store: UnitStore, r: int) -> Path:
@@ -138,6 +155,7 @@ def run(config, workdir: str | Path) -> dict[str, Any]:
         succ = {}
         for j, scale in enumerate(scales):
             seed = int(config.seed) + 1000 * r + j
+            courses = draw_courses(_spec(config), n, seed) if int(config.handholds) else None
             data, rate, record = collect(
                 setup,
                 net,
@@ -148,6 +166,7 @@ def run(config, workdir: str | Path) -> dict[str, Any]:
                 str(config.plan_model),
                 int(config.chunk),
                 record,
+                courses,
             )
             episodes["record"] = record
             agg.append(data)

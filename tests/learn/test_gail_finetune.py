@@ -57,6 +57,9 @@ def test_fit_regresses_the_mean_on_the_labels():
         ({"rounds": 0}, "config.rounds=0"),
         ({"fit_lr": 0.0}, "config.fit_lr=0.0"),
         ({"controllers": "pd"}, "config.controllers='pd'"),
+        ({"handholds": -1}, "config.handholds=-1"),
+        ({"handholds": 3, "gap_min": 0.5, "gap_max": 0.4}, "config.gap_min=0.5 must not exceed"),
+        ({"handholds": 3, "gap_max": 0.6}, "config.gap_max=0.6, config.step_min=-0.08"),
     ],
 )
 def test_bad_settings_are_refused(override, words):

@@ -17,6 +17,12 @@ round draws new robots (``seed + round``, never the evaluation's ``seed``) at ea
 ``scales``.  Round r's rollouts use the policy of round r - 1, so their success rate
 (printed and logged) is that policy's on robots it has not been fitted on.
 
+On courses (``courses`` of :func:`collect`, the policy conditioned on the next bar) every
+episode runs its own course of bars, each swing planned for its own gap
+(:func:`brachx.control.plans.course_references`), and the labels are PD's on the plan of the
+swing under way (:func:`brachx.control.plans.course_pd_policy`), through every swing, hold and
+handover of the course.
+
 The job is :mod:`brachx.jobs.gail_finetune` (``configs/gail_finetune.py``).
 """
 
@@ -54,12 +60,14 @@ class Recorder(NamedTuple):
     axes: object  # its vmap in_axes
 
 
-def _recorder(setup: EpisodeSetup, env: E.BrachiationEnv, axes, n_steps: int, handover: float):
+def _recorder(
+    setup: EpisodeSetup, env: E.BrachiationEnv, axes, n_steps: int, handover: float, course: bool
+):
     """``jit(vmap(episode))``: one episode per robot with the GAIL network ``net`` (traced,
     shared) driving the elbow, recording its inputs ``x`` (T, D), PD's torque ``y`` (T,)
-    and ``live`` (T,), the steps it drives."""
+    and ``live`` (T,), the steps it drives (``course``: PD on each swing's own plan)."""
     g = setup.gains
-    pd_law = plans.pd_policy(g)
+    pd_law = plans.course_pd_policy(g) if course else plans.pd_policy(g)
 
     def episode(mx, q0, net, context, refs):
         params = E.EnvParams(mx, q0)
@@ -67,9 +75,9 @@ def _recorder(setup: EpisodeSetup, env: E.BrachiationEnv, axes, n_steps: int, ha
 
         def one(s, _):
             obs = env.observe(s)
-            h = s.ctrl.holding
-            x = policy_input(net, obs, h, context)
-            tau = elbow_torque(net, context, obs, h, g.kd, handover)
+            h, k = s.ctrl.holding, s.ctrl.swing
+            x = policy_input(net, obs, h, context, k)
+            tau = elbow_torque(net, context, obs, h, g.kd, handover, k)
             live = ~s.done & (obs[0] <= handover) & (s.ctrl.phase != br.RELEASE)
             return env.step(params, g, s, tau), (x, pd_law(refs, obs, s.ctrl), live)
 
@@ -89,20 +97,25 @@ def collect(
     plan_model: str,
     chunk: int,
     record: Recorder | None = None,
+    courses: np.ndarray | None = None,
 ) -> tuple[Labelled, float, Recorder]:
-    """Roll ``net`` out on ``n`` robots drawn at ``scale`` with ``seed``; (Labelled, success
-    rate of the first swing, the compiled recorder, to pass back on the next call)."""
-    cell = setup.cell(n, scale, seed)
+    """Roll ``net`` out on ``n`` robots drawn at ``scale`` with ``seed``, one swing each, or
+    each along its course of ``courses`` (n, H + 2, 2); (Labelled, success rate of the
+    swings, the compiled recorder, to pass back on the next call)."""
+    if courses is None:
+        cell, h = setup.cell(n, scale, seed), 1
+    else:
+        cell, h = setup.course_cell(courses, scale, seed), int(courses.shape[1]) - 2
     first = record is None
     if first:
-        n_steps = E.steps_for(1, setup.gains, cell.env.spec, cell.env.dt)
-        run = _recorder(setup, cell.env, cell.axes, n_steps, handover)
+        n_steps = E.steps_for(h, setup.gains, cell.env.spec, cell.env.dt)
+        run = _recorder(setup, cell.env, cell.axes, n_steps, handover, courses is not None)
         record = Recorder(run, jax.tree.structure(cell.mx), cell.axes)
     # The batch's static (numpy) model fields come from its first robot, so every batch has
     # its own tree structure; the recorder's keeps one compiled program for all rounds (the
     # batched fields, which carry the perturbations, are this batch's).
     mx = jax.tree.unflatten(record.treedef, jax.tree.leaves(cell.mx))
-    ctx = contexts(cell.cfgs)
+    ctx = contexts(cell.cfgs, courses)
     chunk = max(1, min(chunk, n))
     rolled = unit_scale(net)  # one recorder program for policies of any torque scale
 
@@ -113,9 +126,12 @@ def collect(
 
     if first:  # the recorder compiles in the background while the plans solve; nominal
         # plans stand in for them, of the same types (later calls reuse the executable)
-        stand_in = plans.nominal_references(pd.load_reference(), n)
+        stand_in = plans.nominal_references(pd.load_reference(), n, 2 if courses is None else h)
         ahead.executable(record.run, args(np.arange(chunk) % n, stand_in), background=True)
-    refs, conv, _ = plans.plan_references(cell.cfgs, cell.q0, hand_b=plan_model)
+    if courses is None:
+        refs, conv, _ = plans.plan_references(cell.cfgs, cell.q0, hand_b=plan_model)
+    else:
+        refs, conv, _ = plans.course_references(cell.cfgs, cell.q0, courses, h, hand_b=plan_model)
     xs, ys, oks = [], [], []
     for start in range(0, n, chunk):
         idx = np.arange(start, start + chunk) % n
@@ -125,7 +141,7 @@ def collect(
         live = np.asarray(live)[:keep] & ok[:, None]
         xs.append(np.asarray(x)[:keep][live])
         ys.append(np.asarray(y)[:keep][live])
-        oks.append(np.asarray(stats.success)[:keep, 0])
+        oks.append(np.asarray(stats.success)[:keep].reshape(-1))
     x, y = np.concatenate(xs).astype(np.float32), np.concatenate(ys).astype(np.float32)
     finite = np.isfinite(x).all(axis=1) & np.isfinite(y)  # a diverging episode labels nothing
     if not finite.all():
