@@ -10,7 +10,10 @@ Each test measures: a broken or untrained artefact fails it.
 * ``checkpoints/grasp_net``: holds the robot on 32 scenarios drawn from a key the grasp job
   never used, like the teacher;
 * ``checkpoints/gail``: swings the full model in MJX (tests/eval/test_table1.py, which
-  needs the compiled full-model rollout that its Table 1 test pays for anyway).
+  needs the compiled full-model rollout that its Table 1 test pays for anyway);
+* ``checkpoints/gail_course``: reads the next bar: in its training model it brings the hand
+  onto bars of course swings it never saw, where the row policy (which reads no bar) stays
+  centimetres off.
 """
 
 from __future__ import annotations
@@ -147,3 +150,23 @@ def test_shipped_grasp_regressor_holds_scenarios_it_never_saw():
     assert k >= 29 and k >= k_teacher - 1, (k, k_teacher, learned.slip)
     assert learned.finite.all() and learned.contact[learned.success].all()
     assert np.median(learned.slip) < 0.005
+
+
+def test_shipped_course_policy_reaches_bars_of_course_swings_it_never_saw():
+    """128 swings on 32 robots, each on a swing of a course of the default distribution drawn
+    with a seed no job used (777), in the training model: the conditioned policy catches all
+    of them (measured: 128 of 128, median closest 3.3 mm, 87.5 % within 3 cm); the shipped
+    row policy, the same network without the bar inputs, catches most within the 10 cm
+    trigger but stays a median 4.4 cm off (25.8 % within 3 cm)."""
+    from brachx.learn import gail
+    from brachx.robot.course import CourseSpec
+
+    s = gail.Settings(pool_size=32)
+    pool = gail.build_pool(s, seed=777, swings=CourseSpec())
+    course = gail.load_policy(REPO_ROOT / "checkpoints" / "gail_course")
+    assert course.context[-2:] == ("bar_dx", "bar_dz")
+    got = gail.evaluate(course, pool, s, 128, jax.random.key(99))
+    row_policy = gail.load_policy(REPO_ROOT / "checkpoints" / "gail")
+    row = gail.evaluate(row_policy, pool, s, 128, jax.random.key(99))
+    assert got["success"] >= 0.95 and got["within_3cm"] >= 0.75, got
+    assert got["min_dist_median"] < 0.01 and row["min_dist_median"] > 0.02, (got, row)
