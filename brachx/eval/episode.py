@@ -192,8 +192,10 @@ class CellEpisodes:
             self.plot_refs = lambda i: (nominal, nominal)
         else:
             ckpt = gail_checkpoint(config, controller)
-            self.policy = gail.gail_policy(ckpt, self.gains.kd, float(config.gail_handover))
-            self.params = jnp.asarray(gail.contexts(self.cfgs))
+            self.policy = gail.gail_policy(
+                ckpt, self.gains.kd, float(config.gail_handover), self.gains
+            )
+            self.params = jnp.asarray(gail.contexts(self.cfgs, self.courses))
             self.plot_refs = lambda i: (nominal, nominal)  # the plot shows the nominal plan
         self._roll: Callable | None = None
 

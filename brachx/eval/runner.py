@@ -111,7 +111,7 @@ class Runner:
         :func:`brachx.learn.gail.gail_policy`)."""
         if controller not in self._gail:
             self._gail[controller] = gail.bound_policy(  # the one load of its checkpoint
-                self.net(controller), self.gains.kd, float(self.config.gail_handover)
+                self.net(controller), self.gains.kd, float(self.config.gail_handover), self.gains
             )
         return self._gail[controller]
 

@@ -24,6 +24,8 @@ from typing import Any
 
 import numpy as np
 
+from brachx.envs.swing import BAR_NAMES
+from brachx.eval.episode import gail_checkpoint
 from brachx.eval.paper import PAPER_TABLE1
 from brachx.eval.runner import CONTROLLERS, JOB_FIELDS, Runner
 from brachx.learn.gail.checkpoint import read_policy_meta
@@ -109,8 +111,10 @@ def validate_with(config, fields: dict[str, Any], free: tuple[str, ...]) -> dict
 
 def check_regrasp(config, ctrls: list[str]) -> None:
     """A re-grasp (``regrasp_open`` > 0) needs the secure handover, which judges the grip,
-    and planned controllers: it holds the elbow on the plan's final pose, and a GAIL policy
-    has no plan (its hold is damping alone).  A ConflictError naming the fields."""
+    and controllers that know each swing's final pose: it holds the elbow there.  Planned
+    controllers have it from their plan and a GAIL policy conditioned on the next bar from
+    the bar; a row GAIL policy has neither (its hold is damping alone).  A ConflictError
+    naming the fields."""
     if not float(config.regrasp_open) > 0:
         return
     if not float(config.secure_offset) > 0:
@@ -118,13 +122,23 @@ def check_regrasp(config, ctrls: list[str]) -> None:
             f"config.regrasp_open={config.regrasp_open!r}, config.secure_offset="
             f"{config.secure_offset!r}: a re-grasp needs the secure handover (secure_offset > 0)"
         )
-    learned = [c for c in ctrls if c.startswith("gail")]
+    learned = [c for c in ctrls if c.startswith("gail") and not _reads_bars(config, c)]
     if learned:
         raise ConflictError(
             f"config.regrasp_open={config.regrasp_open!r}, config.controllers="
             f"{config.controllers!r}: a re-grasp holds the elbow on a plan's final pose;"
             f" {learned[0]} has no plan"
         )
+
+
+def _reads_bars(config, controller: str) -> bool:
+    """Whether the GAIL controller's checkpoint is conditioned on the next bar (it then knows
+    each swing's final pose); False for one this brachx cannot read (refused later)."""
+    try:
+        meta = read_policy_meta(gail_checkpoint(config, controller))
+    except (CheckpointError, OSError):
+        return False
+    return list(meta["obs_names"][-2:]) == list(BAR_NAMES)
 
 
 def check_checkpoints(config, ctrls: list[str]) -> None:

@@ -246,6 +246,13 @@ def reach_posture(l1: float, l2: float, dx: float, dz: float) -> tuple[float, fl
     return (q1, q2)
 
 
+def reach_elbow(l1: jax.Array, l2: jax.Array, dx: jax.Array, dz: jax.Array) -> jax.Array:
+    """The elbow angle (q2 >= 0) [rad] of :func:`reach_posture`, in JAX (traced inputs: links
+    ``l1``, ``l2`` and the bar's offset ``dx``, ``dz`` [m]); a plan's final elbow angle."""
+    c2 = (dx * dx + dz * dz - l1 * l1 - l2 * l2) / (2 * l1 * l2)
+    return jnp.arccos(jnp.clip(c2, -1.0, 1.0))
+
+
 def swapped_frame(q: tuple[float, float]) -> tuple[float, float]:
     """The posture ``q`` (q1, q2) [rad] of the old holding frame seen from the other hand
     once it holds: q1' = q1 + q2 + pi (wrapped), q2' = -q2."""

@@ -16,8 +16,9 @@ from brachx.eval import courses as course_eval
 from brachx.jobs import course as course_job
 from brachx.jobs import eval as eval_job
 from brachx.robot.batch import take
+from brachx.utils.checks import ConflictError
 from brachx.utils.configs import load_config
-from brachx.utils.paths import CONFIGS_DIR
+from brachx.utils.paths import CHECKPOINTS_DIR, CONFIGS_DIR
 
 # Seeds not used by the course evaluation in docs/courses.md (robots 101, courses 202).
 SEED, COURSE_SEED, EPISODES, HANDHOLDS = 5, 6, 2, 2
@@ -113,6 +114,18 @@ def test_a_regrasp_without_the_secure_handover_or_with_gail_is_refused(
     err = capsys.readouterr().err.strip()
     assert code == 2 and "\n" not in err and words in err, err
     assert not (tmp_path / "w").exists()
+
+
+def test_a_policy_conditioned_on_the_next_bar_may_regrasp():
+    """It knows each swing's final pose from the bar, so the check passes it; the row
+    policy beside it is still refused."""
+    cond = f"gail@{CHECKPOINTS_DIR / 'gail_course'}"
+    c = _config()
+    c.update(regrasp_open=0.1, secure_offset=0.01, controllers=f"pd,{cond}")
+    course_job.validate(c)
+    c.controllers = f"{cond},gail"
+    with pytest.raises(ConflictError, match="a re-grasp holds the elbow on a plan's final pose"):
+        course_job.validate(c)
 
 
 @pytest.mark.parametrize(

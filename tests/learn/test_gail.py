@@ -464,3 +464,29 @@ def test_bar_inputs_reach_experts_pool_and_the_full_model_policy(tmp_path):
     # along the row every swing reads (spacing, 0)
     row_ctx = gail.contexts([default_robot()])[0]
     np.testing.assert_allclose(row_ctx[4:], [default_robot().spacing, 0.0], rtol=1e-6)
+
+
+def test_a_bar_policy_regrasps_on_the_pose_that_reaches_its_bar():
+    """During a re-grasp the conditioned policy's elbow is held stiff on the inverse
+    kinematics of the swing's bar (the pose a plan ends in); outside one, and for a row
+    policy, the torque is the network's."""
+    cfg = default_robot()
+    bars = course_lib.draw_courses(CourseSpec(handholds=2), 1, 3)
+    ctx = jnp.asarray(gail.contexts([cfg], bars)[0])
+    g = br.default_gains()._replace(regrasp_open=0.1, kp=40.0, kd=2.0)
+    dx, dz = course_lib.gaps(bars[0])[2]  # swing 1's bar
+    q_f = course_lib.reach_posture(cfg.link_length1, cfg.link_length2, dx, dz)[1]
+    obs = jnp.asarray([1.2, 0.3, q_f - 0.1, 0.0, 0.5])
+    hold = br.initial_state(2)._replace(phase=jnp.int32(br.HOLD), swing=jnp.int32(1))
+    during = hold._replace(t_regrasp=jnp.asarray(0.05))
+    p = _random_policy(context=swing_env.INPUT_NAMES, torque_scale=0.1)
+    pol = gail.net_policy(kd=2.0, handover=2.0, gains=g)
+    want = 40.0 * 0.1 + 2.0 * (0.0 - 0.5)
+    assert float(pol((p, ctx), obs, during)) == pytest.approx(want, abs=1e-4)
+    free = float(gail.net_policy(kd=2.0, handover=2.0)((p, ctx), obs, during))
+    assert float(pol((p, ctx), obs, hold._replace(t_regrasp=jnp.asarray(-1.0)))) == pytest.approx(
+        free
+    )
+    row = _random_policy(context=swing_env.CONTEXT_NAMES, torque_scale=0.1)
+    row_free = float(gail.net_policy(kd=2.0, handover=2.0)((row, ctx), obs, during))
+    assert float(pol((row, ctx), obs, during)) == pytest.approx(row_free)

@@ -72,6 +72,7 @@ def test_reach_posture_puts_the_hand_on_the_bar(l1, l2, frac, pitch):
     hand = (l1 * math.sin(q1) + l2 * math.sin(q1 + q2), -l1 * math.cos(q1) - l2 * math.cos(q1 + q2))
     assert hand == pytest.approx((dx, dz), abs=1e-9)
     assert q2 >= 0  # elbow down
+    assert float(course.reach_elbow(l1, l2, dx, dz)) == pytest.approx(q2, abs=1e-5)  # JAX's
     # seen from the other hand, the same posture puts the old pivot at (-dx, -dz)
     p1, p2 = course.swapped_frame((q1, q2))
     back = (l2 * math.sin(p1) + l1 * math.sin(p1 + p2), -l2 * math.cos(p1) - l1 * math.cos(p1 + p2))

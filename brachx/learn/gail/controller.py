@@ -20,12 +20,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from brachx.control.brachiation import PD_KD, CtrlState, per_swing
+from brachx.control.brachiation import PD_KD, CtrlState, Gains, per_swing, regrasping
 from brachx.envs.swing import CONTEXT_DIM, holding_context, robot_context
 from brachx.learn.gail.checkpoint import load_policy
 from brachx.learn.gail.networks import GailPolicy
 from brachx.robot.config import RobotConfig, default_robot
-from brachx.robot.course import gaps
+from brachx.robot.course import gaps, reach_elbow
+from brachx.robot.servo import pd_law
 
 DEFAULT_HANDOVER = 1.0  # [s]: the policy's training horizon
 DEFAULT_KD = PD_KD  # elbow damping after the handover [N m s/rad]: the PD's Kd
@@ -74,25 +75,53 @@ def elbow_torque(
     return jnp.where(obs[0] <= handover, tau, -kd * obs[4])
 
 
+def reads_bars(net: GailPolicy) -> bool:
+    """Whether ``net`` is conditioned on the next bar (its inputs end with the bar's offset)."""
+    return len(net.context) > CONTEXT_DIM
+
+
+def regrasp_hold(
+    g: Gains, context: jax.Array, obs: jax.Array, ctrl: CtrlState, tau: jax.Array
+) -> jax.Array:
+    """``tau``, or while a re-grasp is under way (:func:`brachx.control.brachiation.regrasping`)
+    the elbow held stiff (``g.kp``, ``g.kd``) on the posture that puts the swinging hand on
+    the swing's bar (:func:`brachx.robot.course.reach_elbow` of the robot in the holding
+    frame and the bar of ``context``): what PD's hold does on its plan's final pose."""
+    l1, l2 = holding_context(context[:CONTEXT_DIM], ctrl.holding)[:2]
+    dx, dz = per_swing(context[CONTEXT_DIM:].reshape(-1, 2), ctrl.swing)
+    hold = pd_law(g.kp, g.kd, reach_elbow(l1, l2, dx, dz), obs[2], 0.0, obs[4], g.elbow_limit)
+    return jnp.where(regrasping(g, ctrl), hold, tau)
+
+
 def net_policy(
-    kd: float | jax.Array = DEFAULT_KD, handover: float = DEFAULT_HANDOVER
+    kd: float | jax.Array = DEFAULT_KD,
+    handover: float = DEFAULT_HANDOVER,
+    gains: Gains | None = None,
 ) -> Callable[[tuple[GailPolicy, jax.Array], jax.Array, CtrlState | None], jax.Array]:
     """The full-model swing controller of any policy network as ``policy((net, context
     (4 + 2 S,)), obs (5,), ctrl) -> torque`` [N m]: the network is a parameter, not a constant,
-    so policies of one architecture (one pytree structure) share one compiled rollout."""
+    so policies of one architecture (one pytree structure) share one compiled rollout.  With
+    the controller's ``gains``, a policy conditioned on the next bar re-grasps as PD does
+    (:func:`regrasp_hold`; nothing changes while no re-grasp runs)."""
     check_handover(handover)
 
     def policy(params, obs: jax.Array, ctrl: CtrlState | None = None) -> jax.Array:
         net, context = params
         h = jnp.int32(0) if ctrl is None else ctrl.holding
         k = jnp.int32(0) if ctrl is None else ctrl.swing
-        return elbow_torque(net, context, obs, h, kd, handover, k)
+        tau = elbow_torque(net, context, obs, h, kd, handover, k)
+        if gains is None or ctrl is None or not reads_bars(net):
+            return tau
+        return regrasp_hold(gains, jnp.asarray(context), obs, ctrl, tau)
 
     return policy
 
 
 def gail_policy(
-    checkpoint: str, kd: float | jax.Array = DEFAULT_KD, handover: float = DEFAULT_HANDOVER
+    checkpoint: str,
+    kd: float | jax.Array = DEFAULT_KD,
+    handover: float = DEFAULT_HANDOVER,
+    gains: Gains | None = None,
 ) -> Callable[[jax.Array, jax.Array, jax.Array | None], jax.Array]:
     """The policy of ``checkpoint`` as ``policy(context (4 + 2 S,), obs (5,), ctrl) -> torque``
     (``ctrl`` the :class:`brachx.control.brachiation.CtrlState`; ``None`` means hand A holds).
@@ -100,15 +129,18 @@ def gail_policy(
     ``context`` is the episode's row of :func:`contexts` (a policy with the paper's 5-D input
     ignores it).
     """
-    return bound_policy(load_policy(checkpoint), kd, handover)
+    return bound_policy(load_policy(checkpoint), kd, handover, gains)
 
 
 def bound_policy(
-    net: GailPolicy, kd: float | jax.Array = DEFAULT_KD, handover: float = DEFAULT_HANDOVER
+    net: GailPolicy,
+    kd: float | jax.Array = DEFAULT_KD,
+    handover: float = DEFAULT_HANDOVER,
+    gains: Gains | None = None,
 ) -> Callable[[jax.Array, jax.Array, jax.Array | None], jax.Array]:
     """A loaded network as ``policy(context (4 + 2 S,), obs (5,), ctrl) -> torque`` (see
     :func:`gail_policy`): :func:`net_policy` with ``net`` bound."""
-    pol = net_policy(kd, handover)
+    pol = net_policy(kd, handover, gains)
     return lambda context, obs, ctrl=None: pol((net, context), obs, ctrl)
 
 
