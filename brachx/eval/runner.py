@@ -141,7 +141,7 @@ class Runner:
         net = gail.unit_scale(self.net(controller if is_gail else self._lead))
         group = jax.tree.structure(net)
         if group not in self._programs:
-            learned = gail.net_policy(self.gains.kd, float(self.config.gail_handover))
+            learned = gail.net_policy(self.gains.kd, float(self.config.gail_handover), self.gains)
             self._programs[group] = rollouts.switched_policy((self._pd, learned))
         n = len(cell.cfgs)
         refs = plans.nominal_references(self.nominal_ref, n) if is_gail else pp

@@ -55,7 +55,7 @@ def test_runner_shares_one_program_between_pd_and_gail_networks_of_one_structure
     r = Runner(_config(f"pd,pd_nominal,gail,gail@{pre},gail@{plain}"))
     cell = r.setup.cell(3, 1.0, 7)
     refs = plans.nominal_references(r.nominal_ref, 3)
-    ctx = np.zeros((3, 4))
+    ctx = np.zeros((3, 6))  # the episodes' contexts: robot (4), the row's bar (2)
     pol_pd, pp_pd, ax_pd = r._one_program("pd", r._pd, refs, cell)
     pol_g, pp_g, ax_g = r._one_program("gail", None, ctx, cell)
     pol_pre, pp_pre, _ = r._one_program(f"gail@{pre}", None, ctx, cell)

@@ -423,7 +423,7 @@ def test_bar_inputs_reach_experts_pool_and_the_full_model_policy(tmp_path):
     np.testing.assert_array_equal(np.asarray(e11.obs[:, :9]), np.asarray(e9.obs))
     steps = data.states.shape[1] - 1
     np.testing.assert_allclose(np.asarray(e11.obs[::steps, 9:]), bars, rtol=1e-6)
-    with pytest.raises(ValueError, match="bar_inputs = True needs robot_inputs = True"):
+    with pytest.raises(ValueError, match="config.bar_inputs=True needs config.robot_inputs=True"):
         gail.Settings.from_config(tiny_config(bar_inputs=True, robot_inputs=False))
 
     spec = CourseSpec(gap_min=0.35, gap_max=0.45)

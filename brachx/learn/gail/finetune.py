@@ -149,7 +149,7 @@ def collect(
         live = np.asarray(live)[:keep] & ok[:, None]
         xs.append(np.asarray(x)[:keep][live])
         ys.append(np.asarray(y)[:keep][live])
-        oks.append(np.asarray(stats.success)[:keep].reshape(-1))
+        oks.append(np.asarray(stats.success)[:keep, :h].reshape(-1))
     x, y = np.concatenate(xs).astype(np.float32), np.concatenate(ys).astype(np.float32)
     finite = np.isfinite(x).all(axis=1) & np.isfinite(y)  # a diverging episode labels nothing
     if not finite.all():

@@ -178,7 +178,10 @@ class Settings:
         if self.num_envs < 1 or self.pool_size < 1 or self.epochs < 0:
             raise ValueError("num_envs and pool_size must be >= 1 and epochs >= 0")
         if self.bar_inputs and not self.robot_inputs:
-            raise ValueError("bar_inputs = True needs robot_inputs = True (they follow them)")
+            raise ValueError(
+                f"config.bar_inputs={self.bar_inputs!r} needs config.robot_inputs=True (the bar"
+                " inputs follow the robot inputs)"
+            )
         if self.reward_type not in REWARD_TYPES:
             raise ValueError(f"reward_type {self.reward_type!r}: choose one of {REWARD_TYPES}")
         if self.horizon < self.swing_time or self.env.num_steps < 2:
