@@ -58,9 +58,7 @@ def policy_meta(p: GailPolicy, info: dict | None = None) -> dict:
             else ""
         )
         + (
-            ", then the target bar's offset dx, dz (m) from the holding bar"
-            if len(p.context) > len(CONTEXT_NAMES)
-            else ""
+            ", then the target bar's offset dx, dz (m) from the holding bar" if p.reads_bars else ""
         ),
         "outputs": "elbow torque (N m): torque_scale * MLP((obs - obs_mean) / obs_std), clipped",
         "obs_names": list(OBS_NAMES) + list(p.context),

@@ -54,9 +54,15 @@ def policy_input(
         return obs
     ctx = jnp.asarray(context)
     parts = [obs, holding_context(ctx[:CONTEXT_DIM], holding)]
-    if len(net.context) > CONTEXT_DIM:
-        parts.append(per_swing(ctx[CONTEXT_DIM:].reshape(-1, 2), swing))
+    if net.reads_bars:
+        parts.append(swing_bar(ctx, swing))
     return jnp.concatenate(parts)
+
+
+def swing_bar(context: jax.Array, swing: jax.Array | int) -> jax.Array:
+    """(2,) the target bar offset (dx, dz) [m] of swing ``swing`` in an episode's ``context``
+    (4 + 2 S,) (:func:`contexts`; the last of the S for the swings after)."""
+    return per_swing(context[CONTEXT_DIM:].reshape(-1, 2), swing)
 
 
 def elbow_torque(
@@ -75,11 +81,6 @@ def elbow_torque(
     return jnp.where(obs[0] <= handover, tau, -kd * obs[4])
 
 
-def reads_bars(net: GailPolicy) -> bool:
-    """Whether ``net`` is conditioned on the next bar (its inputs end with the bar's offset)."""
-    return len(net.context) > CONTEXT_DIM
-
-
 def regrasp_hold(
     g: Gains, context: jax.Array, obs: jax.Array, ctrl: CtrlState, tau: jax.Array
 ) -> jax.Array:
@@ -88,7 +89,7 @@ def regrasp_hold(
     the swing's bar (:func:`brachx.robot.course.reach_elbow` of the robot in the holding
     frame and the bar of ``context``): what PD's hold does on its plan's final pose."""
     l1, l2 = holding_context(context[:CONTEXT_DIM], ctrl.holding)[:2]
-    dx, dz = per_swing(context[CONTEXT_DIM:].reshape(-1, 2), ctrl.swing)
+    dx, dz = swing_bar(context, ctrl.swing)
     hold = pd_law(g.kp, g.kd, reach_elbow(l1, l2, dx, dz), obs[2], 0.0, obs[4], g.elbow_limit)
     return jnp.where(regrasping(g, ctrl), hold, tau)
 
@@ -110,7 +111,7 @@ def net_policy(
         h = jnp.int32(0) if ctrl is None else ctrl.holding
         k = jnp.int32(0) if ctrl is None else ctrl.swing
         tau = elbow_torque(net, context, obs, h, kd, handover, k)
-        if gains is None or ctrl is None or not reads_bars(net):
+        if gains is None or ctrl is None or not net.reads_bars:
             return tau
         return regrasp_hold(gains, jnp.asarray(context), obs, ctrl, tau)
 

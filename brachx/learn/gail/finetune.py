@@ -43,7 +43,6 @@ from brachx.learn.gail.controller import (
     contexts,
     elbow_torque,
     policy_input,
-    reads_bars,
     regrasp_hold,
 )
 from brachx.learn.gail.networks import GailPolicy, unit_scale
@@ -84,7 +83,7 @@ def _recorder(
             h, k = s.ctrl.holding, s.ctrl.swing
             x = policy_input(net, obs, h, context, k)
             tau = elbow_torque(net, context, obs, h, g.kd, handover, k)
-            if reads_bars(net):  # re-grasps as the job's evaluation does
+            if net.reads_bars:  # re-grasps as the job's evaluation does
                 tau = regrasp_hold(g, context, obs, s.ctrl, tau)
             live = ~s.done & (obs[0] <= handover) & (s.ctrl.phase != br.RELEASE)
             return env.step(params, g, s, tau), (x, pd_law(refs, obs, s.ctrl), live)

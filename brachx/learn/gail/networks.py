@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from brachx.envs.swing import OBS_DIM
+from brachx.envs.swing import CONTEXT_DIM, OBS_DIM
 
 OBS_NAMES = ("t", "q1", "q2", "dq1", "dq2")
 # Floors of the normalisation statistics: t, q [s | rad], dq [rad/s], then the robot
@@ -70,6 +70,12 @@ class GailPolicy:
     def in_dim(self) -> int:
         """Input size D = 5 + len(context)."""
         return OBS_DIM + len(self.context)
+
+    @property
+    def reads_bars(self) -> bool:
+        """Whether the policy is conditioned on the next bar (its inputs end with the target
+        bar's offset, after the robot context)."""
+        return len(self.context) > CONTEXT_DIM
 
     def mean(self, obs: jax.Array) -> jax.Array:
         """Unclipped mean torque (..., 1) [N m]."""
