@@ -363,20 +363,27 @@ def start_nodes(p: RicochetProblem, sol: RicochetSolution) -> jax.Array:
 
 
 @functools.lru_cache(maxsize=8)
-def _program(
-    n1: int, n2: int, guesses: tuple[float, ...], t2: float, options: SolverOptions, warm: bool
-):
+def _program(n1: int, n2: int, options: SolverOptions):
+    """``jit(vmap(one))``: each problem solved from each of its (G, N1 + N2, 13) start nodes,
+    the best kept.  A warm start is G = 1, so a solve from one T1 guess and a solve from a
+    solution run the same program (one compilation, about 2 min on 2 cores)."""
     chain = ricochet_chain(n1, n2)
 
-    def one(p: RicochetProblem, start: RicochetSolution | None) -> RicochetSolution:
-        if warm:
-            w0 = start_nodes(p, start)[None]
-        else:
-            w0 = jnp.stack([initial_nodes(p, g, t2, n1, n2) for g in guesses])
+    def one(p: RicochetProblem, w0: jax.Array) -> RicochetSolution:
         sols = jax.vmap(lambda w: solve_chain(chain, p, w, options))(w0)
         return _keep_best(p, sols, n1)
 
     return jax.jit(jax.vmap(one))
+
+
+@functools.lru_cache(maxsize=8)
+def _guess_program(n1: int, n2: int, guesses: tuple[float, ...], t2: float):
+    """``jit(vmap)`` of :func:`initial_nodes` over a batch: (B, G, N1 + N2, 13)."""
+    nodes = lambda p: jnp.stack([initial_nodes(p, g, t2, n1, n2) for g in guesses])  # noqa: E731
+    return jax.jit(jax.vmap(nodes))
+
+
+_start_program = jax.jit(jax.vmap(lambda p, s: start_nodes(p, s)[None]))  # (B, 1, N1 + N2, 13)
 
 
 def solve_ricochet(
@@ -390,18 +397,20 @@ def solve_ricochet(
 ) -> RicochetSolution:
     """Solve a batch of problems (every leaf with a leading axis B) from each T1 guess, or
     each from its solution in ``start`` (a batch of B, N1 and N2 nodes), in one compiled
-    program per (n1, n2, guesses, options, start or not); returns the batch of kept
-    guesses.  Only ``converged`` ones may be used."""
+    program per (n1, n2, options, number of starts); returns the batch of kept guesses.
+    Only ``converged`` ones may be used."""
     check_nodes(n1, n2)
     if start is not None:
         got = (start.x1.shape[-2], start.y2.shape[-2])
         if got != (n1, n2):
             raise InputError(f"start has (n1, n2)={got}, the solve asks for {(n1, n2)}")
-        t1_guesses = ()
+        w0 = _start_program(problems, start)
     elif not t1_guesses:
         raise InputError("t1_guesses=() must name at least one T1 guess [s]")
-    key = (n1, n2, tuple(float(g) for g in t1_guesses), float(t2_guess), options)
-    return _program(*key, start is not None)(problems, start)
+    else:
+        guesses = tuple(float(g) for g in t1_guesses)
+        w0 = _guess_program(n1, n2, guesses, float(t2_guess))(problems)
+    return _program(n1, n2, options)(problems, w0)
 
 
 def release_locks(

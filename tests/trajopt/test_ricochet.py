@@ -30,13 +30,14 @@ HAS_CASADI = importlib.util.find_spec("casadi") is not None
 @pytest.fixture(scope="module")
 def solved(cfg):
     """A gap of GAP m from the start posture, and 10 m in at most 0.3 s of flight (the
-    centre of mass would need 30 m/s), solved in one batch."""
+    centre of mass would need 30 m/s), each solved alone: a batch of one from one guess is
+    the program that the warm starts below run, so the module compiles one solver."""
     probs = [
         ricochet.make_problem(cfg, gap=GAP),
         ricochet.make_problem(cfg, gap=10.0, t2_bounds=(0.05, 0.3)),
     ]
-    sol = ricochet.solve_ricochet(ricochet.stack(probs), N1, N2, t1_guesses=GUESSES)
-    return probs, jax.tree.map(np.asarray, sol)
+    sols = [ricochet.solve_ricochet(ricochet.stack([p]), N1, N2, t1_guesses=GUESSES) for p in probs]
+    return probs, jax.tree.map(lambda *a: np.concatenate(a), *sols)
 
 
 def test_newton_system_equals_autodiff_of_the_lagrangian(cfg):
