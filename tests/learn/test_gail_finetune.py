@@ -177,3 +177,62 @@ def test_killed_job_resumes_from_its_last_round_and_ends_the_same(
     la, lb = np.load(straight / "labels.npz"), np.load(work / "labels.npz")
     np.testing.assert_array_equal(la["x"], lb["x"])
     np.testing.assert_array_equal(la["y"], lb["y"])
+
+
+def test_course_rollouts_label_each_swing_with_pd_on_its_own_plan():
+    """``collect`` on two drawn courses of two handholds with the shipped policy conditioned
+    on the next bar (``checkpoints/gail_course``): each labelled state reads the bar of the
+    swing under way, both hands hold, and every label is PD's torque on the plan of that
+    swing of that course (re-planned here), not on the row's plan."""
+    from brachx.control import plans
+    from brachx.envs.episodes import EpisodeSetup
+    from brachx.learn.grasp_net import grasp_controller
+    from brachx.robot.config import RobotConfig, default_robot
+    from brachx.robot.course import draw_courses, gaps
+    from brachx.robot.perturb import sample_robots
+
+    c = _config(
+        **{**TINY, "handholds": 2, "gail_checkpoint": str(REPO / "checkpoints" / "gail_course")}
+    )
+    finetune_job.validate(c)
+    grasp_fn = grasp_controller(str(c.grasp), RobotConfig.finger_torque_limit, c.grasp_checkpoint)
+    setup = EpisodeSetup.from_config(c, grasp_fn)
+    net = gail.load_policy(c.gail_checkpoint)
+    assert net.reads_bars
+    seed, n, h = 7, 2, 2
+    courses = draw_courses(finetune_job._spec(c), n, seed)
+    args = (float(c.gail_handover), str(c.plan_model), n, None, courses)
+    data, rate, _ = gail_finetune.collect(setup, net, n, 1.0, seed, *args)
+    x, y = data
+    assert x.shape[1] == 11 and len(x) == len(y) > 2000  # about 1 s per swing, 4 swings
+    assert 0.0 <= rate <= 1.0
+
+    cfgs, q0, _ = sample_robots(n, 1.0, seed, default_robot())
+    for r in cfgs:
+        assert np.any(np.isclose(x[:, 5], r.link_length1, atol=1e-6))  # hand A holds
+        assert np.any(np.isclose(x[:, 5], r.link_length2, atol=1e-6))  # hand B holds
+    # (episode, swing) of each state, from the bar it reads: swing k of course i aims at
+    # gaps(courses[i])[k + 1] (the swings after the last read the last bar, as PD's plan)
+    ep, swing = np.full(len(x), -1), np.full(len(x), -1)
+    for i in range(n):
+        for k, bar in enumerate(gaps(courses[i])[1:]):
+            hit = np.all(np.isclose(x[:, 9:], bar, atol=1e-6), axis=1)
+            ep[hit], swing[hit] = i, k
+    assert np.all(ep >= 0) and set(swing) == {0, 1} and set(ep) == {0, 1}
+    refs, conv, _ = plans.course_references(cfgs, q0, courses, h, hand_b=str(c.plan_model))
+    assert conv.all()
+    law = plans.course_pd_policy(setup.gains)
+    ctrl = lambda k: br.initial_state(0)._replace(swing=k)  # noqa: E731
+    label = jax.jit(jax.vmap(lambda r, o, k: law(r, o, ctrl(k))))
+    pick = jax.tree.map(lambda a: a[ep], refs)
+    y_hat = np.asarray(label(pick, jnp.asarray(x[:, :5]), jnp.asarray(swing, jnp.int32)))
+    np.testing.assert_allclose(y, y_hat, atol=2e-4)
+    # the row's plan would label them otherwise
+    row, _, _ = plans.plan_references(cfgs, q0, hand_b=str(c.plan_model))
+    row_law = plans.pd_policy(setup.gains)
+    y_row = np.asarray(
+        jax.jit(jax.vmap(lambda r, o: row_law(r, o, br.initial_state(0))))(
+            jax.tree.map(lambda a: a[ep], row), jnp.asarray(x[:, :5])
+        )
+    )
+    assert np.abs(y_row - y).max() > 0.1
