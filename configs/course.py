@@ -34,6 +34,8 @@ def get_config() -> ml_collections.ConfigDict:
     c.regrasp_open = br.COURSE_REGRASP_OPEN
     # the released hand's forward tilt early in a swing [deg]
     c.release_tilt_deg = br.COURSE_RELEASE_TILT_DEG
+    # ... and that of the swings that fold, a short gap after a long one (plans.folds) [deg]
+    c.fold_tilt_deg = br.COURSE_FOLD_TILT_DEG
     # PD plans: the horizons tried in turn (each swing gets the first at which its plan
     # converges) [s], and the departure wedge of the released hand [s, m, -]
     c.plan_horizons = ",".join(f"{h:g}" for h in plans.COURSE_HORIZONS)

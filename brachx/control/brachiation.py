@@ -98,6 +98,8 @@ COURSE_REGRASP_OPEN = 0.1  # [s]
 # (servo.RELEASE_TILT_DEG): its fingers hook the old bar less when a swing folds after a
 # long gap (docs/courses.md, "Short gaps after long ones").
 COURSE_RELEASE_TILT_DEG = 45.0  # [deg]
+# The release tilt of the course swings that fold (brachx.control.plans.folds).
+COURSE_FOLD_TILT_DEG = 45.0  # [deg]
 
 
 class Gains(NamedTuple):
@@ -118,7 +120,7 @@ class Gains(NamedTuple):
     # Earliest end of a swing (the reference's T) [s]: () for every swing, or (S,) swing by
     # swing (the last entry for the swings after), as for let_go.
     swing_time: jax.Array
-    release_tilt: jax.Array  # () forward tilt of the released hand early in a swing [rad]
+    release_tilt: jax.Array  # () or (S,) forward tilt of the released hand early in a swing [rad]
     secure_offset: jax.Array  # () new grip secure: grasp point this close to its bar; 0 off [m]
     secure_time: jax.Array  # () ... for this long before the old hand lets go [s]
     secure_wait: jax.Array  # () longest wait past hold_time for a secure grip [s]
@@ -308,7 +310,8 @@ def control(
     # Swinging wrist keeps its hand upright, after the release motion that clears the old
     # bar (servo.release_tilt, the same profile as the swing model's servo); the
     # holding wrist is passive unless its roll servo is on (Gains.roll_kp, roll_kd).
-    target = jnp.where(cs.phase == SWING, servo.release_tilt(cs.t_swing, g.release_tilt), 0.0)
+    tilt_to = servo.release_tilt(cs.t_swing, per_swing(g.release_tilt, cs.swing))
+    target = jnp.where(cs.phase == SWING, tilt_to, 0.0)
     tau_servo = servo.wrist_servo(tilt[s], dtilt[s], target, g.wrist_kp, g.wrist_kd)
     # Flight: from g.let_go into the swing the holding hand is open and its wrist holds the
     # angle it had at the let-go (the flight model's lock, brachx.robot.flight.FlightLocks).

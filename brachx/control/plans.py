@@ -189,14 +189,11 @@ def course_problems(
     """
     frames = (cfg, swapped(cfg))
     params = [swing_model.acrobot_params(swing_model.build_swing_model(c, hand_b)) for c in frames]
-    offsets = course.gaps(bars)
     horizons = np.broadcast_to(np.asarray(horizon, float), (n_swings,))
     dep = trajopt.departure_side(hand_b) if departure is None else departure
-    out, start = [], tuple(np.asarray(q0, float))
-    for k in range(n_swings):
+    out = []
+    for k, (start, target) in enumerate(course_postures(cfg, q0, bars, n_swings)):
         rc = frames[k % 2]
-        dx, dz = offsets[k + 1]
-        target = course.reach_posture(rc.link_length1, rc.link_length2, float(dx), float(dz))
         wedge = dep if folds(rc.link_length1, rc.link_length2, start, target) else None
         out.append(
             trajopt.swing_problem(
@@ -204,7 +201,37 @@ def course_problems(
                 params=params[k % 2], qf=target, departure=wedge,
             )
         )  # fmt: skip
+    return out
+
+
+def course_postures(
+    cfg: RobotConfig, q0: np.ndarray, bars: np.ndarray, n_swings: int
+) -> list[tuple[tuple[float, float], tuple[float, float]]]:
+    """(start, target) postures (q1, q2) [rad] of each of the ``n_swings`` swings of robot
+    ``cfg`` along ``bars`` (B, 2), each in its holding hand's frame (:func:`course_problems`)."""
+    frames = (cfg, swapped(cfg))
+    offsets = course.gaps(bars)
+    out, start = [], tuple(float(v) for v in np.asarray(q0, float))
+    for k in range(n_swings):
+        rc = frames[k % 2]
+        dx, dz = offsets[k + 1]
+        target = course.reach_posture(rc.link_length1, rc.link_length2, float(dx), float(dz))
+        out.append((start, target))
         start = course.swapped_frame(target)
+    return out
+
+
+def course_folding(
+    cfgs: list[RobotConfig], q0: np.ndarray, courses: np.ndarray, n_swings: int
+) -> np.ndarray:
+    """(n, n_swings) bool: which swings of each episode fold (:func:`folds`), episode i being
+    robot ``cfgs[i]`` from ``q0[i]`` along ``courses[i]``."""
+    out = np.zeros((len(cfgs), n_swings), bool)
+    for i, cfg in enumerate(cfgs):
+        frames = (cfg, swapped(cfg))
+        for k, (start, target) in enumerate(course_postures(cfg, q0[i], courses[i], n_swings)):
+            rc = frames[k % 2]
+            out[i, k] = folds(rc.link_length1, rc.link_length2, start, target)
     return out
 
 

@@ -171,14 +171,34 @@ def plan_settings(config) -> tuple[tuple[float, ...], tuple[float, float, float]
     return tuple(float(v) for v in horizons), tuple(float(v) for v in dep)
 
 
-def course_gains(gains: br.Gains, swing_times: np.ndarray | float) -> br.Gains:
+def course_gains(
+    gains: br.Gains, swing_times: np.ndarray | float, release_tilts: np.ndarray | None = None
+) -> br.Gains:
     """``gains`` with the swings' earliest ends ``swing_times`` [s]: (n, swings), each course
-    plan's horizon (:func:`brachx.control.plans.course_swing_times`), or one for all."""
-    return gains._replace(swing_time=jnp.asarray(swing_times, jnp.float32))
+    plan's horizon (:func:`brachx.control.plans.course_swing_times`), or one for all; and
+    the released hand's tilt of each swing ``release_tilts`` (n, swings) [rad]
+    (:func:`release_tilts`), where given."""
+    g = gains._replace(swing_time=jnp.asarray(swing_times, jnp.float32))
+    if release_tilts is not None:
+        g = g._replace(release_tilt=jnp.asarray(release_tilts, jnp.float32))
+    return g
 
 
-# Gains axes of a rollout whose swing ends are episode by episode (course_gains).
-PER_EPISODE_SWING_TIME = br.Gains(*[None] * len(br.Gains._fields))._replace(swing_time=0)
+def release_tilts(config, cfgs, q0: np.ndarray, courses: np.ndarray) -> np.ndarray:
+    """(n, H) float32: each swing's release tilt [rad] along ``courses`` (n, H + 2, 2):
+    ``config.fold_tilt_deg`` for the swings that fold (a short gap after a long one:
+    :func:`brachx.control.plans.course_folding`), else ``config.release_tilt_deg``."""
+    fold = plans.course_folding(cfgs, q0, courses, courses.shape[1] - 2)
+    base = float(config.release_tilt_deg)  # a run made before fold_tilt_deg tilts them alike
+    tilt = np.where(fold, float(config.get("fold_tilt_deg", base)), base)
+    return np.radians(tilt).astype(np.float32)
+
+
+# Gains axes of a course rollout: swing ends and release tilts episode by episode
+# (course_gains).
+PER_EPISODE_SWING_TIME = br.Gains(*[None] * len(br.Gains._fields))._replace(
+    swing_time=0, release_tilt=0
+)
 
 
 def step_budget(config, gains: br.Gains, env) -> int:
@@ -228,9 +248,10 @@ class CourseRunner(Runner):
 
         # PD and LQR: each swing's earliest end is its plan's horizon, episode by episode
         planned = {"gains_axes": PER_EPISODE_SWING_TIME, "n_steps": budget}
+        tilts = release_tilts(c, cell.cfgs, cell.q0, courses)
         if controller == "pd":  # the rollout compiles while the plans solve
             stand_in = plans.nominal_references(self.nominal_ref, n, h)
-            g_in = course_gains(self.gains, np.full((n, h), max(horizons)))
+            g_in = course_gains(self.gains, np.full((n, h), max(horizons)), tilts)
             rollouts.prepare(*rollout_args(self._course_pd, stand_in, g_in), **planned)
         if controller in ("pd", "lqr"):
             with Progress(len(courses) * h, "plan", f"{controller} {scale:g}x plans") as bar:
@@ -245,7 +266,7 @@ class CourseRunner(Runner):
             info["plan_s_per_trajectory"] = tim["per_trajectory_ms"] / 1e3
             info["plan_total_s"] = tim["total_s"]
             policy, pp = self._course_pd, refs
-            gains, kw = course_gains(self.gains, plans.course_swing_times(refs)), planned
+            gains, kw = course_gains(self.gains, plans.course_swing_times(refs), tilts), planned
             if controller == "lqr":
                 t1 = time.perf_counter()
                 pp = plans.course_trackers(
@@ -256,7 +277,8 @@ class CourseRunner(Runner):
         else:
             policy, pp = self.gail(controller), gail.contexts(cell.cfgs, courses)
             conv = np.ones((n, h), bool)
-            gains, kw = self.gains, {"n_steps": budget}
+            swing_times = np.full((n, h), float(self.gains.swing_time))
+            gains, kw = course_gains(self.gains, swing_times, tilts), planned
         res, timings = rollouts.run(*rollout_args(policy, pp, gains), progress, **kw)
         # A swing without a converged plan is a failure of that swing ("no plan"); the
         # episode counts as failed there even if the robot got further.

@@ -50,6 +50,7 @@ FIELDS: dict[str, Any] = {
     "departure_time": Real(lo=0, hi=1),  # [s]; 0 off
     "departure_margin": Real(lo=0, hi=0.2),  # [m]
     "departure_slope": Real(lo=0, hi=10),  # [-]
+    "fold_tilt_deg": Real(lo=-90.0, hi=90.0),  # release tilt of the folding swings [deg]
 }
 FREE = (*eval_job.FREE, "course")
 

@@ -93,3 +93,20 @@ def test_a_swing_folds_from_hands_apart_to_hands_close():
     assert not plans.folds(l1, l2, start(0.34), posture(0.31))  # short after short
     assert not plans.folds(l1, l2, start(0.5), posture(0.36))
     assert not plans.folds(l1, l2, start(0.31), posture(0.5))
+
+
+def test_the_folding_swings_of_a_cell_are_those_that_get_the_departure_wedge():
+    """``course_folding`` (the swings that get ``fold_tilt_deg``) marks exactly the swings
+    whose problems carry the departure wedge, robot by robot; the explicit course with a
+    0.50 m gap then a 0.31 m one folds in its second swing only."""
+    spec = course.CourseSpec(handholds=6)
+    bars = course.draw_courses(spec, 4, 3)
+    cfgs, q0, _ = sample_robots(4, 1.0, 5)
+    fold = plans.course_folding(cfgs, q0, bars, 6)
+    dep = (0.15, 0.005, 0.5)
+    for i, cfg in enumerate(cfgs):
+        probs = plans.course_problems(cfg, q0[i], bars[i], 6, departure=dep)
+        assert [float(p.departure_time) > 0 for p in probs] == fold[i].tolist()
+    assert fold.any() and not fold.all()
+    designed = np.array([[[-0.424, 1.6], [0.0, 1.6], [0.5, 1.6], [0.81, 1.6]]])
+    assert plans.course_folding(cfgs[:1], q0[:1], designed, 2).tolist() == [[False, True]]
