@@ -98,8 +98,9 @@ COURSE_REGRASP_OPEN = 0.1  # [s]
 # (servo.RELEASE_TILT_DEG): its fingers hook the old bar less when a swing folds after a
 # long gap (docs/courses.md, "Short gaps after long ones").
 COURSE_RELEASE_TILT_DEG = 45.0  # [deg]
-# The release tilt of the course swings that fold (brachx.control.plans.folds).
-COURSE_FOLD_TILT_DEG = 45.0  # [deg]
+# The release tilt of the course swings that fold (brachx.control.plans.folds): the same
+# as the others; 60 deg completed fewer tuning courses (docs/courses.md).
+COURSE_FOLD_TILT_DEG = COURSE_RELEASE_TILT_DEG  # [deg]
 
 
 class Gains(NamedTuple):

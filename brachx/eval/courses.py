@@ -196,9 +196,7 @@ def release_tilts(config, cfgs, q0: np.ndarray, courses: np.ndarray) -> np.ndarr
 
 # Gains axes of a course rollout: swing ends and release tilts episode by episode
 # (course_gains).
-PER_EPISODE_SWING_TIME = br.Gains(*[None] * len(br.Gains._fields))._replace(
-    swing_time=0, release_tilt=0
-)
+PER_EPISODE_GAINS = br.Gains(*[None] * len(br.Gains._fields))._replace(swing_time=0, release_tilt=0)
 
 
 def step_budget(config, gains: br.Gains, env) -> int:
@@ -247,7 +245,7 @@ class CourseRunner(Runner):
             return (cell.env, policy, pp, 0, g, cell.mx, cell.axes, cell.q0, h, int(c.chunk))
 
         # PD and LQR: each swing's earliest end is its plan's horizon, episode by episode
-        planned = {"gains_axes": PER_EPISODE_SWING_TIME, "n_steps": budget}
+        planned = {"gains_axes": PER_EPISODE_GAINS, "n_steps": budget}
         tilts = release_tilts(c, cell.cfgs, cell.q0, courses)
         if controller == "pd":  # the rollout compiles while the plans solve
             stand_in = plans.nominal_references(self.nominal_ref, n, h)
