@@ -155,7 +155,7 @@ def test_shipped_grasp_regressor_holds_scenarios_it_never_saw():
 def test_shipped_course_policy_reaches_bars_of_course_swings_it_never_saw():
     """128 swings on 32 robots, each on a swing of a course of the default distribution drawn
     with a seed no job used (777), in the training model: the conditioned policy catches all
-    of them (measured: 128 of 128, median closest 3.3 mm, 87.5 % within 3 cm); the shipped
+    of them (measured: 128 of 128, median closest 4.0 mm, 96.9 % within 3 cm); the shipped
     row policy, the same network without the bar inputs, catches most within the 10 cm
     trigger but stays a median 4.4 cm off (25.8 % within 3 cm)."""
     from brachx.learn import gail
