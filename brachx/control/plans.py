@@ -192,8 +192,7 @@ def course_problems(
     horizons = np.broadcast_to(np.asarray(horizon, float), (n_swings,))
     dep = trajopt.departure_side(hand_b) if departure is None else departure
     out = []
-    for k, (start, target) in enumerate(course_postures(cfg, q0, bars, n_swings)):
-        rc = frames[k % 2]
+    for k, (rc, start, target) in enumerate(course_postures(cfg, q0, bars, n_swings)):
         wedge = dep if folds(rc.link_length1, rc.link_length2, start, target) else None
         out.append(
             trajopt.swing_problem(
@@ -206,9 +205,10 @@ def course_problems(
 
 def course_postures(
     cfg: RobotConfig, q0: np.ndarray, bars: np.ndarray, n_swings: int
-) -> list[tuple[tuple[float, float], tuple[float, float]]]:
-    """(start, target) postures (q1, q2) [rad] of each of the ``n_swings`` swings of robot
-    ``cfg`` along ``bars`` (B, 2), each in its holding hand's frame (:func:`course_problems`)."""
+) -> list[tuple[RobotConfig, tuple[float, float], tuple[float, float]]]:
+    """(robot seen from the holding hand, start, target) of each of the ``n_swings`` swings of
+    robot ``cfg`` along ``bars`` (B, 2): postures (q1, q2) [rad] in the holding hand's frame,
+    ``cfg`` or :func:`brachx.robot.perturb.swapped` of it in turn (:func:`course_problems`)."""
     frames = (cfg, swapped(cfg))
     offsets = course.gaps(bars)
     out, start = [], tuple(float(v) for v in np.asarray(q0, float))
@@ -216,7 +216,7 @@ def course_postures(
         rc = frames[k % 2]
         dx, dz = offsets[k + 1]
         target = course.reach_posture(rc.link_length1, rc.link_length2, float(dx), float(dz))
-        out.append((start, target))
+        out.append((rc, start, target))
         start = course.swapped_frame(target)
     return out
 
@@ -228,9 +228,7 @@ def course_folding(
     robot ``cfgs[i]`` from ``q0[i]`` along ``courses[i]``."""
     out = np.zeros((len(cfgs), n_swings), bool)
     for i, cfg in enumerate(cfgs):
-        frames = (cfg, swapped(cfg))
-        for k, (start, target) in enumerate(course_postures(cfg, q0[i], courses[i], n_swings)):
-            rc = frames[k % 2]
+        for k, (rc, start, target) in enumerate(course_postures(cfg, q0[i], courses[i], n_swings)):
             out[i, k] = folds(rc.link_length1, rc.link_length2, start, target)
     return out
 
