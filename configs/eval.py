@@ -55,6 +55,7 @@ def get_config() -> ml_collections.ConfigDict:
     # 0, 0 leaves it passive (the paper's underactuated swing) [N m / rad, N m s / rad]
     c.roll_kp = br.ROLL_KP
     c.roll_kd = br.ROLL_KD
+    c.roll_deadband = br.ROLL_DEADBAND  # roll_kp acts on the tilt beyond +-this [rad]
     c.plan_model = DEFAULT_HAND_B  # swing model of the PD plans: servo, upright or rigid
     c.release_tilt_deg = servo.RELEASE_TILT_DEG  # forward tilt of the released hand [deg]
     c.trigger_radius = br.TRIGGER_RADIUS  # grasp trigger distance of the hand to its bar [m]

@@ -71,6 +71,7 @@ def test_full_model_configs_take_the_controller_and_success_test_defaults(name):
     assert c.feedforward == (br.COURSE_FEEDFORWARD if course else br.FEEDFORWARD)
     assert c.hold_kp == (br.COURSE_HOLD_KP if course else br.HOLD_KP)
     assert (c.roll_kp, c.roll_kd) == (br.ROLL_KP, br.COURSE_ROLL_KD if course else br.ROLL_KD)
+    assert c.roll_deadband == float(g.roll_deadband) == br.ROLL_DEADBAND
     assert (c.secure_offset, c.secure_time, c.secure_wait) == (
         br.COURSE_SECURE_OFFSET if course else br.SECURE_OFFSET,
         br.SECURE_TIME,

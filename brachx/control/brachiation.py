@@ -80,6 +80,9 @@ REGRASP_TRIES = 1  # [-]
 # gives no torque; it acts only on a hand that rolls around its bar.
 ROLL_KP = 0.0  # [N m/rad]
 ROLL_KD = 0.0  # [N m s/rad]
+# ... whose stiffness acts only on the roll beyond this dead band, so that it leaves the
+# swing alone until a grip turns towards the success test's roll limit; 0: on all of it [rad]
+ROLL_DEADBAND = 0.0  # [rad]
 # Flight (Gains.let_go): the holding hand never lets go in a swing, the default (every bar
 # within reach, the paper); a ricochetal move sets the plan's release time.
 LET_GO = float("inf")  # [s]
@@ -129,6 +132,7 @@ class Gains(NamedTuple):
     regrasp_tries: jax.Array  # () most re-grasps per handover [-]
     roll_kp: jax.Array  # () holding-hand roll servo stiffness; 0 with roll_kd: passive [N m/rad]
     roll_kd: jax.Array  # () holding-hand roll servo damping [N m s/rad]
+    roll_deadband: jax.Array  # () roll_kp acts on the tilt beyond +-this [rad]
     # The holding hand lets go this long into a swing and the robot flies; inf: never [s].
     # () for every swing, or (S,) swing by swing (the last entry for the swings after).
     let_go: jax.Array
@@ -326,8 +330,10 @@ def control(
     tau_lock = servo.pd_law(
         g.wrist_kp, g.wrist_kd, wrist_lock, wrist_h, 0.0, dwrist_h, servo.WRIST_LIMIT
     )
-    # The holding hand: passive (roll gains 0, the paper), or its roll servoed back upright.
-    tau_roll = servo.wrist_servo(tilt[h], dtilt[h], 0.0, g.roll_kp, g.roll_kd)
+    # The holding hand: passive (roll gains 0, the paper), or its roll servoed back upright;
+    # the stiffness pulls it back only to the edge of the dead band (0: upright).
+    edge = jnp.clip(tilt[h], -g.roll_deadband, g.roll_deadband)
+    tau_roll = servo.wrist_servo(tilt[h], dtilt[h], edge, g.roll_kp, g.roll_kd)
     # Torques on the hands' tilts; one on wrist_a turns link 1 against hand A, so hand A's
     # wrist needs the opposite sign.
     on_tilt = jnp.zeros(2).at[s].set(tau_servo).at[h].set(tau_roll)
@@ -490,5 +496,6 @@ def default_gains(
         regrasp_tries=f(REGRASP_TRIES),
         roll_kp=f(ROLL_KP),
         roll_kd=f(ROLL_KD),
+        roll_deadband=f(ROLL_DEADBAND),
         let_go=f(LET_GO),
     )

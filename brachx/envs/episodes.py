@@ -79,6 +79,8 @@ class EpisodeSetup:
             regrasp_tries=jnp.float32(config.regrasp_tries),
             roll_kp=jnp.float32(config.roll_kp),
             roll_kd=jnp.float32(config.roll_kd),
+            # a run's config written before this field: no dead band, as it ran
+            roll_deadband=jnp.float32(config.get("roll_deadband", br.ROLL_DEADBAND)),
             trigger_radius=jnp.float32(config.trigger_radius),
             # a run's config written before this field: armed from the start, as it ran
             trigger_window=jnp.float32(config.get("trigger_window", br.TRIGGER_WINDOW)),

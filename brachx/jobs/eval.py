@@ -79,6 +79,7 @@ FIELDS: dict[str, Any] = {
     "regrasp_tries": Int(0, 5),
     "roll_kp": Real(lo=0, hi=1_000),  # [N m / rad]; with roll_kd 0: passive holding wrist
     "roll_kd": Real(lo=0, hi=100),  # [N m s / rad]
+    "roll_deadband": Real(lo=0, hi=math.pi),  # [rad]
     "plan_model": Choice(HAND_B_MODES),
     "release_tilt_deg": Real(lo=-90.0, hi=90.0),
     "trigger_radius": Real(lo=0, lo_open=True, hi=1),  # [m]

@@ -194,6 +194,44 @@ def test_the_roll_servo_brakes_a_rolling_holding_hand_and_is_passive_when_off(ho
     assert abs(wild) <= m.actuator_ctrlrange[lay.act_wrist[holding], 1] + 1e-6
 
 
+@pytest.mark.parametrize("holding", [0, 1])
+def test_the_roll_servo_stiffness_acts_only_beyond_its_dead_band(holding):
+    """With a dead band the holding wrist's stiffness pulls a hand that has turned past it
+    back to the band's edge, and gives no torque to a hand inside it (at rest); dead band 0
+    is the servo to upright.  The wrist's sign is each hand's (hand A's turns link 1 against
+    the hand)."""
+    import numpy as np
+
+    m = mjcf.build_full_model()
+    lay = br.layout(m)
+    close = lambda q, dq: grasp.close_torques(q, dq, 1.2)  # noqa: E731
+    cs = br.initial_state(2)._replace(holding=jnp.int32(holding))
+    bars = jnp.asarray([[0.0, 1.6], [0.4, 1.6], [0.8, 1.6]])
+    gp = jnp.zeros((2, 3), jnp.float32)
+    qvel = jnp.zeros(m.nv, jnp.float32)
+    joint = lay.root[2] if holding == 0 else lay.wrist[1]  # turns the holding hand alone
+    sign = -1.0 if holding == 0 else 1.0
+
+    def wrist_torque(turn, deadband, kp=2.0):
+        qpos = jnp.asarray(m.key_qpos[0], jnp.float32).at[joint].add(turn)
+        tilt = float(br.holding_frame(lay, qpos, qvel, cs.holding)[2][holding])
+        g = br.default_gains()._replace(
+            roll_kp=jnp.float32(kp), roll_deadband=jnp.float32(deadband)
+        )
+        ctrl, _ = br.control(lay, g, close, cs, qpos, qvel, gp, bars, DT, jnp.float32(0.0))
+        return sign * float(np.asarray(ctrl)[lay.act_wrist[holding]]), tilt
+
+    tau, tilt = wrist_torque(0.7, 0.0)
+    assert abs(tilt) > 0.5 and tau == pytest.approx(-2.0 * tilt, rel=1e-5)  # to upright
+    tau, tilt = wrist_torque(0.7, 0.4)
+    edge = float(np.clip(tilt, -0.4, 0.4))
+    assert abs(edge) == pytest.approx(0.4) and tau == pytest.approx(-2.0 * (tilt - edge), rel=1e-4)
+    tau, tilt = wrist_torque(-0.7, 0.4)
+    assert tilt < -0.4 and tau == pytest.approx(-2.0 * (tilt + 0.4), rel=1e-4) and tau > 0
+    inside, tilt = wrist_torque(0.0, abs(wrist_torque(0.0, 0.0)[1]) + 0.2)
+    assert inside == 0.0  # a hand inside the band, at rest: no torque
+
+
 def test_the_hold_check_judges_the_grip_a_regrasp_reclosed():
     """The success test's hold check of the new hand starts again at a re-close: its travel,
     roll and offset from before (the first, unseated grip) are forgotten, the check settles
