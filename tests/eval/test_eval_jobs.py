@@ -1,7 +1,9 @@
 """The eval and Table 1 jobs at tiny size, with the shipped GAIL policy on the full model.
 
-One :class:`Runner` serves every test here, so the full-model GAIL rollout (batch 6, one
-swing) is compiled once.  10 episodes per cell in chunks of 6 run a padded last chunk.
+One :class:`Runner` serves every test here, so the full-model GAIL rollout (batch 2, one
+swing) is compiled once.  9 episodes per cell in chunks of 2 run a padded last chunk.  The
+batch is that of the ablation's, the pipeline's and the eval replay's tiny evaluations, so
+the persistent compilation cache serves this program to whichever of them runs later.
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ from brachx.utils.configs import load_config
 from brachx.utils.paths import CHECKPOINTS_DIR, CONFIGS_DIR
 from brachx.utils.stats import fmt_rate
 
-EPISODES, CHUNK = 10, 6
+EPISODES, CHUNK = 9, 2
 # Seed 7 is not the evaluation's (0) nor a fine-tune round's (1, 1001, ...).
 SEED = 7
 
@@ -51,18 +53,18 @@ def table(runner, tmp_path_factory):
 
 
 def test_shipped_gail_policy_swings_the_full_model(table):
-    """The shipped policy in the Table 1 job on 10 in-distribution robots and 10 starts at
-    twice the training range: at least 8 of 10 caught and held in each cell.  Its documented
-    rates are 95.3 % [92.0, 97.3] and 100 % [98.5, 100], so fewer than 8 of 10 has
-    probability 1.0 % in distribution; checkpoints/gail_plain (1.6 % and 2.7 % in Table 1)
-    passes with probability below 1e-10."""
+    """The shipped policy in the Table 1 job on 9 in-distribution robots and 9 starts at
+    twice the training range: at least 7 of 9 caught and held in each cell.  Its documented
+    rates are 95.3 % [92.0, 97.3] and 100 % [98.5, 100], so fewer than 7 of 9 has
+    probability 0.7 % in distribution; checkpoints/gail_plain (1.6 % and 2.7 % in Table 1)
+    passes with probability below 1e-9."""
     doc, _ = table
     cells = doc["results"]["gail"]["cells"]
     for name in ("in_distribution", "recovery_2x"):
         s = cells[name]
         assert s["episodes"] == EPISODES and s["faults"] == 0
         k = round(s["swing_success"][0] * EPISODES)
-        assert k >= 8, (name, k, s["causes"])
+        assert k >= 7, (name, k, s["causes"])
     assert 15.0 < cells["in_distribution"]["energy_J"][0] < 40.0
 
 
@@ -115,16 +117,16 @@ def test_eval_job_writes_rows_metrics_and_plot(evaluated, runner, tmp_path):
     # a runner does not serve a config whose cells it would run differently
     c = _config("eval.py")
     c.episodes = CHUNK
-    with pytest.raises(ValueError, match="runner was built for episodes = 10"):
+    with pytest.raises(ValueError, match="runner was built for episodes = 9"):
         eval_job.run(c, tmp_path / "other", runner)
     assert not (tmp_path / "other").exists()
 
 
 def test_padded_chunks_give_every_episode_its_own_result(runner):
-    """10 episodes in chunks of 6: the last chunk is padded by wrapping.  Rotating the
-    episodes by 5 puts each one in another chunk and lane (and others in the padding); every
-    episode's statistics are bit for bit the same.  The jobs' own program runs them (the
-    runner's switched PD/GAIL rollout, compiled once for this file)."""
+    """9 episodes in chunks of 2: the last chunk is padded by wrapping.  Rotating the
+    episodes by 3 puts each one in another chunk (six in another lane, one in the padding
+    beside it); every episode's statistics are bit for bit the same.  The jobs' own program
+    runs them (the runner's switched PD/GAIL rollout, compiled once for this file)."""
     cell = runner.setup.cell(EPISODES, 1.0, SEED)
     pol, pp, axes = runner._one_program("gail", None, gail.contexts(cell.cfgs), cell)
 
@@ -136,7 +138,7 @@ def test_padded_chunks_give_every_episode_its_own_result(runner):
         return res
 
     base = run(np.arange(EPISODES))
-    perm = np.roll(np.arange(EPISODES), 5)
+    perm = np.roll(np.arange(EPISODES), 3)
     moved = run(perm)
     assert all(v.shape[0] == EPISODES for v in base.values())
     for f, v in base.items():
