@@ -4,7 +4,8 @@ Every episode brachiates along its own course of ``handholds`` bars, gaps and he
 drawn uniformly from the ranges below (brachx/jobs/course.py, docs/courses.md).  The
 success-test and checkpoint fields are the eval job's (configs/eval.py), so their defaults
 are written once; the tracking of the per-gap plans has its own (feedforward, compliant hold,
-damped holding wrist, re-grasp of an unseated grip, a 45 deg release tilt:
+damped holding wrist with a stiff servo beyond its dead band, re-grasp of an unseated grip,
+a 45 deg release tilt and 75 deg for the swings that fold:
 ``brachx.control.brachiation.COURSE_*``).
 """
 
@@ -28,6 +29,8 @@ def get_config() -> ml_collections.ConfigDict:
     c.feedforward = br.COURSE_FEEDFORWARD  # x the plan's elbow torque added to Eq. (7) [-]
     c.hold_kp = br.COURSE_HOLD_KP  # elbow stiffness while both hands hold [N m / rad]
     c.roll_kd = br.COURSE_ROLL_KD  # holding-hand roll damping [N m s / rad]
+    # ... and its stiffness on the roll beyond the dead band [N m / rad, rad]
+    c.roll_kp, c.roll_deadband = br.COURSE_ROLL_KP, br.COURSE_ROLL_DEADBAND
     # re-grasp of a new grip that is not seated (within secure_offset of its bar axis) by the
     # end of the hold; 0 s turns it off (needed for gail controllers) [m, s]
     c.secure_offset = br.COURSE_SECURE_OFFSET

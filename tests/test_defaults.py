@@ -70,8 +70,10 @@ def test_full_model_configs_take_the_controller_and_success_test_defaults(name):
     course = name == "course"
     assert c.feedforward == (br.COURSE_FEEDFORWARD if course else br.FEEDFORWARD)
     assert c.hold_kp == (br.COURSE_HOLD_KP if course else br.HOLD_KP)
-    assert (c.roll_kp, c.roll_kd) == (br.ROLL_KP, br.COURSE_ROLL_KD if course else br.ROLL_KD)
-    assert c.roll_deadband == float(g.roll_deadband) == br.ROLL_DEADBAND
+    roll = (br.COURSE_ROLL_KP, br.COURSE_ROLL_KD) if course else (br.ROLL_KP, br.ROLL_KD)
+    assert (c.roll_kp, c.roll_kd) == roll
+    assert c.roll_deadband == (br.COURSE_ROLL_DEADBAND if course else br.ROLL_DEADBAND)
+    assert float(g.roll_deadband) == br.ROLL_DEADBAND
     assert (c.secure_offset, c.secure_time, c.secure_wait) == (
         br.COURSE_SECURE_OFFSET if course else br.SECURE_OFFSET,
         br.SECURE_TIME,
@@ -84,6 +86,7 @@ def test_full_model_configs_take_the_controller_and_success_test_defaults(name):
     assert float(g.trigger_window) == br.TRIGGER_WINDOW
     assert (float(g.regrasp_open), float(g.regrasp_tries)) == (br.REGRASP_OPEN, br.REGRASP_TRIES)
     assert c.release_tilt_deg == (br.COURSE_RELEASE_TILT_DEG if course else servo.RELEASE_TILT_DEG)
+    assert c.get("fold_tilt_deg") == (br.COURSE_FOLD_TILT_DEG if course else None)
     for field in ("check_time", "fall_distance", "max_slip", "max_slip_roll"):
         assert c[field] == getattr(EnvSpec(), field), field
     assert c.plan_model == swing_model.DEFAULT_HAND_B

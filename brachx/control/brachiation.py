@@ -92,6 +92,11 @@ LET_GO = float("inf")  # [s]
 COURSE_FEEDFORWARD = 1.0  # [-]
 COURSE_HOLD_KP = 0.0  # [N m/rad]
 COURSE_ROLL_KD = 0.1  # [N m s/rad]
+# ... with a stiff roll servo beyond a 0.5 rad dead band, which catches the grips that turn
+# towards the 1 rad limit with the next swing: 69.5 % of the 128 twenty-handhold evaluation
+# courses completed against 58.6 % with the damper alone (docs/courses.md).
+COURSE_ROLL_KP = 2.0  # [N m/rad]
+COURSE_ROLL_DEADBAND = 0.5  # [rad]
 # ... and a re-grasp of a new grip that has not come within 1 cm of its bar's axis (the
 # secure handover's judgement) by the end of the hold: 48.4 % of the 128 twenty-handhold
 # evaluation courses completed against 37.5 % without it.
@@ -101,9 +106,11 @@ COURSE_REGRASP_OPEN = 0.1  # [s]
 # (servo.RELEASE_TILT_DEG): its fingers hook the old bar less when a swing folds after a
 # long gap (docs/courses.md, "Short gaps after long ones").
 COURSE_RELEASE_TILT_DEG = 45.0  # [deg]
-# The release tilt of the course swings that fold (brachx.control.plans.folds): the same
-# as the others; 60 deg completed fewer tuning courses (docs/courses.md).
-COURSE_FOLD_TILT_DEG = COURSE_RELEASE_TILT_DEG  # [deg]
+# The release tilt of the course swings that fold (brachx.control.plans.folds): 75 deg, so
+# that their released fingers turn off the old bar; the grips the bigger tilt's reaction
+# would turn, the roll servo's dead band above holds.  Both together: 81.2 % of those 128
+# courses completed, 45.3 % at 1x against 33.6 % (docs/courses.md).
+COURSE_FOLD_TILT_DEG = 75.0  # [deg]
 
 
 class Gains(NamedTuple):
