@@ -3,8 +3,9 @@ augmented Lagrangian in JAX, jitted and vmapped over batches of robots.
 
 Modules, bottom to top: :mod:`~brachx.trajopt.problem` (the NLP as pure functions of a
 :class:`Problem` pytree), :mod:`~brachx.trajopt.newton` (the structured Newton system),
-:mod:`~brachx.trajopt.solver` (:func:`solve`), :mod:`~brachx.trajopt.batch` (batched solves
-and retries), :mod:`~brachx.trajopt.swing` (the problem of a robot's swing),
+:mod:`~brachx.trajopt.solver` (:func:`solve`), :mod:`~brachx.trajopt.polish` (Newton on the
+KKT system of an active set, for what the solver stalls on), :mod:`~brachx.trajopt.batch`
+(batched solves and retries), :mod:`~brachx.trajopt.swing` (the problem of a robot's swing),
 :mod:`~brachx.trajopt.reference` (scipy on the same NLP), :mod:`~brachx.trajopt.ipopt`
 (CasADi + IPOPT on the same NLP, an independent symbolic model), :mod:`~brachx.trajopt.io`
 (``.npz`` files) and ``python -m brachx.trajopt`` (:mod:`~brachx.trajopt.__main__`).
@@ -19,12 +20,14 @@ from brachx.trajopt.batch import (
     batch_solver,
     batch_solver_guesses,
     batch_solver_warm,
+    polish_failures,
     retry_failures,
     solve_batch_with_retries,
     stack_problems,
 )
 from brachx.trajopt.io import load_solution, save_solution
 from brachx.trajopt.ipopt import solve_ipopt
+from brachx.trajopt.polish import polish_solution
 from brachx.trajopt.problem import (
     CONTROL_DIM,
     DEFAULT_HORIZON,
@@ -118,6 +121,8 @@ __all__ = [
     "objective",
     "path_constraints",
     "path_window",
+    "polish_failures",
+    "polish_solution",
     "release_floor",
     "report",
     "rest_state",

@@ -8,7 +8,8 @@ warm start) and the three retry stages (more iterations, another start, a stiffe
 run the same compiled program; a retry of few failures is padded to the first attempt's
 batch size when that is no larger than the padded retry would be.  Compiling one batched
 solver takes 15-70 s on the 2-core CPU, so a job whose retries reach the last stage compiles
-one program instead of four.
+one program instead of four.  What a retry stage leaves unconverged is polished on its
+active set (:mod:`brachx.trajopt.polish`) before the next stage.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from brachx.trajopt.polish import batch_polisher
 from brachx.trajopt.problem import Problem
 from brachx.trajopt.solver import (
     Solution,
@@ -103,6 +105,7 @@ RETRY_STAGES = (
     "straight line, stiff penalty",
 )
 STIFF_PENALTY = 1e4  # rho_0 of the last retry stage [-]
+POLISH_CHUNK = 8  # problems per polishing program [-]
 
 
 def _bucket(n: int, first: int) -> int:
@@ -116,6 +119,21 @@ def _bucket(n: int, first: int) -> int:
 def _take_padded(tree, idx: np.ndarray, size: int):
     pad = np.concatenate([idx, np.full(size - idx.size, idx[0])])
     return jax.tree.map(lambda a: a[pad], tree)
+
+
+def polish_failures(problems: Problem, sol: Solution, options: SolverOptions, count: int):
+    """``sol`` of the batch ``problems`` with its unconverged results among the first
+    ``count`` polished (:func:`brachx.trajopt.polish.polish_solution`), in chunks of
+    :data:`POLISH_CHUNK` (one compiled program for any number of failures)."""
+    failed = np.flatnonzero(~np.asarray(sol.converged)[:count])
+    polisher = batch_polisher(program_structure(options))
+    for start in range(0, failed.size, POLISH_CHUNK):
+        idx = failed[start : start + POLISH_CHUNK]
+        out = polisher(
+            _take_padded(problems, idx, POLISH_CHUNK), _take_padded(sol, idx, POLISH_CHUNK)
+        )
+        sol = jax.tree.map(lambda a, r, k=idx.size, i=idx: a.at[i].set(r[:k]), sol, out)
+    return sol
 
 
 def _problem_features(problems: Problem) -> np.ndarray:
@@ -143,6 +161,10 @@ def solve_batch_with_retries(
        With the approach wedge, the failures of stages 1-3 are slow multiplier updates
        at rho_0 = 1000: all 22 of a 256-episode PD batch converged at rho_0 = 1e4 in
        31-321 iterations, while 3000 iterations at 1000 solved 3.
+
+    Each retry's unconverged results are then polished (:func:`polish_failures`): Newton on
+    the KKT system of their active set finishes the plans whose constraints stall near 1e-7
+    (all six unplanned swings of the course goal's nominal cell).
 
     Retries run only the few failures, so they get a larger iteration budget: the
     problems that fail are mostly slow, not impossible (of the K = 70 experts, two
@@ -182,7 +204,8 @@ def retry_failures(
         options, max_iterations=max(retry_iterations, options.max_iterations)
     )
 
-    def merge(sol, retry, idx, stage, which):
+    def merge(sol, sub, retry, idx, stage, which):
+        retry = polish_failures(sub, retry, options, idx.size)
         ok = np.asarray(retry.converged)[: idx.size]
         if not ok.any():
             return sol, stage
@@ -198,7 +221,7 @@ def retry_failures(
     size = _bucket(failed.size, int(problems.x0.shape[0]) if first_size is None else first_size)
     if retry_line or retry != options:
         sub = _take_padded(problems, failed, size)
-        sol, stage = merge(sol, batch_solver(retry)(sub), failed, stage, 1)
+        sol, stage = merge(sol, sub, batch_solver(retry)(sub), failed, stage, 1)
     failed = np.flatnonzero(stage < 0)
     solved = np.flatnonzero(stage >= 0)
     if failed.size and solved.size:
@@ -208,10 +231,10 @@ def retry_failures(
         sub = _take_padded(problems, failed, size)
         donor = np.concatenate([donor, np.full(size - donor.size, donor[0])])
         again = batch_solver_guesses(retry)(sub, sol.x[donor], sol.u[donor])
-        sol, stage = merge(sol, again, failed, stage, 2)
+        sol, stage = merge(sol, sub, again, failed, stage, 2)
     failed = np.flatnonzero(stage < 0)
     if failed.size:
         stiff = dataclasses.replace(retry, penalty_init=max(STIFF_PENALTY, options.penalty_init))
         sub = _take_padded(problems, failed, size)
-        sol, stage = merge(sol, batch_solver(stiff)(sub), failed, stage, 3)
+        sol, stage = merge(sol, sub, batch_solver(stiff)(sub), failed, stage, 3)
     return sol, stage

@@ -407,15 +407,37 @@ def solve(
 
 def _summarise(s: _State, problem: Problem, n: int, tol_c: float) -> Solution:
     """Solution from the final state."""
-    x, u = s.w[:, :STATE_DIM], s.w[:, STATE_DIM:]
-    c = constraints_from(s.w, s.fw, problem)
+    g_b = inequality_constraints(s.w[:, :STATE_DIM], s.w[:, STATE_DIM:], problem)
+    nu = jnp.maximum(0.0, s.nu + s.rho * g_b)
+    return solution_of(s.w, problem, n, tol_c, s.done, s.kkt, s.iterations, s.outer, s.y, nu, s.rho)
+
+
+def solution_of(
+    w: jax.Array,
+    problem: Problem,
+    n: int,
+    tol_c: float,
+    done: jax.Array,
+    kkt: jax.Array,
+    iterations: jax.Array,
+    outer: jax.Array,
+    lam: jax.Array,
+    nu: jax.Array,
+    penalty: jax.Array,
+) -> Solution:
+    """The :class:`Solution` of the nodes w (N, 5) with multipliers lam (4N+4,), nu (3N,):
+    converged where ``done`` (the stationarity test passed) and every constraint is met to
+    ``tol_c``."""
+    x, u = w[:, :STATE_DIM], w[:, STATE_DIM:]
+    fw = jax.vmap(node_dynamics(problem))(w)
+    c = constraints_from(w, fw, problem)
     g_b = inequality_constraints(x, u, problem)
     max_def = jnp.max(jnp.abs(c[: 4 * (n - 1)]))
     max_bnd = jnp.max(jnp.abs(c[4 * (n - 1) :]))
     viol = jnp.max(jnp.maximum(0.0, g_b[: 2 * n]))
     path_viol = jnp.max(jnp.maximum(0.0, g_b[2 * n :]))
-    finite = jnp.all(jnp.isfinite(s.w)) & jnp.all(jnp.isfinite(s.fw))
-    converged = s.done & finite & (max_def <= tol_c) & (max_bnd <= tol_c)
+    finite = jnp.all(jnp.isfinite(w)) & jnp.all(jnp.isfinite(fw))
+    converged = done & finite & (max_def <= tol_c) & (max_bnd <= tol_c)
     converged &= (viol <= tol_c) & (path_viol <= tol_c)
     dt = problem.horizon / (n - 1)
     return Solution(
@@ -427,13 +449,13 @@ def _summarise(s: _State, problem: Problem, n: int, tol_c: float) -> Solution:
         max_boundary=max_bnd,
         max_bound_violation=viol,
         max_path_violation=path_viol,
-        stationarity=s.kkt,
-        iterations=s.iterations,
-        outer_iterations=s.outer,
+        stationarity=kkt,
+        iterations=iterations,
+        outer_iterations=outer,
         converged=converged,
-        lam=s.y,
-        nu=jnp.maximum(0.0, s.nu + s.rho * g_b),
-        penalty=s.rho,
+        lam=lam,
+        nu=nu,
+        penalty=penalty,
     )
 
 
