@@ -108,12 +108,15 @@ def solve_plans(
     t_build: float = 0.0,
     pad: bool = False,
     progress: Callable[[int], None] | None = None,
+    polish: bool = False,
 ) -> tuple[pd.Reference, np.ndarray, dict[str, float]]:
     """Solve ``problems`` (float64, inside ``enable_x64``) in fixed-size chunks from the
     ``nominal`` problem's solution; (references (m, ...), converged (m,), timings [s]).
 
-    Plans that did not converge are solved again from the straight line, then from the
-    nearest converged plan (:func:`brachx.trajopt.retry_failures`).  With ``pad`` fewer
+    With ``polish`` the plans that did not converge are first polished on their active set
+    (:func:`brachx.trajopt.polish_failures`).  With ``retry`` those that still did not
+    converge are solved again from the straight line, then from the nearest converged plan
+    (:func:`brachx.trajopt.retry_failures`).  With ``pad`` fewer
     problems than ``chunk`` are padded to a whole chunk (one compiled solver serves every
     call with the same chunk).  ``progress`` is called with the problems of each chunk as
     it finishes."""
@@ -149,6 +152,9 @@ def solve_plans(
     timed = (n_chunks - 1) * size if n_chunks > 1 else size
     t_solve = (t_rest if m > size else t_first) / timed
     t1 = time.perf_counter()
+    sol = trajopt.polish_failures(batch, sol, options, m) if polish else sol
+    t_polish = time.perf_counter() - t1
+    t1 = time.perf_counter()
     sol, stage = (
         trajopt.retry_failures(batch, sol, options, first_size=size) if retry else (sol, None)
     )
@@ -159,6 +165,7 @@ def solve_plans(
         "first_chunk_s": t_first,  # includes the compile
         "per_trajectory_ms": 1e3 * t_solve,  # chunks after the first (or the first alone)
         "chunk": float(size),
+        "polish_s": t_polish,  # polishing the first attempt's failures (compile included)
         "retry_s": t_retry,  # retries of the plans that did not converge (compiles included)
         "retried_ok": float(np.sum(stage > 0)) if stage is not None else 0.0,
     }
@@ -308,7 +315,7 @@ def course_references(
         # 3. The approach wedge's slope is what short gaps (< 0.38 m) cannot meet within the
         # iteration budget (docs/courses.md): what still fails gets the wedge without its
         # slope (the hand still may not pass the bar's vertical line), at each horizon, in
-        # the same compiled solver;
+        # the same compiled solver, its failures polished on their active set;
         # 4. what still fails, at the first horizon, with the retries of :func:`solve_plans`.
         timings["relaxed"] = 0.0
         timings["longer"] = 0.0
@@ -325,6 +332,7 @@ def course_references(
             sub, sub_conv, sub_t = solve_plans(
                 [shape(by_horizon[i][j]) for j in failed], shape(nominal), num_nodes,
                 long_iterations if i > 0 else max_iterations, chunk, stage_retry, pad=True,
+                polish=shape is loose and not stage_retry,
             )  # fmt: skip
             ok = failed[sub_conv]
             flat = jax.tree.map(
@@ -336,6 +344,7 @@ def course_references(
             timings["relaxed"] += float(ok.size) if shape is loose else 0.0
             timings["longer"] += float(ok.size) if i > 0 else 0.0
             timings["retry_s"] += sub_t["retry_s"]
+            timings["polish_s"] += sub_t["polish_s"]
         timings["total_s"] = time.perf_counter() - t0
     ref = jax.tree.map(lambda a: a.reshape((n, n_swings) + a.shape[1:]), flat)
     return ref, conv.reshape(n, n_swings), timings
