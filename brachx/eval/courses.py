@@ -263,6 +263,8 @@ class CourseRunner(Runner):
             info["plans_longer"] = int(tim["longer"])
             info["plan_s_per_trajectory"] = tim["per_trajectory_ms"] / 1e3
             info["plan_total_s"] = tim["total_s"]
+            info["plan_retry_s"] = tim["retry_s"]
+            info["plan_polish_s"] = tim["polish_s"]
             policy, pp = self._course_pd, refs
             gains, kw = course_gains(self.gains, plans.course_swing_times(refs), tilts), planned
             if controller == "lqr":
