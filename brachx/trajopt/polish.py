@@ -34,6 +34,7 @@ import jax.numpy as jnp
 
 from brachx.trajopt.problem import (
     NODE_DIM,
+    STATE_DIM,
     Problem,
     equality_constraints,
     inequality_constraints,
@@ -48,16 +49,17 @@ KKT_REGULARISATION = 1e-10  # +- on the KKT matrix's diagonal [-]
 
 def _split(z: jax.Array, n: int) -> tuple[jax.Array, jax.Array]:
     w = z.reshape(n, NODE_DIM)
-    return w[:, :4], w[:, 4:]
+    return w[:, :STATE_DIM], w[:, STATE_DIM:]
 
 
 def _kkt_system(
     z: jax.Array, y: jax.Array, nu: jax.Array, active: jax.Array, problem: Problem, n: int
-) -> tuple[jax.Array, jax.Array]:
-    """(K, r): the KKT matrix (5N + 7N + 4 square) of the active set ``active`` (3N,) bool
-    and the negated residual of a Newton step from the variables z (5N,), the equality
-    multipliers y (4N+4,) and the inequality multipliers nu (3N,); off the active set the
-    rows are ``nu_i + dnu_i = 0``."""
+) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
+    """(K, grad, c, g) at the variables z (5N,), the equality multipliers y (4N+4,) and the
+    inequality multipliers nu (3N,): the KKT matrix (5N + 7N + 4 square) of the active set
+    ``active`` (3N,) bool, whose rows off the active set are ``dnu_i = -nu_i``, the gradient
+    of the Lagrangian ``J + y.c + nu_A.g_A`` of the active set (5N,: the Newton step sets
+    the other nu_i to zero), and the constraints c (4N+4,), g (3N,)."""
     c_fn = lambda v: equality_constraints(*_split(v, n), problem)  # noqa: E731
     g_fn = lambda v: inequality_constraints(*_split(v, n), problem)  # noqa: E731
 
@@ -76,8 +78,7 @@ def _kkt_system(
     kkt = kkt.at[:nz, nz + nc :].set(jg.T * a[None, :])
     kkt = kkt.at[nz + nc :, :nz].set(jg * a[:, None])
     kkt = kkt.at[nz + nc :, nz + nc :].set(jnp.diag(1.0 - a))
-    rhs = -jnp.concatenate([grad + jg.T @ (nu * (a - 1.0)), c, a * g + (1.0 - a) * nu])
-    return kkt, rhs
+    return kkt, grad + jg.T @ (nu * (a - 1.0)), c, g
 
 
 def _kkt_step(
@@ -85,7 +86,9 @@ def _kkt_step(
 ) -> tuple[jax.Array, jax.Array, jax.Array]:
     """One full Newton step (z, y, nu) on the KKT system of :func:`_kkt_system`, regularised
     by ``+-KKT_REGULARISATION`` on the diagonal (dependent active constraints)."""
-    kkt, rhs = _kkt_system(z, y, nu, active, problem, n)
+    kkt, grad, c, g = _kkt_system(z, y, nu, active, problem, n)
+    a = active.astype(z.dtype)
+    rhs = -jnp.concatenate([grad, c, a * g + (1.0 - a) * nu])
     nz, nc = z.size, y.size
     reg = jnp.where(jnp.arange(rhs.size) < nz, KKT_REGULARISATION, -KKT_REGULARISATION)
     step = jnp.linalg.solve(kkt + jnp.diag(reg.astype(z.dtype)), rhs)
@@ -108,25 +111,6 @@ def is_local_minimum(kkt: jax.Array, num_variables: int, num_multipliers: int) -
         & (positive == eig.size - num_multipliers)
         & (positive >= num_variables)
     )
-
-
-def _residuals(
-    z: jax.Array, y: jax.Array, nu: jax.Array, problem: Problem, n: int
-) -> tuple[jax.Array, jax.Array, jax.Array]:
-    """(max |c| or inequality violation, |grad of the Lagrangian|_inf with nu >= 0, g)."""
-    c = equality_constraints(*_split(z, n), problem)
-    g = inequality_constraints(*_split(z, n), problem)
-
-    def lagrangian(v: jax.Array) -> jax.Array:
-        x, u = _split(v, n)
-        return (
-            objective(x, u, problem)
-            + y @ equality_constraints(x, u, problem)
-            + jnp.maximum(nu, 0.0) @ inequality_constraints(x, u, problem)
-        )
-
-    viol = jnp.maximum(jnp.max(jnp.abs(c)), jnp.max(jnp.maximum(g, 0.0)))
-    return viol, jnp.max(jnp.abs(jax.grad(lagrangian)(z))), g
 
 
 def polish_solution(problem: Problem, sol: Solution, options: SolverOptions) -> Solution:
@@ -165,10 +149,11 @@ def polished_point(problem: Problem, sol: Solution, options: SolverOptions) -> S
     start = (z0, sol.lam, jnp.where(active0, sol.nu, 0.0), active0)
     (z, y, nu, active), _ = jax.lax.scan(rounds, start, None, POLISH_ROUNDS)
     nu = jnp.where(active, nu, 0.0)
-    viol, kkt, g = _residuals(z, y, nu, problem, n)
+    matrix, grad, c, g = _kkt_system(z, y, nu, active, problem, n)
+    viol = jnp.maximum(jnp.max(jnp.abs(c)), jnp.max(jnp.maximum(g, 0.0)))
+    kkt = jnp.max(jnp.abs(grad))  # nu is zero off the active set: the Lagrangian's gradient
     comp = jnp.max(jnp.where(active, jnp.abs(g), 0.0))
     ok = (viol <= tol_c) & (kkt <= tol_s) & (comp <= tol_c) & jnp.all(nu >= 0)
-    matrix, _ = _kkt_system(z, y, nu, active, problem, n)
     ok &= is_local_minimum(matrix, z.size, y.size + jnp.sum(active))
     ok &= jnp.all(jnp.isfinite(z)) & ~sol.converged
     return solution_of(

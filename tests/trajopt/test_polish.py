@@ -39,10 +39,17 @@ def stalled():
     return pr, trajopt.single_solver(options)(pr), options
 
 
-def test_polish_finishes_a_swing_the_augmented_lagrangian_stalls_on(stalled):
+@pytest.fixture(scope="module")
+def polished(stalled):
+    """The stalled result polished."""
+    pr, sol, options = stalled
+    return polish.polish_solution(pr, sol, options)
+
+
+def test_polish_finishes_a_swing_the_augmented_lagrangian_stalls_on(stalled, polished):
     pr, sol, options = stalled
     assert not bool(sol.converged)  # the constraints stall near 1e-7, the gradient near 1e-5
-    out = polish.polish_solution(pr, sol, options)
+    out = polished
     assert bool(out.converged), trajopt.report(out)
     tol_c, tol_s = options.tolerances(jnp.float64)
     assert float(out.max_defect) <= tol_c and float(out.max_path_violation) <= tol_c
@@ -54,9 +61,9 @@ def test_polish_finishes_a_swing_the_augmented_lagrangian_stalls_on(stalled):
 
 
 @pytest.mark.skipif(importlib.util.find_spec("casadi") is None, reason="needs casadi")
-def test_the_polished_swing_is_ipopts_optimum(stalled):
-    pr, sol, options = stalled
-    out = polish.polish_solution(pr, sol, options)
+def test_the_polished_swing_is_ipopts_optimum(stalled, polished):
+    pr, _, _ = stalled
+    out = polished
     ref = trajopt.solve_ipopt(pr, N)
     assert ref["success"]
     # IPOPT relaxes its bounds by 1e-8 (its optimum sits 1e-9 beyond the wedge), so the two
