@@ -31,6 +31,9 @@ from brachx.robot import course, swing_model
 from brachx.robot.config import RobotConfig, default_robot
 from brachx.robot.perturb import swapped
 
+# progress(label, total) -> tick(n): one count per stage (brachx.utils.progress.Stages.stage)
+StageProgress = Callable[[str, int], Callable[[int], None]]
+
 # Horizons of the course plans, tried in turn: a folding swing (below) gets the first at which
 # its plan converges, the others the first (docs/courses.md, "Planning per gap") [s].
 COURSE_HORIZONS = (trajopt.DEFAULT_HORIZON,)
@@ -107,8 +110,9 @@ def solve_plans(
     retry: bool,
     t_build: float = 0.0,
     pad: bool = False,
-    progress: Callable[[int], None] | None = None,
+    progress: StageProgress | None = None,
     polish: bool = False,
+    label: str = "",
 ) -> tuple[pd.Reference, np.ndarray, dict[str, float]]:
     """Solve ``problems`` (float64, inside ``enable_x64``) in fixed-size chunks from the
     ``nominal`` problem's solution; (references (m, ...), converged (m,), timings [s]).
@@ -118,8 +122,8 @@ def solve_plans(
     converge are solved again from the straight line, then from the nearest converged plan
     (:func:`brachx.trajopt.retry_failures`).  With ``pad`` fewer
     problems than ``chunk`` are padded to a whole chunk (one compiled solver serves every
-    call with the same chunk).  ``progress`` is called with the problems of each chunk as
-    it finishes."""
+    call with the same chunk).  ``progress(label, total)`` opens the count of the plans
+    solved (:class:`brachx.utils.progress.Stages`), then one of each retry stage's."""
     batch = trajopt.stack_problems(problems)
     options = trajopt.SolverOptions(num_nodes=num_nodes, max_iterations=max_iterations)
     # Warm start: the nominal robot's solution (not a perturbed one's: a hard
@@ -135,6 +139,7 @@ def solve_plans(
     m = len(problems)
     size = chunk if pad else min(chunk, m)
     parts, t_first, t_rest = [], 0.0, 0.0
+    tick = progress(label, m) if progress else None
     for start in range(0, m, size):
         idx = np.arange(start, start + size) % m
         t1 = time.perf_counter()
@@ -145,8 +150,8 @@ def solve_plans(
         t_first, t_rest = (dt, t_rest) if start == 0 else (t_first, t_rest + dt)
         keep = min(size, m - start)
         parts.append(jax.tree.map(lambda a, k=keep: np.asarray(a)[:k], part))
-        if progress:
-            progress(keep)
+        if tick:
+            tick(keep)
     sol = jax.tree.map(lambda *a: jnp.asarray(np.concatenate(a)), *parts)
     n_chunks = -(-m // size)
     timed = (n_chunks - 1) * size if n_chunks > 1 else size
@@ -156,7 +161,9 @@ def solve_plans(
     t_polish = time.perf_counter() - t1
     t1 = time.perf_counter()
     sol, stage = (
-        trajopt.retry_failures(batch, sol, options, first_size=size) if retry else (sol, None)
+        trajopt.retry_failures(batch, sol, options, first_size=size, progress=progress)
+        if retry
+        else (sol, None)
     )
     t_retry = time.perf_counter() - t1
     t_solve += t_retry / m  # the retries' time is spread over all plans
@@ -255,6 +262,12 @@ def folds(l1: float, l2: float, start: tuple[float, float], target: tuple[float,
     return apart(start) >= FOLD_DISTANCE > apart(target)
 
 
+def _stage_label(horizon: float, loose: bool, retry: bool) -> str:
+    """How a later stage of :func:`course_references` shows in its progress lines."""
+    shape = "approach slope 0" if loose else "both wedges"
+    return f"{'again for the retries, ' if retry else ''}{shape} at {horizon:g} s"
+
+
 def course_references(
     cfgs: list[RobotConfig],
     q0: np.ndarray,
@@ -268,7 +281,7 @@ def course_references(
     hand_b: str = swing_model.DEFAULT_HAND_B,
     retry: bool = True,
     relax: bool = True,
-    progress: Callable[[int], None] | None = None,
+    progress: StageProgress | None = None,
     departure: tuple[float, float, float] | None = None,
     long_iterations: int = 500,
 ) -> tuple[pd.Reference, np.ndarray, dict[str, float]]:
@@ -281,9 +294,9 @@ def course_references(
     ``long_iterations`` at the longer ones; the others the first (each plan's own horizon
     is its reference's last node time, ``ref.t[..., -1]``).  Track them with
     :func:`course_pd_policy`, with :func:`course_swing_times` as the controller's earliest
-    swing ends.  ``progress`` is called with the plans of each chunk of the first stage as
-    it finishes.  Every stage runs in chunks of ``chunk`` plans (None: :func:`course_chunk`
-    of all the request's plans).
+    swing ends.  ``progress(label, total)`` opens the count of each stage's plans
+    (:class:`brachx.utils.progress.Stages`).  Every stage runs in chunks of ``chunk`` plans
+    (None: :func:`course_chunk` of all the request's plans).
     """
     n = len(cfgs)
     if not horizons:
@@ -332,7 +345,8 @@ def course_references(
             sub, sub_conv, sub_t = solve_plans(
                 [shape(by_horizon[i][j]) for j in failed], shape(nominal), num_nodes,
                 long_iterations if i > 0 else max_iterations, chunk, stage_retry, pad=True,
-                polish=shape is loose and not stage_retry,
+                progress=progress, polish=shape is loose and not stage_retry,
+                label=_stage_label(horizons[i], shape is loose, stage_retry),
             )  # fmt: skip
             ok = failed[sub_conv]
             flat = jax.tree.map(

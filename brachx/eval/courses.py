@@ -41,7 +41,7 @@ from brachx.learn import gail
 from brachx.robot import course
 from brachx.robot.config import ConfigError
 from brachx.utils.errors import InputError
-from brachx.utils.progress import Progress
+from brachx.utils.progress import Stages
 from brachx.utils.stats import mean_ci, wilson
 
 CONTROLLERS = ("pd", "lqr", "gail")
@@ -252,10 +252,10 @@ class CourseRunner(Runner):
             g_in = course_gains(self.gains, np.full((n, h), max(horizons)), tilts)
             rollouts.prepare(*rollout_args(self._course_pd, stand_in, g_in), **planned)
         if controller in ("pd", "lqr"):
-            with Progress(len(courses) * h, "plan", f"{controller} {scale:g}x plans") as bar:
+            with Stages("plan", f"{controller} {scale:g}x plans") as bars:
                 refs, conv, tim = plans.course_references(
                     cell.cfgs, cell.q0, courses, h, horizons, hand_b=c.plan_model,
-                    progress=lambda k: bar.update("", k), departure=dep,
+                    progress=bars.stage, departure=dep,
                 )  # fmt: skip
             info["plans_converged"] = int(conv.sum())
             info["plans"] = int(conv.size)

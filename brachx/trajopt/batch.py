@@ -6,7 +6,8 @@ the warm start is a per-problem argument and ``SolverOptions.max_iterations`` an
 ``penalty_init`` are traced scalars, so the first attempt (from the straight line or a shared
 warm start) and the three retry stages (more iterations, another start, a stiffer penalty)
 run the same compiled program; a retry of few failures is padded to the first attempt's
-batch size when that is no larger than the padded retry would be.  Compiling one batched
+batch size when that is no larger than the padded retry would be, and more failures than
+that batch holds run in chunks of it.  Compiling one batched
 solver takes 15-70 s on the 2-core CPU, so a job whose retries reach the last stage compiles
 one program instead of four.  What a retry stage leaves unconverged is polished on its
 active set (:mod:`brachx.trajopt.polish`) before the next stage.
@@ -184,6 +185,28 @@ def solve_batch_with_retries(
     )
 
 
+def _solve_chunks(
+    run: Callable[..., Solution],
+    problems: Problem,
+    idx: np.ndarray,
+    size: int,
+    tick: Callable[[int], None] | None,
+    guesses: tuple = (),
+) -> Solution:
+    """``run`` (a batched solver) on the problems ``idx`` in chunks of ``size``, the last
+    padded, with ``guesses`` (arrays aligned with ``idx``) as its further arguments; the
+    results (len(idx), ...).  ``tick`` counts each chunk's problems as it finishes."""
+    parts = []
+    for start in range(0, idx.size, size):
+        pos = np.arange(start, min(start + size, idx.size))
+        args = [_take_padded(a, pos, size) for a in guesses]
+        out = jax.block_until_ready(run(_take_padded(problems, idx[pos], size), *args))
+        parts.append(jax.tree.map(lambda a, k=pos.size: a[:k], out))
+        if tick is not None:
+            tick(int(pos.size))
+    return jax.tree.map(lambda *a: jnp.concatenate(a), *parts)
+
+
 def retry_failures(
     problems: Problem,
     sol: Solution,
@@ -191,12 +214,17 @@ def retry_failures(
     retry_line: bool = True,
     retry_iterations: int = 1000,
     first_size: int | None = None,
+    progress: Callable[[str, int], Callable[[int], None]] | None = None,
 ) -> tuple[Solution, np.ndarray]:
     """Stages 2-4 of :func:`solve_batch_with_retries` for an already solved batch.
 
     ``first_size`` is the batch size the first attempt was solved in (default: the whole
-    batch); the retries are padded to it where that is no larger than their own padded size,
-    and every stage is padded to the size of the first, so that they share one program.
+    batch).  Every stage runs in chunks of one size, so that they share one program: the
+    first attempt's when more problems failed than it holds (its program is compiled
+    already, and a chunk whose problems all converge early stops early, where one batch of
+    all of them runs to its slowest), else the padded size of the failures
+    (:func:`_bucket`).  ``progress(label, total)`` opens each stage's count of problems
+    (:class:`brachx.utils.progress.Stages`).
     """
     conv = np.asarray(sol.converged)
     stage = np.where(conv, 0, -1)
@@ -204,37 +232,34 @@ def retry_failures(
         options, max_iterations=max(retry_iterations, options.max_iterations)
     )
 
-    def merge(sol, sub, retry, idx, stage, which):
-        retry = polish_failures(sub, retry, options, idx.size)
-        ok = np.asarray(retry.converged)[: idx.size]
+    def attempt(sol, stage, run, idx, which, guesses=()):
+        tick = progress(f"retry, {RETRY_STAGES[which]}", idx.size) if progress else None
+        out = _solve_chunks(run, problems, idx, size, tick, guesses)
+        out = polish_failures(jax.tree.map(lambda a: a[idx], problems), out, options, idx.size)
+        ok = np.asarray(out.converged)
         if not ok.any():
             return sol, stage
         good = idx[ok]
-        sol = jax.tree.map(lambda a, r: a.at[good].set(r[: idx.size][ok]), sol, retry)
-        stage = stage.copy()
-        stage[good] = which
-        return sol, stage
+        merged = jax.tree.map(lambda a, r: a.at[good].set(r[ok]), sol, out)
+        return merged, np.where(np.isin(np.arange(stage.size), good), which, stage)
 
     failed = np.flatnonzero(stage < 0)
     if not failed.size:
         return sol, stage
-    size = _bucket(failed.size, int(problems.x0.shape[0]) if first_size is None else first_size)
+    first = int(problems.x0.shape[0]) if first_size is None else first_size
+    size = min(_bucket(failed.size, first), first)
     if retry_line or retry != options:
-        sub = _take_padded(problems, failed, size)
-        sol, stage = merge(sol, sub, batch_solver(retry)(sub), failed, stage, 1)
+        sol, stage = attempt(sol, stage, batch_solver(retry), failed, 1)
     failed = np.flatnonzero(stage < 0)
     solved = np.flatnonzero(stage >= 0)
     if failed.size and solved.size:
         feats = _problem_features(problems)
         dist = np.linalg.norm(feats[failed, None, :] - feats[None, solved, :], axis=-1)
         donor = solved[np.argmin(dist, axis=1)]
-        sub = _take_padded(problems, failed, size)
-        donor = np.concatenate([donor, np.full(size - donor.size, donor[0])])
-        again = batch_solver_guesses(retry)(sub, sol.x[donor], sol.u[donor])
-        sol, stage = merge(sol, sub, again, failed, stage, 2)
+        guesses = (sol.x[donor], sol.u[donor])
+        sol, stage = attempt(sol, stage, batch_solver_guesses(retry), failed, 2, guesses)
     failed = np.flatnonzero(stage < 0)
     if failed.size:
         stiff = dataclasses.replace(retry, penalty_init=max(STIFF_PENALTY, options.penalty_init))
-        sub = _take_padded(problems, failed, size)
-        sol, stage = merge(sol, sub, batch_solver(stiff)(sub), failed, stage, 3)
+        sol, stage = attempt(sol, stage, batch_solver(stiff), failed, 3)
     return sol, stage

@@ -100,3 +100,36 @@ class Progress:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+class Stages:
+    """Progress of a job whose stages are known only as each starts (a plan request's later
+    stages and retries, sized by what the stage before left unconverged): :meth:`stage`
+    closes the stage before and opens a :class:`Progress` of its own, ``desc: label``.
+    Use as a context manager, or call :meth:`close`."""
+
+    def __init__(
+        self, unit: str, desc: str, enabled: bool | None = None, stream: IO[str] | None = None
+    ) -> None:
+        self.unit, self.desc, self._enabled, self._stream = unit, desc, enabled, stream
+        self._bar: Progress | None = None
+
+    def stage(self, label: str, total: int):
+        """Open stage ``label`` of ``total`` units; returns the callable that counts ``n``
+        more of them done."""
+        self.close()
+        desc = f"{self.desc}: {label}" if label else self.desc
+        bar = Progress(total, self.unit, desc, enabled=self._enabled, stream=self._stream)
+        self._bar = bar
+        return lambda n=1: bar.update("", n)
+
+    def close(self) -> None:
+        if self._bar is not None:
+            self._bar.close()
+            self._bar = None
+
+    def __enter__(self) -> Stages:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

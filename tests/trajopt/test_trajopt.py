@@ -349,6 +349,18 @@ def test_the_stiff_penalty_stage_rescues_what_the_line_does_not_solve():
     assert float(np.max(sol.max_bound_violation)) <= 1e-9
     # the rescued plans replace the failed attempts: these are other trajectories
     assert np.abs(np.asarray(sol.x) - np.asarray(line.x)).max() > 1e-3
+    # twice the failures of a first attempt solved in chunks of 3: the retries run in chunks
+    # of 3 on the same program, each stage counted as its chunks finish, with the same plans
+    twice = jax.tree.map(lambda a: jnp.concatenate([a, a]), (batch, line))
+    opened, ticks = [], []
+    stages = lambda label, total: opened.append((label, total)) or ticks.append  # noqa: E731
+    sol6, stage6 = trajopt.retry_failures(
+        *twice, options, retry_line=False, retry_iterations=100, first_size=3, progress=stages
+    )
+    assert trajopt.batch_program(options)._cache_size() == compiled
+    assert stage6.tolist() == [3] * 6 and opened == [("retry, straight line, stiff penalty", 6)]
+    assert ticks == [3, 3]
+    np.testing.assert_array_equal(np.asarray(sol6.x), np.concatenate([sol.x, sol.x]))
 
 
 def test_trust_constr_reference_finds_slsqps_optimum():
