@@ -11,6 +11,7 @@ from pathlib import Path
 
 import ml_collections
 
+from brachx.jobs.gail_finetune import COURSE_FIELDS
 from brachx.robot.course import CourseSpec
 from brachx.utils.configs import load_config
 
@@ -43,4 +44,8 @@ def get_config() -> ml_collections.ConfigDict:
     c.gap_max = CourseSpec.gap_max  # [m]
     c.step_min = CourseSpec.step_min  # [m]
     c.step_max = CourseSpec.step_max  # [m]
+    # ... and its plans (horizons, departure wedge) and fold tilt, the course job's
+    course = load_config(Path(__file__).with_name("course.py"))
+    for key in COURSE_FIELDS:
+        c[key] = course[key]
     return c

@@ -28,7 +28,6 @@ import time
 from pathlib import Path
 from typing import Any
 
-import jax.numpy as jnp
 import numpy as np
 
 from brachx import trajopt
@@ -171,39 +170,20 @@ def plan_settings(config) -> tuple[tuple[float, ...], tuple[float, float, float]
     return tuple(float(v) for v in horizons), tuple(float(v) for v in dep)
 
 
-def course_gains(
-    gains: br.Gains, swing_times: np.ndarray | float, release_tilts: np.ndarray | None = None
-) -> br.Gains:
-    """``gains`` with the swings' earliest ends ``swing_times`` [s]: (n, swings), each course
-    plan's horizon (:func:`brachx.control.plans.course_swing_times`), or one for all; and
-    the released hand's tilt of each swing ``release_tilts`` (n, swings) [rad]
-    (:func:`release_tilts`), where given."""
-    g = gains._replace(swing_time=jnp.asarray(swing_times, jnp.float32))
-    if release_tilts is not None:
-        g = g._replace(release_tilt=jnp.asarray(release_tilts, jnp.float32))
-    return g
-
-
 def release_tilts(config, cfgs, q0: np.ndarray, courses: np.ndarray) -> np.ndarray:
-    """(n, H) float32: each swing's release tilt [rad] along ``courses`` (n, H + 2, 2):
-    ``config.fold_tilt_deg`` for the swings that fold (a short gap after a long one:
-    :func:`brachx.control.plans.course_folding`), else ``config.release_tilt_deg``."""
-    fold = plans.course_folding(cfgs, q0, courses, courses.shape[1] - 2)
+    """(n, H) float32: each swing's release tilt [rad] along ``courses`` (n, H + 2, 2) with a
+    course config's ``release_tilt_deg`` and ``fold_tilt_deg``
+    (:func:`brachx.control.plans.course_release_tilts`)."""
     base = float(config.release_tilt_deg)  # a run made before fold_tilt_deg tilts them alike
-    tilt = np.where(fold, float(config.get("fold_tilt_deg", base)), base)
-    return np.radians(tilt).astype(np.float32)
-
-
-# Gains axes of a course rollout: swing ends and release tilts episode by episode
-# (course_gains).
-PER_EPISODE_GAINS = br.Gains(*[None] * len(br.Gains._fields))._replace(swing_time=0, release_tilt=0)
+    fold = float(config.get("fold_tilt_deg", base))
+    return plans.course_release_tilts(cfgs, q0, courses, np.radians(base), np.radians(fold))
 
 
 def step_budget(config, gains: br.Gains, env) -> int:
     """Physics steps of a course cell's episodes: every swing budgeted at the longest plan
     horizon (one compiled rollout, whichever horizons the plans get)."""
     longest = max(plan_settings(config)[0])
-    return E.steps_for(int(config.handholds), course_gains(gains, longest), env.spec, env.dt)
+    return E.steps_for(int(config.handholds), plans.course_gains(gains, longest), env.spec, env.dt)
 
 
 def planned_swings(conv: np.ndarray) -> np.ndarray:
@@ -245,11 +225,11 @@ class CourseRunner(Runner):
             return (cell.env, policy, pp, 0, g, cell.mx, cell.axes, cell.q0, h, int(c.chunk))
 
         # PD and LQR: each swing's earliest end is its plan's horizon, episode by episode
-        planned = {"gains_axes": PER_EPISODE_GAINS, "n_steps": budget}
+        planned = {"gains_axes": plans.PER_EPISODE_GAINS, "n_steps": budget}
         tilts = release_tilts(c, cell.cfgs, cell.q0, courses)
         if controller == "pd":  # the rollout compiles while the plans solve
             stand_in = plans.nominal_references(self.nominal_ref, n, h)
-            g_in = course_gains(self.gains, np.full((n, h), max(horizons)), tilts)
+            g_in = plans.course_gains(self.gains, np.full((n, h), max(horizons)), tilts)
             rollouts.prepare(*rollout_args(self._course_pd, stand_in, g_in), **planned)
         if controller in ("pd", "lqr"):
             with Stages("plan", f"{controller} {scale:g}x plans") as bars:
@@ -266,7 +246,8 @@ class CourseRunner(Runner):
             info["plan_retry_s"] = tim["retry_s"]
             info["plan_polish_s"] = tim["polish_s"]
             policy, pp = self._course_pd, refs
-            gains, kw = course_gains(self.gains, plans.course_swing_times(refs), tilts), planned
+            swing_times = plans.course_swing_times(refs)
+            gains, kw = plans.course_gains(self.gains, swing_times, tilts), planned
             if controller == "lqr":
                 t1 = time.perf_counter()
                 pp = plans.course_trackers(
@@ -278,7 +259,7 @@ class CourseRunner(Runner):
             policy, pp = self.gail(controller), gail.contexts(cell.cfgs, courses)
             conv = np.ones((n, h), bool)
             swing_times = np.full((n, h), float(self.gains.swing_time))
-            gains, kw = course_gains(self.gains, swing_times, tilts), planned
+            gains, kw = plans.course_gains(self.gains, swing_times, tilts), planned
         res, timings = rollouts.run(*rollout_args(policy, pp, gains), progress, **kw)
         # A swing without a converged plan is a failure of that swing ("no plan"); the
         # episode counts as failed there even if the robot got further.

@@ -28,6 +28,7 @@ import jax
 import numpy as np
 
 from brachx.envs.episodes import EpisodeSetup
+from brachx.eval.courses import plan_settings
 from brachx.jobs import course as course_job
 from brachx.jobs import eval as eval_job
 from brachx.learn.gail import load_policy, save_policy
@@ -42,6 +43,15 @@ from brachx.utils.progress import Progress
 from brachx.utils.resume import UnitStore
 
 ROUNDS = "rounds"  # <workdir>/rounds: the finished rounds of a run
+# The course job's fields the rollouts on courses read (configs/course.py): the plans'
+# horizons and departure wedge, and the release tilt of the swings that fold.
+COURSE_FIELDS = (
+    "plan_horizons",
+    "departure_time",
+    "departure_margin",
+    "departure_slope",
+    "fold_tilt_deg",
+)
 
 # The domain of every field: the eval job's (brachx.jobs.eval.FIELDS), narrowed where the
 # fine-tune needs it, and the fit's own.  Upper bounds: sizes that end in reasonable time.
@@ -56,9 +66,9 @@ FIELDS: dict[str, Any] = {
     "fit_lr": Real(lo=0, lo_open=True, hi=1),
     "save_labels": Flag(),
     # courses (the policy conditioned on the next bar): handholds per episode, 0 = one swing
-    # of the row; the gap and height-step ranges are the course job's
+    # of the row; the gap and height-step ranges, plans and fold tilt are the course job's
     "handholds": Int(0, 100),
-    **{k: course_job.FIELDS[k] for k in course_job.RANGE_FIELDS},
+    **{k: course_job.FIELDS[k] for k in (*course_job.RANGE_FIELDS, *COURSE_FIELDS)},
 }
 FREE = eval_job.FREE
 
@@ -68,6 +78,7 @@ def validate(config) -> dict[str, Any]:
     settings = eval_job.validate_with(config, FIELDS, FREE)
     if int(config.handholds) > 0:
         course_job.check_ranges(config, _spec(config))
+        course_job.check_windows(config, plan_settings(config)[0])
     return settings
 
 
@@ -139,6 +150,9 @@ def run(config, workdir: str | Path) -> dict[str, Any]:
     scales = settings["scales"]
     n = int(config.episodes)
     store = UnitStore(workdir / ROUNDS, config_dict(config))
+    horizons, departure = plan_settings(config)
+    fold = config.get("fold_tilt_deg")
+    fold_tilt = None if fold is None else float(np.radians(float(fold)))
     rows, agg, net = _resume(store, net, int(config.rounds))
     record = episodes["record"]
     key = jax.random.key(int(config.seed))
@@ -167,6 +181,9 @@ def run(config, workdir: str | Path) -> dict[str, Any]:
                 int(config.chunk),
                 record,
                 courses,
+                fold_tilt,
+                horizons,
+                departure,
             )
             episodes["record"] = record
             agg.append(data)

@@ -202,7 +202,7 @@ def test_course_rollouts_label_each_swing_with_pd_on_its_own_plan():
     seed, n, h = 7, 2, 2
     courses = draw_courses(finetune_job._spec(c), n, seed)
     args = (float(c.gail_handover), str(c.plan_model), n, None, courses)
-    data, rate, _ = gail_finetune.collect(setup, net, n, 1.0, seed, *args)
+    data, rate, record = gail_finetune.collect(setup, net, n, 1.0, seed, *args)
     x, y = data
     assert x.shape[1] == 11 and len(x) == len(y) > 2000  # about 1 s per swing, 4 swings
     assert 0.0 <= rate <= 1.0
@@ -236,3 +236,25 @@ def test_course_rollouts_label_each_swing_with_pd_on_its_own_plan():
         )
     )
     assert np.abs(y_row - y).max() > 0.1
+    # the swings that fold get the fold tilt, as in the course job: on seed 13's courses the
+    # second episode's first swing folds and the first episode's none, so only the second's
+    # states change with it (the same compiled recorder)
+    seed = 13
+    courses = draw_courses(finetune_job._spec(c), n, seed)
+    cfgs, q0, _ = sample_robots(n, 1.0, seed, default_robot())
+    assert plans.course_folding(cfgs, q0, courses, h).tolist() == [[0, 0], [1, 0]]
+    runs = [
+        gail_finetune.collect(setup, net, n, 1.0, seed, *args[:3], record, courses, fold_tilt=tilt)[
+            0
+        ].x
+        for tilt in (None, np.radians(75.0))
+    ]
+    for i, x in enumerate(runs):  # the states of each episode, told apart by the bars read
+        bars = [gaps(courses[e])[1:] for e in range(n)]
+        mine = [
+            np.any([np.all(np.isclose(x[:, 9:], b, atol=1e-6), axis=1) for b in bars[e]], 0)
+            for e in range(n)
+        ]
+        runs[i] = [x[m] for m in mine]
+    np.testing.assert_array_equal(runs[0][0], runs[1][0])
+    assert runs[0][1].shape != runs[1][1].shape or np.abs(runs[0][1] - runs[1][1]).max() > 1e-3

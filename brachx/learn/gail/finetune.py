@@ -60,7 +60,7 @@ class Labelled(NamedTuple):
 class Recorder(NamedTuple):
     """The compiled recorder of :func:`collect` and the batch layout it was compiled for."""
 
-    run: object  # jit(vmap(episode))(mx, q0, net, context, refs) -> (stats, x, y, live)
+    run: object  # jit(vmap(episode))(mx, q0, net, context, refs, gains) -> (stats, x, y, live)
     treedef: object  # tree structure of the batched model
     axes: object  # its vmap in_axes
 
@@ -70,11 +70,13 @@ def _recorder(
 ):
     """``jit(vmap(episode))``: one episode per robot with the GAIL network ``net`` (traced,
     shared) driving the elbow, recording its inputs ``x`` (T, D), PD's torque ``y`` (T,)
-    and ``live`` (T,), the steps it drives (``course``: PD on each swing's own plan)."""
-    g = setup.gains
-    pd_law = plans.course_pd_policy(g) if course else plans.pd_policy(g)
+    and ``live`` (T,), the steps it drives (``course``: PD on each swing's own plan, with
+    gains ``g`` episode by episode, :data:`brachx.control.plans.PER_EPISODE_GAINS`, as the
+    course job rolls out)."""
+    pd_law = plans.course_pd_policy(setup.gains) if course else plans.pd_policy(setup.gains)
+    g_axes = plans.PER_EPISODE_GAINS if course else None
 
-    def episode(mx, q0, net, context, refs):
+    def episode(mx, q0, net, context, refs, g):
         params = E.EnvParams(mx, q0)
         s0 = env.reset(jax.random.key(0), params, g)
 
@@ -91,7 +93,7 @@ def _recorder(
         s, rec = jax.lax.scan(one, s0, None, length=n_steps)
         return (E.finalize(s).stats, *rec)
 
-    return jax.jit(jax.vmap(episode, in_axes=(axes, 0, None, 0, 0)))
+    return jax.jit(jax.vmap(episode, in_axes=(axes, 0, None, 0, 0, g_axes)))
 
 
 def collect(
@@ -105,17 +107,25 @@ def collect(
     chunk: int,
     record: Recorder | None = None,
     courses: np.ndarray | None = None,
+    fold_tilt: float | None = None,
+    horizons: tuple[float, ...] = plans.COURSE_HORIZONS,
+    departure: tuple[float, float, float] | None = None,
 ) -> tuple[Labelled, float, Recorder]:
     """Roll ``net`` out on ``n`` robots drawn at ``scale`` with ``seed``, one swing each, or
     each along its course of ``courses`` (n, H + 2, 2); (Labelled, success rate of the
-    swings, the compiled recorder, to pass back on the next call)."""
+    swings, the compiled recorder, to pass back on the next call).  On courses the swings
+    that fold get the release tilt ``fold_tilt`` [rad] (None: the gains' release tilt),
+    each swing is planned with ``horizons`` [s] and ``departure``
+    (:func:`brachx.control.plans.course_references`) and ends at its plan's horizon, as in
+    the course job."""
     if courses is None:
         cell, h = setup.cell(n, scale, seed), 1
     else:
         cell, h = setup.course_cell(courses, scale, seed), int(courses.shape[1]) - 2
     first = record is None
     if first:
-        n_steps = E.steps_for(h, setup.gains, cell.env.spec, cell.env.dt)
+        budget = setup.gains if courses is None else plans.course_gains(setup.gains, max(horizons))
+        n_steps = E.steps_for(h, budget, cell.env.spec, cell.env.dt)
         run = _recorder(setup, cell.env, cell.axes, n_steps, handover, courses is not None)
         record = Recorder(run, jax.tree.structure(cell.mx), cell.axes)
     # The batch's static (numpy) model fields come from its first robot, so every batch has
@@ -126,24 +136,42 @@ def collect(
     chunk = max(1, min(chunk, n))
     rolled = unit_scale(net)  # one recorder program for policies of any torque scale
 
-    def args(idx: np.ndarray, refs: pd.Reference) -> tuple:
+    g = setup.gains
+    if courses is not None:
+        tilt = float(g.release_tilt)
+        tilts = plans.course_release_tilts(
+            cell.cfgs, cell.q0, courses, tilt, tilt if fold_tilt is None else fold_tilt
+        )
+
+    def gains_of(refs: pd.Reference) -> br.Gains:
+        if courses is None:
+            return g
+        return plans.course_gains(g, plans.course_swing_times(refs), tilts)
+
+    def args(idx: np.ndarray, refs: pd.Reference, gains: br.Gains) -> tuple:
         pick = lambda tree: jax.tree.map(lambda v: v[idx], tree)  # noqa: E731
         q0 = jnp.asarray(cell.q0[idx], jnp.float32)
-        return (take(mx, record.axes, idx), q0, rolled, jnp.asarray(ctx[idx]), pick(refs))
+        per = take(gains, plans.PER_EPISODE_GAINS, idx) if courses is not None else gains
+        return (take(mx, record.axes, idx), q0, rolled, jnp.asarray(ctx[idx]), pick(refs), per)
 
     if first:  # the recorder compiles in the background while the plans solve; nominal
         # plans stand in for them, of the same types (later calls reuse the executable)
         stand_in = plans.nominal_references(pd.load_reference(), n, 2 if courses is None else h)
-        ahead.executable(record.run, args(np.arange(chunk) % n, stand_in), background=True)
+        ahead.executable(
+            record.run, args(np.arange(chunk) % n, stand_in, gains_of(stand_in)), background=True
+        )
     if courses is None:
         refs, conv, _ = plans.plan_references(cell.cfgs, cell.q0, hand_b=plan_model)
     else:
-        refs, conv, _ = plans.course_references(cell.cfgs, cell.q0, courses, h, hand_b=plan_model)
+        refs, conv, _ = plans.course_references(
+            cell.cfgs, cell.q0, courses, h, horizons, hand_b=plan_model, departure=departure
+        )
+    gains = gains_of(refs)
     xs, ys, oks = [], [], []
     for start in range(0, n, chunk):
         idx = np.arange(start, start + chunk) % n
         keep = min(chunk, n - start)
-        stats, x, y, live = ahead.call(record.run, *args(idx, refs))
+        stats, x, y, live = ahead.call(record.run, *args(idx, refs, gains))
         ok = np.asarray(conv.all(axis=1)[idx][:keep])  # robots without a plan give no labels
         live = np.asarray(live)[:keep] & ok[:, None]
         xs.append(np.asarray(x)[:keep][live])
