@@ -86,7 +86,9 @@ def test_full_model_configs_take_the_controller_and_success_test_defaults(name):
     assert float(g.trigger_window) == br.TRIGGER_WINDOW
     assert (float(g.regrasp_open), float(g.regrasp_tries)) == (br.REGRASP_OPEN, br.REGRASP_TRIES)
     assert c.release_tilt_deg == (br.COURSE_RELEASE_TILT_DEG if course else servo.RELEASE_TILT_DEG)
-    assert c.get("fold_tilt_deg") == (br.COURSE_FOLD_TILT_DEG if course else None)
+    # the fine-tune reads the course job's fold tilt (and plans) on courses only
+    on_courses = name in ("course", "gail_finetune")
+    assert c.get("fold_tilt_deg") == (br.COURSE_FOLD_TILT_DEG if on_courses else None)
     for field in ("check_time", "fall_distance", "max_slip", "max_slip_roll"):
         assert c[field] == getattr(EnvSpec(), field), field
     assert c.plan_model == swing_model.DEFAULT_HAND_B
@@ -127,3 +129,23 @@ def test_one_default_swing_model_for_every_plan():
     ):
         assert inspect.signature(fn).parameters["hand_b"].default == want, fn.__name__
     assert experts.ExpertSettings().hand_b == want
+
+
+def test_course_finetune_config_rolls_out_as_the_course_job():
+    """The course fine-tune's every field that the course job also has is the course job's
+    (tracking, plans, tilts), but for the sizes, seeds and policy of its own rounds."""
+    ft, course = _config("gail_course_finetune"), _config("course")
+    own = {
+        "job",
+        "controllers",
+        "scales",
+        "episodes",
+        "chunk",
+        "seed",
+        "handholds",
+        "gail_checkpoint",
+    }
+    shared = (set(ft.keys()) & set(course.keys())) - own
+    assert {"fold_tilt_deg", "roll_kp", "regrasp_open", "plan_horizons"} <= shared
+    assert {k: ft[k] for k in shared} == {k: course[k] for k in shared}
+    assert ft.fold_tilt_deg == br.COURSE_FOLD_TILT_DEG != _config("gail_finetune").release_tilt_deg
