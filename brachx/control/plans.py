@@ -335,9 +335,12 @@ def course_references(
         loose = relaxed
         keep = lambda p: p  # noqa: E731
         folding = np.array([float(p.departure_time) > 0 for p in problems])
+        # With one horizon the slope-0 stage is the last before the retries, so its failures
+        # go to them straight away instead of being solved again first.
+        merged = relax and retry and len(horizons) == 1
         stages = [(i, keep, False) for i in range(1, len(horizons))]
-        stages += [(i, loose, False) for i in range(len(horizons))] if relax else []
-        stages += [(0, loose if relax else keep, True)] if retry else []
+        stages += [(i, loose, merged) for i in range(len(horizons))] if relax else []
+        stages += [(0, loose if relax else keep, True)] if retry and not merged else []
         for i, shape, stage_retry in stages:
             failed = np.flatnonzero(~conv & (folding | (i == 0)))
             if not failed.size:
@@ -345,8 +348,8 @@ def course_references(
             sub, sub_conv, sub_t = solve_plans(
                 [shape(by_horizon[i][j]) for j in failed], shape(nominal), num_nodes,
                 long_iterations if i > 0 else max_iterations, chunk, stage_retry, pad=True,
-                progress=progress, polish=shape is loose and not stage_retry,
-                label=_stage_label(horizons[i], shape is loose, stage_retry),
+                progress=progress, polish=shape is loose and (merged or not stage_retry),
+                label=_stage_label(horizons[i], shape is loose, stage_retry and not merged),
             )  # fmt: skip
             ok = failed[sub_conv]
             flat = jax.tree.map(
