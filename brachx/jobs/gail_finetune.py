@@ -39,7 +39,7 @@ from brachx.robot.course import CourseSpec, draw_courses
 from brachx.utils.checks import MAX_SEED, Flag, Int, Names, Real
 from brachx.utils.configs import config_dict
 from brachx.utils.files import atomic_path
-from brachx.utils.progress import Progress
+from brachx.utils.progress import Progress, Stages
 from brachx.utils.resume import UnitStore
 
 ROUNDS = "rounds"  # <workdir>/rounds: the finished rounds of a run
@@ -170,21 +170,23 @@ def run(config, workdir: str | Path) -> dict[str, Any]:
         for j, scale in enumerate(scales):
             seed = int(config.seed) + 1000 * r + j
             courses = draw_courses(_spec(config), n, seed) if int(config.handholds) else None
-            data, rate, record = collect(
-                setup,
-                net,
-                n,
-                scale,
-                seed,
-                float(config.gail_handover),
-                str(config.plan_model),
-                int(config.chunk),
-                record,
-                courses,
-                fold_tilt,
-                horizons,
-                departure,
-            )
+            with Stages("plan", f"gail_finetune round {r} {scale:g}x plans") as stages:
+                data, rate, record = collect(
+                    setup,
+                    net,
+                    n,
+                    scale,
+                    seed,
+                    float(config.gail_handover),
+                    str(config.plan_model),
+                    int(config.chunk),
+                    record,
+                    courses,
+                    fold_tilt,
+                    horizons,
+                    departure,
+                    stages.stage,
+                )
             episodes["record"] = record
             agg.append(data)
             succ[f"success_{scale:g}x"] = rate

@@ -110,6 +110,7 @@ def collect(
     fold_tilt: float | None = None,
     horizons: tuple[float, ...] = plans.COURSE_HORIZONS,
     departure: tuple[float, float, float] | None = None,
+    progress: plans.StageProgress | None = None,
 ) -> tuple[Labelled, float, Recorder]:
     """Roll ``net`` out on ``n`` robots drawn at ``scale`` with ``seed``, one swing each, or
     each along its course of ``courses`` (n, H + 2, 2); (Labelled, success rate of the
@@ -117,7 +118,8 @@ def collect(
     that fold get the release tilt ``fold_tilt`` [rad] (None: the gains' release tilt),
     each swing is planned with ``horizons`` [s] and ``departure``
     (:func:`brachx.control.plans.course_references`) and ends at its plan's horizon, as in
-    the course job."""
+    the course job.  ``progress`` counts the plans of each planning stage
+    (:class:`brachx.utils.progress.Stages`)."""
     if courses is None:
         cell, h = setup.cell(n, scale, seed), 1
     else:
@@ -164,8 +166,9 @@ def collect(
         refs, conv, _ = plans.plan_references(cell.cfgs, cell.q0, hand_b=plan_model)
     else:
         refs, conv, _ = plans.course_references(
-            cell.cfgs, cell.q0, courses, h, horizons, hand_b=plan_model, departure=departure
-        )
+            cell.cfgs, cell.q0, courses, h, horizons, hand_b=plan_model, departure=departure,
+            progress=progress,
+        )  # fmt: skip
     gains = gains_of(refs)
     xs, ys, oks = [], [], []
     for start in range(0, n, chunk):
