@@ -337,19 +337,20 @@ def course_references(
         folding = np.array([float(p.departure_time) > 0 for p in problems])
         # With one horizon the slope-0 stage is the last before the retries, so its failures
         # go to them straight away instead of being solved again first.
+        # (horizon index, shape, retries, the separate retry stage)
         merged = relax and retry and len(horizons) == 1
-        stages = [(i, keep, False) for i in range(1, len(horizons))]
-        stages += [(i, loose, merged) for i in range(len(horizons))] if relax else []
-        stages += [(0, loose if relax else keep, True)] if retry and not merged else []
-        for i, shape, stage_retry in stages:
+        stages = [(i, keep, False, False) for i in range(1, len(horizons))]
+        stages += [(i, loose, merged, False) for i in range(len(horizons))] if relax else []
+        stages += [(0, loose if relax else keep, True, True)] if retry and not merged else []
+        for i, shape, stage_retry, again in stages:
             failed = np.flatnonzero(~conv & (folding | (i == 0)))
             if not failed.size:
                 continue
             sub, sub_conv, sub_t = solve_plans(
                 [shape(by_horizon[i][j]) for j in failed], shape(nominal), num_nodes,
                 long_iterations if i > 0 else max_iterations, chunk, stage_retry, pad=True,
-                progress=progress, polish=shape is loose and (merged or not stage_retry),
-                label=_stage_label(horizons[i], shape is loose, stage_retry and not merged),
+                progress=progress, polish=shape is loose and not again,
+                label=_stage_label(horizons[i], shape is loose, again),
             )  # fmt: skip
             ok = failed[sub_conv]
             flat = jax.tree.map(

@@ -240,8 +240,10 @@ def retry_failures(
         if not ok.any():
             return sol, stage
         good = idx[ok]
-        merged = jax.tree.map(lambda a, r: a.at[good].set(r[ok]), sol, out)
-        return merged, np.where(np.isin(np.arange(stage.size), good), which, stage)
+        sol = jax.tree.map(lambda a, r: a.at[good].set(r[ok]), sol, out)
+        stage = stage.copy()
+        stage[good] = which
+        return sol, stage
 
     failed = np.flatnonzero(stage < 0)
     if not failed.size:
