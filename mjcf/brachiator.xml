@@ -23,7 +23,7 @@
     </default>
     <default class="hand_contact">
       <geom contype="2" conaffinity="0" condim="3" friction="1.2 0.005 0.0001"
-            solref="0.01 1" solimp="0.95 0.99 0.001" rgba="0.25 0.25 0.28 1"/>
+            solref="0.004 1" solimp="0.95 0.99 0.001" rgba="0.25 0.25 0.28 1"/>
     </default>
     <default class="hand_visual">
       <geom contype="0" conaffinity="0" rgba="0.35 0.35 0.38 1"/>
@@ -33,7 +33,7 @@
     </default>
     <default class="bar">
       <geom type="capsule" size="0.02" contype="0" conaffinity="2" condim="3"
-            friction="1.2 0.005 0.0001" solref="0.01 1"
+            friction="1.2 0.005 0.0001" solref="0.004 1"
             solimp="0.95 0.99 0.001" rgba="0.55 0.4 0.25 1"/>
     </default>
   </default>

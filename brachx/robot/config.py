@@ -38,6 +38,13 @@ class RobotConfig:
     finger_damping: float = 0.05  # finger joint damping [N m s/rad]
     finger_armature: float = 2e-4  # reflected rotor inertia per finger joint [kg m^2]
     hand_friction: float = 1.2  # sliding friction, hand geoms on bars [-]
+    # Time constant of the hand-bar contacts (MJCF solref); the shortest MuJoCo allows is
+    # 2 x timestep.  MuJoCo's constraints leave out the J'(q) qdot term of a contact
+    # point's acceleration, which is zero for the hand at the root of the tree (hand A) but
+    # about omega^2 l for a hand at the end of the swinging arm (hand B); the contact's
+    # velocity feedback, 2 / timeconst, is what pulls that error back, so a hand B grip
+    # creeps round its bar about timeconst / 2 x omega^2 l per second (docs/model.md).
+    contact_timeconst: float = 0.004  # [s]
     grasp_radius: float = 0.02  # bar radius the hand's grasp point is designed for [m]
     # --- bars ----------------------------------------------------------------
     bar_radius: float = 0.02  # [m]
@@ -80,6 +87,7 @@ _POSITIVE = (
     "finger_torque_limit",
     "finger_armature",
     "hand_friction",
+    "contact_timeconst",
     "grasp_radius",
     "bar_radius",
     "bar_height",
@@ -141,6 +149,11 @@ def validate(cfg: RobotConfig) -> RobotConfig:
         )
     if cfg.timestep > 0.01:
         raise ConfigError(f"RobotConfig.timestep={cfg.timestep} s is too large (max 0.01 s)")
+    if cfg.contact_timeconst < 2 * cfg.timestep - 1e-12:
+        raise ConfigError(
+            f"RobotConfig.contact_timeconst={cfg.contact_timeconst} s is below 2 x timestep"
+            f" = {2 * cfg.timestep:g} s, which MuJoCo would silently raise it to"
+        )
     return cfg
 
 

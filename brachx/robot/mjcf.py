@@ -148,7 +148,7 @@ def mjcf_xml(
     </default>
     <default class="hand_contact">
       <geom contype="2" conaffinity="0" condim="3" friction="{_f(cfg.hand_friction)} 0.005 0.0001"
-            solref="0.01 1" solimp="0.95 0.99 0.001" rgba="0.25 0.25 0.28 1"/>
+            solref="{_f(cfg.contact_timeconst)} 1" solimp="0.95 0.99 0.001" rgba="0.25 0.25 0.28 1"/>
     </default>
     <default class="hand_visual">
       <geom contype="0" conaffinity="0" rgba="0.35 0.35 0.38 1"/>
@@ -158,7 +158,7 @@ def mjcf_xml(
     </default>
     <default class="bar">
       <geom type="capsule" size="{_f(cfg.bar_radius)}" contype="0" conaffinity="2" condim="3"
-            friction="{_f(cfg.hand_friction)} 0.005 0.0001" solref="0.01 1"
+            friction="{_f(cfg.hand_friction)} 0.005 0.0001" solref="{_f(cfg.contact_timeconst)} 1"
             solimp="0.95 0.99 0.001" rgba="0.55 0.4 0.25 1"/>
     </default>
   </default>
