@@ -28,6 +28,9 @@ def get_config() -> ml_collections.ConfigDict:
     c.seed = 0  # PRNG seed of the perturbations (the same robots for every controller)
     c.chunk = 128  # episodes per vmapped call [-]
     c.bar_count = RobotConfig.bar_count  # bars in the row (raised to swings + 3 if too few) [-]
+    # time constant of the hand-bar contacts [s] (RobotConfig.contact_timeconst, >= 2 x the
+    # 2 ms step; docs/model.md, "Contacts")
+    c.contact_timeconst = RobotConfig.contact_timeconst
     c.grasp = "regressor"  # grasp controller: regressor (the MLP) or teacher (scripted)
     # checkpoints (paths relative to the repository root, where the commands run)
     c.grasp_checkpoint = "checkpoints/grasp_net"  # Orbax checkpoint of the grasp regressor

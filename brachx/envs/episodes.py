@@ -3,11 +3,11 @@ gains and the grasp controller, built once from the job's config, and the pertur
 of one evaluation cell.
 
 The eval, Table 1 and fine-tune jobs (``configs/eval.py`` and the configs derived from it)
-read these fields: ``swings``, ``bar_count``, ``kp``, ``kd``, ``feedforward``, ``hold_kp``,
-``hold_time``,
-``secure_offset``, ``secure_time``, ``secure_wait``, ``regrasp_open``, ``regrasp_tries``,
-``trigger_radius``, ``trigger_window``, ``release_tilt_deg``, ``check_time``,
-``fall_distance``, ``max_slip`` and ``max_slip_roll``.  Their defaults are
+read these fields: ``swings``, ``bar_count``, ``contact_timeconst``, ``kp``, ``kd``,
+``feedforward``, ``hold_kp``, ``hold_time``, ``secure_offset``, ``secure_time``,
+``secure_wait``, ``regrasp_open``, ``regrasp_tries``, ``trigger_radius``,
+``trigger_window``, ``release_tilt_deg``, ``check_time``, ``fall_distance``, ``max_slip``
+and ``max_slip_roll``.  Their defaults are :class:`~brachx.robot.config.RobotConfig`'s,
 :class:`~brachx.envs.brachiation.EnvSpec`'s and
 :func:`~brachx.control.brachiation.default_gains`'s."""
 
@@ -29,6 +29,9 @@ from brachx.robot import mjcf
 from brachx.robot.batch import perturbed_fields, varying_fields
 from brachx.robot.config import RobotConfig, default_robot
 from brachx.robot.perturb import sample_robots
+
+# The hand-bar contact time constant of every run made before it was a config field [s].
+LEGACY_CONTACT_TIMECONST = 0.01
 
 
 @dataclasses.dataclass
@@ -56,7 +59,11 @@ class EpisodeSetup:
     def from_config(cls, config: Any, grasp_fn: Callable) -> EpisodeSetup:
         """The setup of an eval-style config (fields in the module docstring)."""
         swings = int(config.swings)
-        base = default_robot().replace(bar_count=max(int(config.bar_count), swings + 3))
+        base = default_robot().replace(
+            bar_count=max(int(config.bar_count), swings + 3),
+            # a run's config written before this field had 10 ms contacts; replayed so
+            contact_timeconst=float(config.get("contact_timeconst", LEGACY_CONTACT_TIMECONST)),
+        )
         spec = EnvSpec(
             max_swings=swings + 1,
             check_time=float(config.check_time),

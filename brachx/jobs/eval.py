@@ -66,6 +66,7 @@ FIELDS: dict[str, Any] = {
     "seed": Int(0, MAX_SEED),
     "chunk": Int(1, 8192),
     "bar_count": Int(1, 200),  # raised to swings + 3 if fewer
+    "contact_timeconst": Real(lo=2 * RobotConfig.timestep, hi=0.1),  # [s]
     "grasp": Choice(GRASP_KINDS),
     "gail_handover": Real(lo=0, lo_open=True, hi=10),  # [s]
     **PD_FIELDS,

@@ -21,6 +21,8 @@ from brachx.robot.config import ConfigError, default_robot
         (dict(link_length2="0.3"), ["link_length2", "'0.3'"]),
         (dict(elbow_range_deg=200.0), ["elbow_range_deg", "200"]),
         (dict(bar_height=0.5), ["bar_height", "0.5"]),
+        (dict(contact_timeconst=0.003), ["contact_timeconst", "0.003", "2 x timestep"]),
+        (dict(timestep=0.004), ["contact_timeconst", "0.004", "0.008"]),
     ],
 )
 def test_invalid_values_are_named(changes, words):
