@@ -96,7 +96,9 @@ def test_c_outcome_and_its_agreement_flag_are_consistent(replayed):
     word = "agrees" if doc["agree"]["c_mjx"] else "DISAGREES"
     assert f"MuJoCo C {word} with MJX" in printed
     if c["success"][0]:
-        assert c["holds_reached"] == 1
+        # the recording runs the step budget, which covers the hold check after the
+        # release; the next swing (0.8 s) may begin its hold within it
+        assert c["holds_reached"] in (1, 2)
 
 
 @pytest.mark.parametrize(

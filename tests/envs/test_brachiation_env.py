@@ -3,7 +3,7 @@
 Episode 0 is the nominal robot under PD for two swings (the third starts and is left
 unfinished); the other four must fail, each for its own reason, without touching
 episode 0's numbers: a NaN start state (fault), fingers far too weak to hold (dropped),
-a trigger radius of zero (missed), fingers at a quarter of their torque (the hold slides
+a trigger radius of zero (missed), fingers at an eighth of their torque (the hold slides
 and rolls beyond its limits: slipped, and the episode goes on).  The same compiled rollout
 runs again with episode 1 nominal, and episode 0 must come out bit for bit the same.
 """
@@ -39,7 +39,7 @@ def batch():
     q0 = jnp.asarray(np.stack([q_nom, [np.nan, np.nan], q_nom, q_nom, q_nom]), jnp.float32)
     gains = jax.tree.map(lambda a: jnp.stack([a] * 5), g)
     gains = gains._replace(
-        finger_limit=gains.finger_limit.at[2].set(0.02).at[4].set(0.3),
+        finger_limit=gains.finger_limit.at[2].set(0.02).at[4].set(0.15),
         trigger_radius=gains.trigger_radius.at[3].set(0.0),
     )
     n = E.steps_for(2, g, SPEC, m.opt.timestep)
@@ -90,8 +90,10 @@ def test_faults_and_failures_have_their_causes(batch):
     assert res["cause"][2, 0] in (E.DROPPED, E.FELL), E.CAUSES[res["cause"][2, 0]]
     assert not res["success"][2, 0]
     assert res["cause"][3, 0] == E.MISSED and not res["triggered"][3, 0]
-    # Measured at 0.3 N m: 4.1 cm of travel and 1.14 rad of roll in swing 1 (limits 3 cm,
-    # 1 rad); a slip fails the swing but not the episode, whose next swing starts.
+    # Measured at 0.15 N m (4 ms contacts; 0.3 N m slipped with 10 ms ones and holds now):
+    # 4.2 cm of travel and 0.63 rad of roll in swing 1 (limits 3 cm, 1 rad), 5.7 cm off the
+    # bar's axis (dropped beyond 8 cm); a slip fails the swing but not the episode, whose
+    # next swing starts.
     assert res["cause"][4, 0] == E.SLIPPED and res["caught"][4, 0], E.CAUSES[res["cause"][4, 0]]
     assert res["slip"][4, 0] > SPEC.max_slip or res["slip_roll"][4, 0] > SPEC.max_slip_roll
     assert res["offset"][4, 0] < SPEC.fall_distance and res["started"][4, 1]
