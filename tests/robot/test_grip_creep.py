@@ -12,7 +12,8 @@ import numpy as np
 
 from brachx.control import brachiation as br
 from brachx.control import grasp
-from brachx.robot import mjcf
+from brachx.envs.episodes import LEGACY_CONTACT_TIMECONST
+from brachx.robot import mjcf, servo
 from brachx.robot.config import default_robot
 
 HANG_S = 1.5  # [s]
@@ -68,11 +69,10 @@ def hang_roll(timeconst: float, hand: int) -> float:
         u = np.zeros(m.nu)
         u[lay.finger_act[hand]] = grasp.close_torques(fq[hand], fd[hand], lim)
         u[lay.finger_act[1 - hand]] = grasp.open_torques(fq[1 - hand], fd[1 - hand], lim)
-        u[lay.act_elbow] = np.clip(
-            br.PD_KP * (e0 - d.qpos[lay.elbow]) - br.PD_KD * d.qvel[lay.elbow_d],
-            -cfg.elbow_torque_limit,
+        u[lay.act_elbow] = servo.pd_law(
+            br.PD_KP, br.PD_KD, e0, d.qpos[lay.elbow], 0.0, d.qvel[lay.elbow_d],
             cfg.elbow_torque_limit,
-        )
+        )  # fmt: skip
         d.ctrl[:] = u
         mujoco.mj_step(m, d)
     tilt = float(br.holding_frame(lay, d.qpos, d.qvel, hand)[2][hand])
@@ -95,7 +95,7 @@ def test_exchanged_state_is_the_same_robot_in_the_world():
 def test_hand_b_creeps_in_proportion_to_the_contact_time_constant():
     """The error the feedback leaves is about J'qdot x timeconst / 2: 2.5x less creep at 4 ms
     than at 10 ms, predicted; the root hand barely turns at either."""
-    old, new = 0.01, default_robot().contact_timeconst
+    old, new = LEGACY_CONTACT_TIMECONST, default_robot().contact_timeconst
     a_old, b_old = hang_roll(old, 0), hang_roll(old, 1)
     a_new, b_new = hang_roll(new, 0), hang_roll(new, 1)
     print(f"roll [deg] at {old} s: A {a_old:.2f}, B {b_old:.2f}")
