@@ -39,6 +39,8 @@ def get_config() -> ml_collections.ConfigDict:
     c.release_tilt_deg = br.COURSE_RELEASE_TILT_DEG
     # ... and that of the swings that fold, a short gap after a long one (plans.folds) [deg]
     c.fold_tilt_deg = br.COURSE_FOLD_TILT_DEG
+    # ... and their old hand opens this long before the swing starts (0: at once) [s]
+    c.fold_release_s = br.COURSE_FOLD_RELEASE
     # PD plans: the horizons tried in turn (each swing gets the first at which its plan
     # converges) [s], and the departure wedge of the released hand [s, m, -]
     c.plan_horizons = ",".join(f"{h:g}" for h in plans.COURSE_HORIZONS)

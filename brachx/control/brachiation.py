@@ -111,6 +111,9 @@ COURSE_RELEASE_TILT_DEG = 45.0  # [deg]
 # would turn, the roll servo's dead band above holds.  Both together: 81.2 % of those 128
 # courses completed, 45.3 % at 1x against 33.6 % (docs/courses.md).
 COURSE_FOLD_TILT_DEG = 75.0  # [deg]
+# The old hand of a swing that folds opens this long before the swing starts, the elbow held
+# as in the hold; 0 starts every swing at the release, the paper's handover.
+COURSE_FOLD_RELEASE = 0.0  # [s]
 
 
 class Gains(NamedTuple):
@@ -127,7 +130,7 @@ class Gains(NamedTuple):
     trigger_radius: jax.Array  # () grasp trigger distance [m] (paper: 0.10)
     trigger_window: jax.Array  # () the trigger arms this long before swing_time [s]
     hold_time: jax.Array  # () [s]
-    release_time: jax.Array  # () [s]
+    release_time: jax.Array  # () or (S,) the old hand opens this long before the swing [s]
     # Earliest end of a swing (the reference's T) [s]: () for every swing, or (S,) swing by
     # swing (the last entry for the swings after), as for let_go.
     swing_time: jax.Array
@@ -392,7 +395,7 @@ def control(
     reclose = in_regrasp & (cs.t_regrasp < g.regrasp_open) & (t_regrasp >= g.regrasp_open)
     t_regrasp = jnp.where(in_regrasp & (t_regrasp >= 2 * g.regrasp_open), -1.0, t_regrasp)
     to_release = (cs.phase == HOLD) & (cs.t_phase >= g.hold_time) & seated & ~begin & ~in_regrasp
-    to_swing = (cs.phase == RELEASE) & (cs.t_phase >= g.release_time)
+    to_swing = (cs.phase == RELEASE) & (cs.t_phase >= per_swing(g.release_time, cs.swing))
     phase = jnp.where(to_hold, HOLD, jnp.where(to_release, RELEASE, cs.phase))
     phase = jnp.where(to_swing, SWING, phase)
     changed = to_hold | to_release | to_swing | reclose

@@ -374,36 +374,43 @@ def course_swing_times(refs: pd.Reference) -> np.ndarray:
     return np.asarray(refs.t[..., -1], np.float32)
 
 
-def course_release_tilts(
+def course_fold_values(
     cfgs: list[RobotConfig],
     q0: np.ndarray,
     courses: np.ndarray,
-    release_tilt: float,
-    fold_tilt: float,
+    value: float,
+    fold_value: float,
 ) -> np.ndarray:
-    """(n, H) float32: each swing's release tilt along ``courses`` (n, H + 2, 2) [rad]:
-    ``fold_tilt`` for the swings that fold (a short gap after a long one:
-    :func:`course_folding`), else ``release_tilt``."""
+    """(n, H) float32: a per-swing setting along ``courses`` (n, H + 2, 2): ``fold_value``
+    for the swings that fold (a short gap after a long one: :func:`course_folding`), else
+    ``value`` (the release tilt [rad] and the release time [s] of the course job)."""
     fold = course_folding(cfgs, q0, courses, courses.shape[1] - 2)
-    return np.where(fold, fold_tilt, release_tilt).astype(np.float32)
+    return np.where(fold, fold_value, value).astype(np.float32)
 
 
 def course_gains(
-    gains: br.Gains, swing_times: np.ndarray | float, release_tilts: np.ndarray | None = None
+    gains: br.Gains,
+    swing_times: np.ndarray | float,
+    release_tilts: np.ndarray | None = None,
+    release_times: np.ndarray | None = None,
 ) -> br.Gains:
     """``gains`` with the swings' earliest ends ``swing_times`` [s]: (n, swings), each course
-    plan's horizon (:func:`course_swing_times`), or one for all; and the released hand's
-    tilt of each swing ``release_tilts`` (n, swings) [rad] (:func:`course_release_tilts`),
-    where given."""
+    plan's horizon (:func:`course_swing_times`), or one for all; and, where given, the
+    released hand's tilt ``release_tilts`` [rad] and the old hand's opening time before
+    the swing ``release_times`` [s] of each swing (n, swings) (:func:`course_fold_values`)."""
     g = gains._replace(swing_time=jnp.asarray(swing_times, jnp.float32))
     if release_tilts is not None:
         g = g._replace(release_tilt=jnp.asarray(release_tilts, jnp.float32))
+    if release_times is not None:
+        g = g._replace(release_time=jnp.asarray(release_times, jnp.float32))
     return g
 
 
-# Gains axes of a course rollout: swing ends and release tilts episode by episode
-# (course_gains).
-PER_EPISODE_GAINS = br.Gains(*[None] * len(br.Gains._fields))._replace(swing_time=0, release_tilt=0)
+# Gains axes of a course rollout: swing ends, release tilts and release times episode by
+# episode (course_gains).
+PER_EPISODE_GAINS = br.Gains(*[None] * len(br.Gains._fields))._replace(
+    swing_time=0, release_tilt=0, release_time=0
+)
 
 
 def course_trackers(

@@ -534,7 +534,7 @@ def steps_for(n_swings: int, gains: br.Gains, spec: EnvSpec, dt: float, margin: 
     adds ``regrasp_open`` and another ``hold_time``); every swing at the longest
     ``swing_time`` where it is given swing by swing."""
     swing = float(np.max(np.asarray(gains.swing_time)))
-    cycle = swing + float(gains.hold_time) + float(gains.release_time)
+    cycle = swing + float(gains.hold_time) + float(np.max(np.asarray(gains.release_time)))
     if float(gains.secure_offset) > 0:
         cycle += float(gains.secure_wait)
         if float(gains.regrasp_open) > 0:  # each re-grasp: open, then a whole hold again

@@ -170,20 +170,29 @@ def plan_settings(config) -> tuple[tuple[float, ...], tuple[float, float, float]
     return tuple(float(v) for v in horizons), tuple(float(v) for v in dep)
 
 
-def release_tilts(config, cfgs, q0: np.ndarray, courses: np.ndarray) -> np.ndarray:
-    """(n, H) float32: each swing's release tilt [rad] along ``courses`` (n, H + 2, 2) with a
-    course config's ``release_tilt_deg`` and ``fold_tilt_deg``
-    (:func:`brachx.control.plans.course_release_tilts`)."""
+def fold_settings(config, cfgs, q0: np.ndarray, courses: np.ndarray) -> dict[str, np.ndarray]:
+    """Each swing's settings along ``courses`` (n, H + 2, 2) from a course config, the
+    keyword arguments of :func:`brachx.control.plans.course_gains`: the release tilt
+    (n, H) [rad] (``release_tilt_deg``, ``fold_tilt_deg`` for the swings that fold) and the
+    old hand's opening time before the swing (n, H) [s] (0, ``fold_release_s`` for the
+    swings that fold; :func:`brachx.control.plans.course_fold_values`)."""
     base = float(config.release_tilt_deg)  # a run made before fold_tilt_deg tilts them alike
     fold = float(config.get("fold_tilt_deg", base))
-    return plans.course_release_tilts(cfgs, q0, courses, np.radians(base), np.radians(fold))
+    args = (cfgs, q0, courses)
+    return {
+        "release_tilts": plans.course_fold_values(*args, np.radians(base), np.radians(fold)),
+        "release_times": plans.course_fold_values(
+            *args, 0.0, float(config.get("fold_release_s", 0.0))
+        ),
+    }
 
 
 def step_budget(config, gains: br.Gains, env) -> int:
     """Physics steps of a course cell's episodes: every swing budgeted at the longest plan
     horizon (one compiled rollout, whichever horizons the plans get)."""
     longest = max(plan_settings(config)[0])
-    return E.steps_for(int(config.handholds), plans.course_gains(gains, longest), env.spec, env.dt)
+    g = plans.course_gains(gains, longest, release_times=config.get("fold_release_s", 0.0))
+    return E.steps_for(int(config.handholds), g, env.spec, env.dt)
 
 
 def planned_swings(conv: np.ndarray) -> np.ndarray:
@@ -226,10 +235,10 @@ class CourseRunner(Runner):
 
         # PD and LQR: each swing's earliest end is its plan's horizon, episode by episode
         planned = {"gains_axes": plans.PER_EPISODE_GAINS, "n_steps": budget}
-        tilts = release_tilts(c, cell.cfgs, cell.q0, courses)
+        fold = fold_settings(c, cell.cfgs, cell.q0, courses)
         if controller == "pd":  # the rollout compiles while the plans solve
             stand_in = plans.nominal_references(self.nominal_ref, n, h)
-            g_in = plans.course_gains(self.gains, np.full((n, h), max(horizons)), tilts)
+            g_in = plans.course_gains(self.gains, np.full((n, h), max(horizons)), **fold)
             rollouts.prepare(*rollout_args(self._course_pd, stand_in, g_in), **planned)
         if controller in ("pd", "lqr"):
             with Stages("plan", f"{controller} {scale:g}x plans") as bars:
@@ -247,7 +256,7 @@ class CourseRunner(Runner):
             info["plan_polish_s"] = tim["polish_s"]
             policy, pp = self._course_pd, refs
             swing_times = plans.course_swing_times(refs)
-            gains, kw = plans.course_gains(self.gains, swing_times, tilts), planned
+            gains, kw = plans.course_gains(self.gains, swing_times, **fold), planned
             if controller == "lqr":
                 t1 = time.perf_counter()
                 pp = plans.course_trackers(
@@ -259,7 +268,7 @@ class CourseRunner(Runner):
             policy, pp = self.gail(controller), gail.contexts(cell.cfgs, courses)
             conv = np.ones((n, h), bool)
             swing_times = np.full((n, h), float(self.gains.swing_time))
-            gains, kw = plans.course_gains(self.gains, swing_times, tilts), planned
+            gains, kw = plans.course_gains(self.gains, swing_times, **fold), planned
         res, timings = rollouts.run(*rollout_args(policy, pp, gains), progress, **kw)
         # A swing without a converged plan is a failure of that swing ("no plan"); the
         # episode counts as failed there even if the robot got further.

@@ -160,9 +160,9 @@ class CellEpisodes:
         self.plan_swings = np.full(self.n, self.swings)
         if self.courses is not None:
             self.n_steps = courses.step_budget(config, self.gains, self.env)
-            tilts = courses.release_tilts(config, self.cfgs, self.q0, self.courses)
+            fold = courses.fold_settings(config, self.cfgs, self.q0, self.courses)
             self.episode_gains = lambda i: plans.course_gains(
-                self.gains, self.gains.swing_time, tilts[i]
+                self.gains, self.gains.swing_time, **{k: v[i] for k, v in fold.items()}
             )
         if self.courses is not None and controller in ("pd", "lqr"):
             horizons, dep = courses.plan_settings(config)
@@ -174,7 +174,9 @@ class CellEpisodes:
             self.plan_swings = courses.planned_swings(conv)
             self.policy = plans.course_pd_policy(self.gains)
             ends = plans.course_swing_times(refs)
-            self.episode_gains = lambda i: plans.course_gains(self.gains, ends[i], tilts[i])
+            self.episode_gains = lambda i: plans.course_gains(
+                self.gains, ends[i], **{k: v[i] for k, v in fold.items()}
+            )
             if controller == "lqr":
                 self.params = plans.course_trackers(
                     self.cfgs, self.q0, self.courses, refs, hand_b=config.plan_model,

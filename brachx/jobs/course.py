@@ -51,6 +51,7 @@ FIELDS: dict[str, Any] = {
     "departure_margin": Real(lo=0, hi=0.2),  # [m]
     "departure_slope": Real(lo=0, hi=10),  # [-]
     "fold_tilt_deg": Real(lo=-90.0, hi=90.0),  # release tilt of the folding swings [deg]
+    "fold_release_s": Real(lo=0.0, hi=1.0),  # the old hand opens this long first [s]
 }
 FREE = (*eval_job.FREE, "course")
 

@@ -44,13 +44,14 @@ from brachx.utils.resume import UnitStore
 
 ROUNDS = "rounds"  # <workdir>/rounds: the finished rounds of a run
 # The course job's fields the rollouts on courses read (configs/course.py): the plans'
-# horizons and departure wedge, and the release tilt of the swings that fold.
+# horizons and departure wedge, and the release tilt and time of the swings that fold.
 COURSE_FIELDS = (
     "plan_horizons",
     "departure_time",
     "departure_margin",
     "departure_slope",
     "fold_tilt_deg",
+    "fold_release_s",
 )
 
 # The domain of every field: the eval job's (brachx.jobs.eval.FIELDS), narrowed where the
@@ -183,6 +184,7 @@ def run(config, workdir: str | Path) -> dict[str, Any]:
                     record,
                     courses,
                     fold_tilt,
+                    float(config.get("fold_release_s", 0.0)),
                     horizons,
                     departure,
                     stages.stage,

@@ -108,6 +108,7 @@ def collect(
     record: Recorder | None = None,
     courses: np.ndarray | None = None,
     fold_tilt: float | None = None,
+    fold_release: float = 0.0,
     horizons: tuple[float, ...] = plans.COURSE_HORIZONS,
     departure: tuple[float, float, float] | None = None,
     progress: plans.StageProgress | None = None,
@@ -115,11 +116,11 @@ def collect(
     """Roll ``net`` out on ``n`` robots drawn at ``scale`` with ``seed``, one swing each, or
     each along its course of ``courses`` (n, H + 2, 2); (Labelled, success rate of the
     swings, the compiled recorder, to pass back on the next call).  On courses the swings
-    that fold get the release tilt ``fold_tilt`` [rad] (None: the gains' release tilt),
-    each swing is planned with ``horizons`` [s] and ``departure``
-    (:func:`brachx.control.plans.course_references`) and ends at its plan's horizon, as in
-    the course job.  ``progress`` counts the plans of each planning stage
-    (:class:`brachx.utils.progress.Stages`)."""
+    that fold get the release tilt ``fold_tilt`` [rad] (None: the gains' release tilt) and
+    open the old hand ``fold_release`` [s] before they start, each swing is planned with
+    ``horizons`` [s] and ``departure`` (:func:`brachx.control.plans.course_references`) and
+    ends at its plan's horizon, as in the course job.  ``progress`` counts the plans of each
+    planning stage (:class:`brachx.utils.progress.Stages`)."""
     if courses is None:
         cell, h = setup.cell(n, scale, seed), 1
     else:
@@ -141,14 +142,15 @@ def collect(
     g = setup.gains
     if courses is not None:
         tilt = float(g.release_tilt)
-        tilts = plans.course_release_tilts(
-            cell.cfgs, cell.q0, courses, tilt, tilt if fold_tilt is None else fold_tilt
-        )
+        fold = tilt if fold_tilt is None else fold_tilt
+        args = (cell.cfgs, cell.q0, courses)
+        tilts = plans.course_fold_values(*args, tilt, fold)
+        releases = plans.course_fold_values(*args, 0.0, fold_release)
 
     def gains_of(refs: pd.Reference) -> br.Gains:
         if courses is None:
             return g
-        return plans.course_gains(g, plans.course_swing_times(refs), tilts)
+        return plans.course_gains(g, plans.course_swing_times(refs), tilts, releases)
 
     def args(idx: np.ndarray, refs: pd.Reference, gains: br.Gains) -> tuple:
         pick = lambda tree: jax.tree.map(lambda v: v[idx], tree)  # noqa: E731
