@@ -130,7 +130,9 @@ class Gains(NamedTuple):
     trigger_radius: jax.Array  # () grasp trigger distance [m] (paper: 0.10)
     trigger_window: jax.Array  # () the trigger arms this long before swing_time [s]
     hold_time: jax.Array  # () [s]
-    release_time: jax.Array  # () or (S,) the old hand opens this long before the swing [s]
+    # The old hand opens this long before the next swing starts [s]: () for every swing, or
+    # (S,) swing by swing (entry k: the release before swing k).
+    release_time: jax.Array
     # Earliest end of a swing (the reference's T) [s]: () for every swing, or (S,) swing by
     # swing (the last entry for the swings after), as for let_go.
     swing_time: jax.Array
@@ -395,7 +397,9 @@ def control(
     reclose = in_regrasp & (cs.t_regrasp < g.regrasp_open) & (t_regrasp >= g.regrasp_open)
     t_regrasp = jnp.where(in_regrasp & (t_regrasp >= 2 * g.regrasp_open), -1.0, t_regrasp)
     to_release = (cs.phase == HOLD) & (cs.t_phase >= g.hold_time) & seated & ~begin & ~in_regrasp
-    to_swing = (cs.phase == RELEASE) & (cs.t_phase >= per_swing(g.release_time, cs.swing))
+    # the release before swing k lasts that swing's release_time
+    release_for = per_swing(g.release_time, cs.swing + 1)
+    to_swing = (cs.phase == RELEASE) & (cs.t_phase >= release_for)
     phase = jnp.where(to_hold, HOLD, jnp.where(to_release, RELEASE, cs.phase))
     phase = jnp.where(to_swing, SWING, phase)
     changed = to_hold | to_release | to_swing | reclose

@@ -318,3 +318,40 @@ def test_the_trigger_arms_its_window_before_the_swing_ends(window, armed):
         return jnp.argmax(jax.lax.scan(step, br.initial_state(2), None, length=800)[1])
 
     assert float(trigger_at()) * DT == pytest.approx(armed, abs=2 * DT)
+
+
+def test_a_per_swing_release_time_delays_only_the_swing_it_belongs_to():
+    """With ``release_time`` swing by swing (the course job's ``fold_release_s``) the release
+    before swing k keeps the old hand open for entry k, then the next swing starts; the
+    default releases at once."""
+    m = mjcf.build_full_model()
+    lay = br.layout(m)
+    qpos = jnp.asarray(m.key_qpos[0], jnp.float32)
+    qvel = jnp.zeros(m.nv)
+    bars = jnp.asarray([[0.0, 1.6], [0.4, 1.6], [0.8, 1.6], [1.2, 1.6]])
+    gp = jnp.asarray([[0.4, 0.0, 1.6], [0.8, 0.0, 1.6]])
+    close = lambda q, dq: grasp.close_torques(q, dq, 1.2)  # noqa: E731
+    fa = jnp.asarray(lay.finger_q[0]), jnp.asarray(lay.finger_d[0])
+
+    @jax.jit
+    def release(g, swing):
+        """Seconds in RELEASE before the next swing starts, after swing ``swing``; whether
+        the old hand (A) opened on every one of those steps."""
+        cs0 = br.initial_state(2)._replace(phase=jnp.int32(br.RELEASE), swing=swing)
+        opening = grasp.open_torques(qpos[fa[0]], qvel[fa[1]], g.finger_limit)
+
+        def step(cs, _):
+            ctrl, nxt = br.control(lay, g, close, cs, qpos, qvel, gp, bars, DT, jnp.float32(0.0))
+            opened = jnp.allclose(ctrl[jnp.asarray(lay.finger_act[0])], opening)
+            return nxt, (nxt.phase == br.SWING, opened | (cs.phase != br.RELEASE))
+
+        _, (swinging, opened) = jax.lax.scan(step, cs0, None, length=200)
+        return jnp.argmax(swinging) * DT, opened.all()
+
+    g = br.default_gains()
+    assert float(release(g, jnp.int32(1))[0]) == 0.0  # the paper's: the swing starts at once
+    per = g._replace(release_time=jnp.asarray([0.0, 0.0, 0.12, 0.0], jnp.float32))
+    t_fold, opened = release(per, jnp.int32(1))  # the release before swing 2
+    assert float(t_fold) == pytest.approx(0.12, abs=2 * DT) and bool(opened)
+    assert float(release(per, jnp.int32(0))[0]) == 0.0  # before swing 1
+    assert float(release(per, jnp.int32(2))[0]) == 0.0  # before swing 3
