@@ -106,13 +106,15 @@ COURSE_REGRASP_OPEN = 0.1  # [s]
 # (servo.RELEASE_TILT_DEG): its fingers hook the old bar less when a swing folds after a
 # long gap (docs/courses.md, "Short gaps after long ones").
 COURSE_RELEASE_TILT_DEG = 45.0  # [deg]
-# The release tilt of the course swings that fold (brachx.control.plans.folds): 75 deg, so
+# The release tilt of the course swings that fold (brachx.control.plans.folds): 90 deg, so
 # that their released fingers turn off the old bar; the grips the bigger tilt's reaction
-# would turn, the roll servo's dead band above holds.  Both together: 81.2 % of those 128
-# courses completed, 45.3 % at 1x against 33.6 % (docs/courses.md).
-COURSE_FOLD_TILT_DEG = 75.0  # [deg]
+# would turn, the roll servo's dead band above holds.  Tuned with 4 ms contacts on 64
+# ten-handhold tuning courses: PD 100 % completed against 93.8 % at 75 deg, the conditioned
+# policy 96.9 % against 84.4 % (84.4 % against 68.8 % at 1x; docs/courses.md).
+COURSE_FOLD_TILT_DEG = 90.0  # [deg]
 # The old hand of a swing that folds opens this long before the swing starts, the elbow held
-# as in the hold; 0 starts every swing at the release, the paper's handover.
+# as in the hold; 0 starts every swing at the release, the paper's handover.  0.1 s fails on
+# those tuning courses: PD 28.1 % completed, the policy 10.9 % (docs/courses.md).
 COURSE_FOLD_RELEASE = 0.0  # [s]
 
 
