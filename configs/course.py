@@ -5,7 +5,7 @@ drawn uniformly from the ranges below (brachx/jobs/course.py, docs/courses.md). 
 success-test and checkpoint fields are the eval job's (configs/eval.py), so their defaults
 are written once; the tracking of the per-gap plans has its own (feedforward, compliant hold,
 damped holding wrist with a stiff servo beyond its dead band, re-grasp of an unseated grip,
-a 45 deg release tilt and 75 deg for the swings that fold:
+a 45 deg release tilt and 90 deg for the swings that fold:
 ``brachx.control.brachiation.COURSE_*``).
 """
 
