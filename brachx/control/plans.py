@@ -374,18 +374,24 @@ def course_swing_times(refs: pd.Reference) -> np.ndarray:
     return np.asarray(refs.t[..., -1], np.float32)
 
 
-def course_fold_values(
+def course_fold_settings(
     cfgs: list[RobotConfig],
     q0: np.ndarray,
     courses: np.ndarray,
-    value: float,
-    fold_value: float,
-) -> np.ndarray:
-    """(n, H) float32: a per-swing setting along ``courses`` (n, H + 2, 2): ``fold_value``
-    for the swings that fold (a short gap after a long one: :func:`course_folding`), else
-    ``value`` (the release tilt [rad] and the release time [s] of the course job)."""
+    release_tilt: float,
+    fold_tilt: float,
+    fold_release: float,
+) -> dict[str, np.ndarray]:
+    """Each swing's release settings along ``courses`` (n, H + 2, 2), the keyword arguments
+    of :func:`course_gains`: the released hand's tilt (n, H) [rad], ``fold_tilt`` for the
+    swings that fold (a short gap after a long one: :func:`course_folding`), else
+    ``release_tilt``; and the old hand's opening time before the swing (n, H) [s],
+    ``fold_release`` for the swings that fold, else 0."""
     fold = course_folding(cfgs, q0, courses, courses.shape[1] - 2)
-    return np.where(fold, fold_value, value).astype(np.float32)
+    return {
+        "release_tilts": np.where(fold, fold_tilt, release_tilt).astype(np.float32),
+        "release_times": np.where(fold, fold_release, 0.0).astype(np.float32),
+    }
 
 
 def course_gains(
@@ -397,7 +403,7 @@ def course_gains(
     """``gains`` with the swings' earliest ends ``swing_times`` [s]: (n, swings), each course
     plan's horizon (:func:`course_swing_times`), or one for all; and, where given, the
     released hand's tilt ``release_tilts`` [rad] and the old hand's opening time before
-    the swing ``release_times`` [s] of each swing (n, swings) (:func:`course_fold_values`)."""
+    the swing ``release_times`` [s] of each swing (n, swings) (:func:`course_fold_settings`)."""
     g = gains._replace(swing_time=jnp.asarray(swing_times, jnp.float32))
     if release_tilts is not None:
         g = g._replace(release_tilt=jnp.asarray(release_tilts, jnp.float32))

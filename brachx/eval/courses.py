@@ -170,28 +170,29 @@ def plan_settings(config) -> tuple[tuple[float, ...], tuple[float, float, float]
     return tuple(float(v) for v in horizons), tuple(float(v) for v in dep)
 
 
+def fold_release(config) -> float:
+    """A course config's ``fold_release_s`` [s]; a run made before the field released at
+    once (0)."""
+    return float(config.get("fold_release_s", 0.0))
+
+
 def fold_settings(config, cfgs, q0: np.ndarray, courses: np.ndarray) -> dict[str, np.ndarray]:
-    """Each swing's settings along ``courses`` (n, H + 2, 2) from a course config, the
-    keyword arguments of :func:`brachx.control.plans.course_gains`: the release tilt
-    (n, H) [rad] (``release_tilt_deg``, ``fold_tilt_deg`` for the swings that fold) and the
-    old hand's opening time before the swing (n, H) [s] (0, ``fold_release_s`` for the
-    swings that fold; :func:`brachx.control.plans.course_fold_values`)."""
+    """Each swing's release settings along ``courses`` (n, H + 2, 2) from a course config
+    (``release_tilt_deg``, ``fold_tilt_deg`` and ``fold_release_s``), the keyword arguments
+    of :func:`brachx.control.plans.course_gains`
+    (:func:`brachx.control.plans.course_fold_settings`)."""
     base = float(config.release_tilt_deg)  # a run made before fold_tilt_deg tilts them alike
     fold = float(config.get("fold_tilt_deg", base))
-    args = (cfgs, q0, courses)
-    return {
-        "release_tilts": plans.course_fold_values(*args, np.radians(base), np.radians(fold)),
-        "release_times": plans.course_fold_values(
-            *args, 0.0, float(config.get("fold_release_s", 0.0))
-        ),
-    }
+    return plans.course_fold_settings(
+        cfgs, q0, courses, np.radians(base), np.radians(fold), fold_release(config)
+    )
 
 
 def step_budget(config, gains: br.Gains, env) -> int:
     """Physics steps of a course cell's episodes: every swing budgeted at the longest plan
     horizon (one compiled rollout, whichever horizons the plans get)."""
     longest = max(plan_settings(config)[0])
-    g = plans.course_gains(gains, longest, release_times=config.get("fold_release_s", 0.0))
+    g = plans.course_gains(gains, longest, release_times=fold_release(config))
     return E.steps_for(int(config.handholds), g, env.spec, env.dt)
 
 

@@ -161,8 +161,9 @@ class CellEpisodes:
         if self.courses is not None:
             self.n_steps = courses.step_budget(config, self.gains, self.env)
             fold = courses.fold_settings(config, self.cfgs, self.q0, self.courses)
+            of = lambda i: {k: v[i] for k, v in fold.items()}  # noqa: E731 (episode i's)
             self.episode_gains = lambda i: plans.course_gains(
-                self.gains, self.gains.swing_time, **{k: v[i] for k, v in fold.items()}
+                self.gains, self.gains.swing_time, **of(i)
             )
         if self.courses is not None and controller in ("pd", "lqr"):
             horizons, dep = courses.plan_settings(config)
@@ -174,9 +175,7 @@ class CellEpisodes:
             self.plan_swings = courses.planned_swings(conv)
             self.policy = plans.course_pd_policy(self.gains)
             ends = plans.course_swing_times(refs)
-            self.episode_gains = lambda i: plans.course_gains(
-                self.gains, ends[i], **{k: v[i] for k, v in fold.items()}
-            )
+            self.episode_gains = lambda i: plans.course_gains(self.gains, ends[i], **of(i))
             if controller == "lqr":
                 self.params = plans.course_trackers(
                     self.cfgs, self.q0, self.courses, refs, hand_b=config.plan_model,

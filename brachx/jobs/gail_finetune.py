@@ -28,7 +28,7 @@ import jax
 import numpy as np
 
 from brachx.envs.episodes import EpisodeSetup
-from brachx.eval.courses import plan_settings
+from brachx.eval.courses import fold_release, plan_settings
 from brachx.jobs import course as course_job
 from brachx.jobs import eval as eval_job
 from brachx.learn.gail import load_policy, save_policy
@@ -184,7 +184,7 @@ def run(config, workdir: str | Path) -> dict[str, Any]:
                     record,
                     courses,
                     fold_tilt,
-                    float(config.get("fold_release_s", 0.0)),
+                    fold_release(config),
                     horizons,
                     departure,
                     stages.stage,

@@ -142,15 +142,15 @@ def collect(
     g = setup.gains
     if courses is not None:
         tilt = float(g.release_tilt)
-        fold = tilt if fold_tilt is None else fold_tilt
-        args = (cell.cfgs, cell.q0, courses)
-        tilts = plans.course_fold_values(*args, tilt, fold)
-        releases = plans.course_fold_values(*args, 0.0, fold_release)
+        fold = plans.course_fold_settings(
+            cell.cfgs, cell.q0, courses, tilt, tilt if fold_tilt is None else fold_tilt,
+            fold_release,
+        )  # fmt: skip
 
     def gains_of(refs: pd.Reference) -> br.Gains:
         if courses is None:
             return g
-        return plans.course_gains(g, plans.course_swing_times(refs), tilts, releases)
+        return plans.course_gains(g, plans.course_swing_times(refs), **fold)
 
     def args(idx: np.ndarray, refs: pd.Reference, gains: br.Gains) -> tuple:
         pick = lambda tree: jax.tree.map(lambda v: v[idx], tree)  # noqa: E731
