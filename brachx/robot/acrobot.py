@@ -36,6 +36,10 @@ Two implementations of the same equations:
   about an order of magnitude cheaper to differentiate twice than the nested
   autodiff of the reference.  ``tests/robot/test_acrobot.py`` checks that the two
   agree to round-off for random robots and states.
+* :func:`dynamics_derivatives` writes out the first derivatives of that closed form
+  and its second derivatives contracted with multipliers, which the collocation
+  solver needs at every node of every Newton step; the same test checks them
+  against automatic differentiation of the reference.
 
 All functions work on one robot; use ``jax.vmap`` over
 :class:`AcrobotParams` for perturbed batches.
@@ -261,3 +265,160 @@ def forward_dynamics(p: AcrobotParams, x: jax.Array, u: jax.Array) -> jax.Array:
 def total_energy(p: AcrobotParams, x: jax.Array) -> jax.Array:
     """Kinetic plus potential energy [J] of state x (4,)."""
     return kinetic_energy(p, x[:2], x[2:]) + potential_energy(p, x[:2])
+
+
+def dynamics_derivatives(
+    p: AcrobotParams, x: jax.Array, u: jax.Array, weights: jax.Array
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """f, df/dw and Hess_w (weights . f) at w = (x, u), in closed form.
+
+    Args:
+      p: one robot; x: state (4,) [rad, rad/s]; u: elbow torque (1,) [N m];
+      weights: (4,) multipliers of the four components of f.
+
+    Returns:
+      f (4,) as :func:`forward_dynamics`, its Jacobian (4, 5) with respect to
+      w = (q1, q2, dq1, dq2, u), and the (5, 5) Hessian of ``weights . f``.
+
+    The collocation solver needs exactly these at every node of every Newton step;
+    written out they are a few hundred scalar operations, several times cheaper than
+    the same numbers by nested automatic differentiation of :func:`forward_dynamics`
+    (``tests/robot/test_acrobot.py`` checks that the two agree to round-off).  With
+    ``A(q) ddq = tau(q, dq, u)`` (``A`` the mass matrix plus the servoed hand's
+    reaction, as in :func:`forward_dynamics`), implicit differentiation gives
+
+        d_i ddq = A^-1 (d_i tau - d_i A ddq)
+        d_ij (m . ddq) = lam . (d_ij tau - d_ij A ddq - d_i A d_j ddq - d_j A d_i ddq)
+
+    with ``m = weights[2:]`` and ``lam = A^-T m``; ``A`` depends on q only, and the
+    first two components of f (the velocities) are linear in w.
+    """
+    q1, q2, v1, v2 = x[0], x[1], x[2], x[3]
+    (a1, b1), (a2, b2) = p.com[0], p.com[1]
+    m1, m2 = p.mass[0], p.mass[1]
+    l1, l2, g, mh = p.length1, p.length2, p.gravity, p.hand_mass
+    rx, rz = p.hand_offset[0], p.hand_offset[1]
+    s1, c1 = jnp.sin(q1), jnp.cos(q1)
+    sp, cp = jnp.sin(q1 + q2), jnp.cos(q1 + q2)
+    sq, cq = jnp.sin(q2), jnp.cos(q2)
+    vw = v1 + v2
+    # Coupling h(q2) and its derivative (h'' = -h), the hand's lever arms (k_e' = -k_d,
+    # k_d' = k_e along the link's own angle), gravity terms (G'' = -G).
+    h = l1 * (a2 * cq - b2 * sq)
+    dh = -l1 * (a2 * sq + b2 * cq)
+    ke1, ke2 = rx * s1 - rz * c1, rx * sp - rz * cp
+    kd1, kd2 = -rx * c1 - rz * s1, -rx * cp - rz * sp
+    g1a = g * (m1 * (a1 * s1 + b1 * c1) + m2 * l1 * s1)
+    dg1a = g * (m1 * (a1 * c1 - b1 * s1) + m2 * l1 * c1)
+    g2 = g * m2 * (a2 * sp + b2 * cp)
+    dg2 = g * m2 * (a2 * cp - b2 * sp)
+    # A(q) and its derivatives in q1 and q2 (entries a11, a12, a21, a22).
+    m22c = m2 * (a2 * a2 + b2 * b2) + p.inertia[1]
+    m11 = m1 * (a1 * a1 + b1 * b1) + p.inertia[0] + m2 * (l1 * l1 + 2.0 * h) + m22c
+    r1 = mh * (l1 * ke1 + l2 * ke2)
+    r2 = mh * l2 * ke2
+    dr1_q1 = -mh * (l1 * kd1 + l2 * kd2)
+    dr2 = -mh * l2 * kd2  # d r2 / d q1 = d r2 / d q2 = d r1 / d q2
+    m12 = m22c + m2 * h
+    amat = (m11 + p.armature[0] + r1, m12 + r2, m12 + r1, m22c + p.armature[1] + r2)
+    da = (
+        (dr1_q1, dr2, dr1_q1, dr2),
+        (2.0 * m2 * dh + dr2, m2 * dh + dr2, m2 * dh + dr2, dr2),
+    )
+    d2a = {
+        (0, 0): (-r1, -r2, -r1, -r2),
+        (0, 1): (-r2, -r2, -r2, -r2),
+        (1, 1): (-2.0 * m2 * h - r2, -m2 * h - r2, -m2 * h - r2, -r2),
+    }
+    # tau(q, dq, u) and its Jacobian (2 x 5).
+    pv = 2.0 * v1 * v2 + v2 * v2
+    tau0 = mh * (rx * g - l1 * v1 * v1 * kd1 - l2 * vw * vw * kd2)
+    dtau0_q1 = -mh * (l1 * v1 * v1 * ke1 + l2 * vw * vw * ke2)
+    dtau0_q2 = -mh * l2 * vw * vw * ke2
+    dtau0_v1 = -2.0 * mh * (l1 * v1 * kd1 + l2 * vw * kd2)
+    dtau0_v2 = -2.0 * mh * l2 * vw * kd2
+    tau1 = -p.damping[0] * v1 - m2 * dh * pv - g1a - g2 - tau0
+    tau2 = u[0] - p.damping[1] * v2 + m2 * dh * v1 * v1 - g2 - tau0
+    zero, one = jnp.zeros_like(q1), jnp.ones_like(q1)
+    dtau = (
+        (
+            -dg1a - dg2 - dtau0_q1,
+            m2 * h * pv - dg2 - dtau0_q2,
+            -p.damping[0] - 2.0 * m2 * dh * v2 - dtau0_v1,
+            -2.0 * m2 * dh * vw - dtau0_v2,
+            zero,
+        ),
+        (
+            -dg2 - dtau0_q1,
+            -m2 * h * v1 * v1 - dg2 - dtau0_q2,
+            2.0 * m2 * dh * v1 - dtau0_v1,
+            -p.damping[1] - dtau0_v2,
+            one,
+        ),
+    )
+    # ddq = A^-1 tau and its derivatives.
+    a11, a12, a21, a22 = amat
+    det = a11 * a22 - a12 * a21
+
+    def solve(r1_: jax.Array, r2_: jax.Array) -> tuple[jax.Array, jax.Array]:
+        return (a22 * r1_ - a12 * r2_) / det, (a11 * r2_ - a21 * r1_) / det
+
+    def times(mat: tuple, vec: tuple) -> tuple[jax.Array, jax.Array]:
+        return mat[0] * vec[0] + mat[1] * vec[1], mat[2] * vec[0] + mat[3] * vec[1]
+
+    ddq = solve(tau1, tau2)
+    dd = []
+    for i in range(5):
+        rhs = (dtau[0][i], dtau[1][i])
+        if i < 2:
+            corr = times(da[i], ddq)
+            rhs = (rhs[0] - corr[0], rhs[1] - corr[1])
+        dd.append(solve(*rhs))
+    # lam = A^-T m.
+    wm1, wm2 = weights[2], weights[3]
+    lam1, lam2 = (a22 * wm1 - a21 * wm2) / det, (a11 * wm2 - a12 * wm1) / det
+    lsum = lam1 + lam2
+    # lam . d_ij tau (u enters tau linearly, so its row and column are zero).
+    t_ll = lsum * mh * l2 * vw * vw * kd2
+    hq11 = lam1 * g1a + lsum * g2 - lsum * mh * l1 * v1 * v1 * kd1 - t_ll
+    hq12 = lsum * g2 - t_ll
+    hq22 = m2 * dh * (lam1 * pv - lam2 * v1 * v1) + lsum * g2 - t_ll
+    t_qv = 2.0 * lsum * mh * l2 * vw * ke2
+    t_vv = 2.0 * lsum * mh * l2 * kd2
+    htau = {
+        (0, 0): hq11,
+        (0, 1): hq12,
+        (1, 1): hq22,
+        (0, 2): 2.0 * lsum * mh * l1 * v1 * ke1 + t_qv,
+        (0, 3): t_qv,
+        (1, 2): 2.0 * m2 * h * (lam1 * v2 - lam2 * v1) + t_qv,
+        (1, 3): 2.0 * lam1 * m2 * h * vw + t_qv,
+        (2, 2): 2.0 * lam2 * m2 * dh + 2.0 * lsum * mh * l1 * kd1 + t_vv,
+        (2, 3): -2.0 * lam1 * m2 * dh + t_vv,
+        (3, 3): -2.0 * lam1 * m2 * dh + t_vv,
+    }
+
+    def lam_dot(vec: tuple) -> jax.Array:
+        return lam1 * vec[0] + lam2 * vec[1]
+
+    hess = [[zero] * 5 for _ in range(5)]
+    for i in range(5):
+        for j in range(i, 5):
+            hij = htau.get((i, j), zero)
+            if i < 2 and j < 2:
+                hij = hij - lam_dot(times(d2a[(i, j)], ddq))
+            if i < 2:
+                hij = hij - lam_dot(times(da[i], dd[j]))
+            if j < 2:
+                hij = hij - lam_dot(times(da[j], dd[i]))
+            hess[i][j] = hess[j][i] = hij
+    f = jnp.stack([v1, v2, ddq[0], ddq[1]])
+    jac = jnp.stack(
+        [
+            jnp.stack([zero, zero, one, zero, zero]),
+            jnp.stack([zero, zero, zero, one, zero]),
+            jnp.stack([d[0] for d in dd]),
+            jnp.stack([d[1] for d in dd]),
+        ]
+    )
+    return f, jac, jnp.stack([jnp.stack(row) for row in hess])

@@ -16,6 +16,7 @@ from collections.abc import Callable
 import jax
 import jax.numpy as jnp
 
+from brachx.robot import acrobot
 from brachx.trajopt.problem import (
     NODE_DIM,
     STATE_DIM,
@@ -34,16 +35,44 @@ def node_dynamics(problem: Problem) -> Callable[[jax.Array], jax.Array]:
     return lambda w: dynamics(w[:STATE_DIM], w[STATE_DIM:], zero, problem.params)
 
 
-def node_jacobians(w: jax.Array, problem: Problem) -> tuple[jax.Array, jax.Array]:
-    """f (N, 4) and df/dw (N, 4, 5) at the nodes w (N, 5), forward mode in one pass."""
-    f = node_dynamics(problem)
+def mat_t_mat(a: jax.Array, b: jax.Array) -> jax.Array:
+    """a^T b over the last two axes, (..., i, j) and (..., i, l) -> (..., j, l).
 
-    def with_value(v: jax.Array) -> tuple[jax.Array, jax.Array]:
-        fv = f(v)
-        return fv, fv
+    Written as elementwise products and a sum, not ``einsum``: XLA on the CPU runs a
+    batch of 5 x 5 ``dot_general`` an order of magnitude slower than this fused form,
+    and the solver's Newton steps are made of such small blocks.
+    """
+    return jnp.sum(a[..., :, :, None] * b[..., :, None, :], axis=-3)
 
-    jac, fv = jax.vmap(jax.jacfwd(with_value, has_aux=True))(w)
-    return fv, jac
+
+def mat_t_vec(a: jax.Array, v: jax.Array) -> jax.Array:
+    """a^T v, (..., i, j) and (..., i) -> (..., j) (elementwise, see :func:`mat_t_mat`)."""
+    return jnp.sum(a * v[..., :, None], axis=-2)
+
+
+def mat_vec(a: jax.Array, v: jax.Array) -> jax.Array:
+    """a v, (..., i, j) and (..., j) -> (..., i) (elementwise, see :func:`mat_t_mat`)."""
+    return jnp.sum(a * v[..., None, :], axis=-1)
+
+
+def node_derivatives(
+    w: jax.Array, mu: jax.Array, problem: Problem
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """f (N, 4), df/dw (N, 4, 5) and Hess_w (mu_k . f)(w_k) (N, 5, 5) at the nodes w (N, 5)
+    for the node weights mu (N, 4), in closed form
+    (:func:`brachx.robot.acrobot.dynamics_derivatives`).
+
+    Only the contraction of the second derivatives with the multipliers enters the
+    Hessian of L_A.  The closed form replaces nested automatic differentiation of f,
+    which XLA on the CPU compiled into fusions that recompute the dynamics many times
+    over (5x slower for the same numbers; ``tests/robot/test_acrobot.py`` and the
+    structured-vs-dense test in ``tests/trajopt/test_trajopt.py`` check them).  Unused
+    outputs cost nothing: XLA drops them, and shares the work of two calls at the same w.
+    """
+    params = problem.params
+    return jax.vmap(
+        lambda wk, mk: acrobot.dynamics_derivatives(params, wk[:STATE_DIM], wk[STATE_DIM:], mk)
+    )(w, mu)
 
 
 def node_weights(y: jax.Array, num_nodes: int) -> jax.Array:
@@ -51,16 +80,6 @@ def node_weights(y: jax.Array, num_nodes: int) -> jax.Array:
     y_def = y[: 4 * (num_nodes - 1)].reshape(num_nodes - 1, STATE_DIM)
     zero = jnp.zeros((1, STATE_DIM), y.dtype)
     return jnp.concatenate([zero, y_def]) + jnp.concatenate([y_def, zero])
-
-
-def node_curvature(w: jax.Array, mu: jax.Array, problem: Problem) -> jax.Array:
-    """Hess_w (mu_k . f)(w_k), shape (N, 5, 5): forward-over-reverse, one scalar per node.
-
-    Cheaper than the full second-derivative tensor of f (4 x 5 x 5) since only
-    its contraction with the multipliers enters the Hessian of L_A.
-    """
-    f = node_dynamics(problem)
-    return jax.vmap(lambda wk, mk: jax.hessian(lambda v: mk @ f(v))(wk))(w, mu)
 
 
 def constraints_from(w: jax.Array, fw: jax.Array, problem: Problem) -> jax.Array:
@@ -87,7 +106,7 @@ def lagrangian_from(
     dt = problem.horizon / (n - 1)
     obj = jnp.sum(trapezoid_weights(n, w.dtype) * u[:, 0] ** 2) * dt
     phr = jnp.sum(jnp.maximum(0.0, nu + rho * g) ** 2 - nu**2) / (2.0 * rho)
-    return obj + lam @ c + 0.5 * rho * (c @ c) + phr
+    return obj + jnp.sum(lam * c) + 0.5 * rho * jnp.sum(c * c) + phr
 
 
 def defect_jacobians(jac: jax.Array, problem: Problem) -> tuple[jax.Array, jax.Array]:
@@ -110,8 +129,8 @@ def gradient(
     dt = problem.horizon / (n - 1)
     lam_def = lam_t[: 4 * (n - 1)].reshape(n - 1, STATE_DIM)
     grad = jnp.zeros_like(w)
-    grad = grad.at[:-1].add(jnp.einsum("kij,ki->kj", a, lam_def))
-    grad = grad.at[1:].add(jnp.einsum("kij,ki->kj", b, lam_def))
+    grad = grad.at[:-1].add(mat_t_vec(a, lam_def))
+    grad = grad.at[1:].add(mat_t_vec(b, lam_def))
     grad = grad.at[0, :STATE_DIM].add(lam_t[4 * (n - 1) : 4 * n])
     grad = grad.at[-1, :STATE_DIM].add(lam_t[4 * n :])
     grad_u = 2.0 * trapezoid_weights(n, w.dtype) * dt * w[:, STATE_DIM] + nu_t[:n] - nu_t[n : 2 * n]
@@ -147,10 +166,10 @@ def hessian_blocks(
     dtype = curv.dtype
     sel = jnp.eye(STATE_DIM, NODE_DIM, dtype=dtype)
     gn = jnp.zeros((n, NODE_DIM, NODE_DIM), dtype)
-    gn = gn.at[:-1].add(jnp.einsum("kij,kil->kjl", a, a))
-    gn = gn.at[1:].add(jnp.einsum("kij,kil->kjl", b, b))
+    gn = gn.at[:-1].add(mat_t_mat(a, a))
+    gn = gn.at[1:].add(mat_t_mat(b, b))
     gn = gn.at[0].add(sel.T @ sel).at[-1].add(sel.T @ sel)
-    upper = rho * jnp.einsum("kij,kil->kjl", a, b)
+    upper = rho * mat_t_mat(a, b)
     u_diag = 2.0 * trapezoid_weights(n, dtype) * dt + rho * active  # objective + PHR
     e_u = jnp.zeros((NODE_DIM, NODE_DIM), dtype).at[STATE_DIM, STATE_DIM].set(1.0)
     # Each node enters its defects as -dt/2 f(w_k).
@@ -168,7 +187,7 @@ def path_hessian(w: jax.Array, problem: Problem, nu: jax.Array, rho: jax.Array) 
     nu_t = jnp.maximum(0.0, nu[2 * n :] + rho * g)
     on = (nu[2 * n :] + rho * g > 0).astype(w.dtype)
     grad, hess = path_derivatives(w, problem)
-    outer = jnp.einsum("ki,kj->kij", grad, grad)
+    outer = grad[:, :, None] * grad[:, None, :]
     return rho * on[:, None, None] * outer + nu_t[:, None, None] * hess
 
 
@@ -241,9 +260,9 @@ def block_tridiag_solve(
         # Schur complement S_k = D_k - C^T S_{k-1}^{-1} C with C = H[k-1, k].
         v = _forward_subst(chol_prev, c_prev)
         yv = _forward_subst(chol_prev, y_prev)
-        s = d + damping * eye - v.T @ v
+        s = d + damping * eye - mat_t_mat(v, v)
         chol = _cholesky_small(0.5 * (s + s.T))
-        y = r - v.T @ yv
+        y = r - mat_t_vec(v, yv)
         return (chol, y), (chol, y)
 
     init = (eye, jnp.zeros((nb,), diag.dtype))
@@ -252,7 +271,7 @@ def block_tridiag_solve(
 
     def backward(s_next, inputs):
         chol, y, c_next = inputs
-        s = _backward_subst(chol, _forward_subst(chol, y - c_next @ s_next))
+        s = _backward_subst(chol, _forward_subst(chol, y - mat_vec(c_next, s_next)))
         return s, s
 
     _, steps = jax.lax.scan(

@@ -57,9 +57,9 @@ from brachx.trajopt.newton import (
     gradient,
     hessian_blocks,
     lagrangian_from,
-    node_curvature,
+    mat_vec,
+    node_derivatives,
     node_dynamics,
-    node_jacobians,
     node_weights,
     path_hessian,
 )
@@ -261,7 +261,7 @@ def initial_guess(
 
 def _constraint_jvp(a: jax.Array, b: jax.Array, dw: jax.Array) -> jax.Array:
     """Jc dw (4N+4,) for the defect Jacobians a, b (N-1, 4, 5) and dw (N, 5)."""
-    dd = jnp.einsum("kij,kj->ki", a, dw[:-1]) + jnp.einsum("kij,kj->ki", b, dw[1:])
+    dd = mat_vec(a, dw[:-1]) + mat_vec(b, dw[1:])
     return jnp.concatenate([dd.ravel(), dw[0, :STATE_DIM], dw[-1, :STATE_DIM]])
 
 
@@ -277,7 +277,7 @@ def _merit(
     """Primal-dual augmented Lagrangian M(w, y) = L_A(w) + rho/2 |c + (lam - y)/rho|^2."""
     c = constraints_from(w, fw, problem)
     r = c + (lam - y) / rho
-    return lagrangian_from(w, fw, problem, lam, nu, rho) + 0.5 * rho * (r @ r)
+    return lagrangian_from(w, fw, problem, lam, nu, rho) + 0.5 * rho * jnp.sum(r * r)
 
 
 DEFAULT_OPTIONS = SolverOptions()
@@ -308,7 +308,7 @@ def solve(
     f_nodes = jax.vmap(node_dynamics(problem))
 
     def body(s: _State) -> _State:
-        f_w, jac = node_jacobians(s.w, problem)
+        f_w, jac, _ = node_derivatives(s.w, jnp.zeros_like(s.fw), problem)
         a, b = defect_jacobians(jac, problem)
         c = constraints_from(s.w, f_w, problem)
         g_b = inequality_constraints(s.w[:, :STATE_DIM], s.w[:, STATE_DIM:], problem)
@@ -334,7 +334,7 @@ def solve(
         # The constraint curvature is weighted by the dual variable y.  Exact Newton on
         # M would weight it by 2 lam - y + 2 rho c, which equals y at the inner solution
         # but is large and makes the Hessian badly indefinite far from feasibility.
-        curv = node_curvature(s.w, node_weights(y, n), problem)
+        curv = node_derivatives(s.w, node_weights(y, n), problem)[2]
         path = path_hessian(s.w, problem, nu, rho)
         diag, upper = hessian_blocks(a, b, curv, problem, active, rho, path)
         dw, ok, damping = damped_newton_step(diag, upper, grad_la, s.damping, options)

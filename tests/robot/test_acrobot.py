@@ -163,13 +163,16 @@ def _derivatives(fd, p: acrobot.AcrobotParams, w: jax.Array, mu: jax.Array):
 
 _fast_derivatives = jax.jit(functools.partial(_derivatives, acrobot.forward_dynamics))
 _reference_derivatives = jax.jit(functools.partial(_derivatives, acrobot.forward_dynamics_autodiff))
+_written_derivatives = jax.jit(acrobot.dynamics_derivatives)
 
 
 def _check_closed_form(p: acrobot.AcrobotParams, w: jax.Array, mu: jax.Array) -> None:
     fast = _fast_derivatives(p, w, mu)
     ref = _reference_derivatives(p, w, mu)
-    for a, b, tol in zip(fast[:3], ref[:3], (1e-10, 1e-9, 1e-8), strict=True):
+    written = _written_derivatives(p, w[:4], w[4:], mu)
+    for a, b, c, tol in zip(fast[:3], ref[:3], written, (1e-10, 1e-9, 1e-8), strict=True):
         np.testing.assert_allclose(a, b, rtol=tol, atol=tol)
+        np.testing.assert_allclose(c, b, rtol=tol, atol=tol)
     # The parameter gradient (used by the cost sensitivity) agrees as well.
     for a, b in zip(jax.tree.leaves(fast[3]), jax.tree.leaves(ref[3]), strict=True):
         np.testing.assert_allclose(a, b, rtol=1e-8, atol=1e-9)
@@ -178,7 +181,8 @@ def _check_closed_form(p: acrobot.AcrobotParams, w: jax.Array, mu: jax.Array) ->
 def test_closed_form_equals_autodiff_reference_with_derivatives():
     """The closed form used by the solver is the autodiff Lagrangian, to round-off,
     including its first and second derivatives (which the collocation Newton step uses),
-    for random robots with off-axis centres of mass."""
+    for random robots with off-axis centres of mass and servoed hands; so are the
+    derivatives written out in :func:`acrobot.dynamics_derivatives`."""
     rng = np.random.default_rng(3)
     with enable_x64():
         for _ in range(20):

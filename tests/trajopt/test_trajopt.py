@@ -111,14 +111,15 @@ def test_structured_gradient_hessian_and_solve_match_dense(departure):
 
     @jax.jit  # one program: the same operations run eagerly, one by one, took 40 s
     def structured(w):
-        f_w, jac = newton.node_jacobians(w, pr)
+        f_w = jax.vmap(newton.node_dynamics(pr))(w)
+        mu = newton.node_weights(lam + rho * newton.constraints_from(w, f_w, pr), n)
+        f_w, jac, curv = newton.node_derivatives(w, mu, pr)
         a, b = newton.defect_jacobians(jac, pr)
         c = newton.constraints_from(w, f_w, pr)
         g_b = trajopt.inequality_constraints(w[:, :4], w[:, 4:], pr)
         lam_t, nu_t = lam + rho * c, jnp.maximum(0.0, nu + rho * g_b)
         grad = newton.gradient(w, a, b, pr, lam_t, nu_t)
         active = (nu + rho * g_b > 0)[: 2 * n].reshape(2, n).sum(0).astype(w.dtype)
-        curv = newton.node_curvature(w, newton.node_weights(lam_t, n), pr)
         path = newton.path_hessian(w, pr, nu, rho)
         diag, upper = newton.hessian_blocks(a, b, curv, pr, active, rho, path)
         return g_b, grad, diag, upper, jax.grad(la)(w), jax.hessian(la)(w)
