@@ -156,14 +156,48 @@ def outer_update(s, c, nu_t, viol, inner, converged, options: SolverOptions, tol
     return update, rho, lam, y, nu, inner_tol, last_violation
 
 
+def armijo_ok(m0, m1, alpha, slope, eps) -> jax.Array:
+    """Armijo's condition on the merit m1 at step length ``alpha`` (or a change at rounding
+    level near a minimum), and m1 finite."""
+    return (m1 <= m0 + 1e-4 * alpha * slope + 16 * eps * jnp.abs(m0)) & jnp.isfinite(m1)
+
+
 def armijo_pick(m0, m1, alphas, slope, ok, eps) -> tuple[jax.Array, jax.Array]:
     """(index of the longest acceptable step length, whether there is one): Armijo on the
     merit (m1 at every trial length ``alphas``), or a change at rounding level near a
     minimum; nothing is accepted unless ``ok``."""
-    good = m1 <= m0 + 1e-4 * alphas * slope + 16 * eps * jnp.abs(m0)
-    good &= jnp.isfinite(m1) & ok
+    good = armijo_ok(m0, m1, alphas, slope, eps) & ok
     pick = jnp.argmax(good)
     return pick, good[pick]
+
+
+def backtrack(trial, keep, m0, slope, ok, eps, steps: int):
+    """The same pick as :func:`armijo_pick` over the lengths 1, 1/2, ..., 2^-(steps-1),
+    but the lengths are tried one at a time, longest first, and the search stops at the
+    first that passes: most Newton steps are taken whole, so one evaluation of the merit
+    usually does instead of ``steps``.
+
+    ``trial(alpha)`` gives (merit, payload) at step length ``alpha``; ``keep`` is the
+    payload returned when no length passes (or not ``ok``).  Returns (pick, accept,
+    payload) with ``pick`` the index of the length taken.
+    """
+    dtype = jnp.result_type(m0)
+
+    def cond(c):
+        j, found, _ = c
+        return ok & ~found & (j < steps)
+
+    def body(c):
+        j, _, best = c
+        alpha = jnp.asarray(0.5, dtype) ** j
+        m1, payload = trial(alpha)
+        good = armijo_ok(m0, m1, alpha, slope, eps)
+        best = jax.tree.map(lambda a, b: jnp.where(good, a, b), payload, best)
+        return j + jnp.where(good, 0, 1), good, best
+
+    init = (jnp.zeros((), jnp.int32), jnp.zeros((), bool), keep)
+    pick, accept, payload = jax.lax.while_loop(cond, body, init)
+    return pick, accept, payload
 
 
 def print_iteration(it, outer, search, damping, ok, objective) -> None:
@@ -343,16 +377,19 @@ def solve(
         grad_mw = gradient(s.w, a, b, problem, 2 * lam - y + 2 * rho * c, nu_t)
         slope = jnp.sum(grad_mw * dw) - jnp.sum((c + (lam - y) / rho) * dy)
         ok &= slope < 0
-        # Backtracking line search on M, all trial step lengths evaluated at once.
+        # Backtracking line search on M, one trial step length at a time.
         alphas = 0.5 ** jnp.arange(options.line_search_steps, dtype=dtype)
-        w_try = s.w[None] + alphas[:, None, None] * dw[None]
-        y_try = y[None] + alphas[:, None] * dy[None]
-        f_try = jax.vmap(f_nodes)(w_try)
         m0 = _merit(s.w, f_w, y, problem, lam, nu, rho)
-        m1 = jax.vmap(lambda wt, ft, yt: _merit(wt, ft, yt, problem, lam, nu, rho))(
-            w_try, f_try, y_try
+
+        def trial(alpha):
+            w_t, y_t = s.w + alpha * dw, y + alpha * dy
+            f_t = f_nodes(w_t)
+            return _merit(w_t, f_t, y_t, problem, lam, nu, rho), (w_t, y_t, f_t)
+
+        allowed = ok & ~converged
+        pick, accept, (w_new, y_new, f_new) = backtrack(
+            trial, (s.w, y, f_w), m0, slope, allowed, eps, options.line_search_steps
         )
-        pick, accept = armijo_pick(m0, m1, alphas, slope, ok & ~converged, eps)
         if options.verbose:
             objective_now = jnp.sum(s.w[:, 4] ** 2) * problem.horizon / (n - 1)
             print_iteration(
@@ -364,11 +401,10 @@ def solve(
                 objective_now,
             )
         damping = next_damping(damping, accept, pick, options)
-        keep = ~accept
         return _State(
-            w=jnp.where(keep, s.w, w_try[pick]),
-            y=jnp.where(keep, y, y_try[pick]),
-            fw=jnp.where(keep, f_w, f_try[pick]),
+            w=w_new,
+            y=y_new,
+            fw=f_new,
             **carried(
                 s,
                 converged,
