@@ -4,7 +4,9 @@
 
 Prints compile time, one solve after compilation, the amortised time per
 trajectory at each batch size (nominal robot, initial angles perturbed by
-+-10 deg, seeded), then, in the same run:
++-10 deg, seeded) on one device and, where JAX sees several
+(``XLA_FLAGS=--xla_force_host_platform_device_count=2`` on a 2-core CPU), the same batch
+spread over all of them (:func:`brachx.utils.devices.spread`), then, in the same run:
 
 * CasADi + IPOPT (:func:`brachx.trajopt.ipopt.solve_ipopt`, an independent symbolic
   model of the same NLP) on the K perturbed problems of the batch of K (``--ipopt K``,
@@ -18,6 +20,7 @@ trajectory at each batch size (nominal robot, initial angles perturbed by
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 import jax
@@ -25,6 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from brachx import trajopt
+from brachx.utils.devices import HOST_DEVICES_FLAG, spread
 
 SAME_OBJECTIVE = 1e-6  # relative |J_IPOPT - J_AL| / |J_AL| counted as the same optimum [-]
 
@@ -44,10 +48,11 @@ def _compare_ipopt(
     one: float,
     per_traj: float,
     largest: int,
-) -> None:
+) -> float:
     """Solve the K problems of ``probs`` (leading axis K) with IPOPT and print the comparison
     with the AL solutions ``sol`` of the same batch; ``one`` [s] is one AL solve and
-    ``per_traj`` [s] the AL time per trajectory at batch ``largest``."""
+    ``per_traj`` [s] the AL time per trajectory at batch ``largest``.  Returns IPOPT's
+    median seconds per problem."""
     k = int(probs.x0.shape[0])
     runs = [
         trajopt.solve_ipopt(jax.tree.map(lambda a, i=i: a[i], probs), num_nodes) for i in range(k)
@@ -88,6 +93,7 @@ def _compare_ipopt(
         )
     print(f"ratio IPOPT median / one AL solve            {med / one:8.2f}")
     print(f"ratio IPOPT median / AL per traj, batch {largest:<5d}{med / per_traj:8.1f}")
+    return med
 
 
 def main(argv: list[str]) -> int:
@@ -107,7 +113,16 @@ def main(argv: list[str]) -> int:
     trajopt.enable_float64()
     options = trajopt.SolverOptions(num_nodes=args.N)
     problem = trajopt.swing_problem(horizon=args.T, hand_b="rigid")  # the paper's model
-    print(f"trajopt benchmark: N = {args.N}, T = {args.T} s, float64, {jax.devices()[0]}")
+    ndev = len(jax.local_devices())
+    print(
+        f"trajopt benchmark: N = {args.N}, T = {args.T} s, float64, {ndev} x {jax.devices()[0]}"
+        f" ({os.cpu_count()} cores)"
+    )
+    if ndev == 1 and (os.cpu_count() or 1) > 1:
+        print(
+            f"  one device: XLA_FLAGS={HOST_DEVICES_FLAG}={os.cpu_count()} adds rows with each"
+            " batch spread over that many devices"
+        )
 
     single = jax.jit(lambda p: trajopt.solve(p, options))
     t0 = time.perf_counter()
@@ -123,6 +138,7 @@ def main(argv: list[str]) -> int:
     cols = ("batch", "compile s", "run s", "ms/traj", "converged", "max it")
     print("{:>6} {:>10} {:>9} {:>9} {:>10} {:>7}".format(*cols))
     solved = {}  # batch size -> (problems, AL solutions, s per trajectory)
+    spread_per_traj = {}  # batch size -> s per trajectory, spread over the devices
     for b in args.batches:
         probs = _batch(problem, b)
         t0 = time.perf_counter()
@@ -137,6 +153,21 @@ def main(argv: list[str]) -> int:
             f"{b:6d} {tc:10.1f} {tr:9.3f} {1e3 * tr / b:9.2f} "
             f"{int(s.converged.sum()):5d}/{b:<4d} {int(s.iterations.max()):7d}"
         )
+        if ndev > 1 and b % ndev == 0:  # the same batch spread over the devices
+            spread_probs = spread(probs, b)
+            t0 = time.perf_counter()
+            c = batched.lower(spread_probs).compile()
+            tc = time.perf_counter() - t0
+            jax.block_until_ready(c(spread_probs))
+            t0 = time.perf_counter()
+            s = jax.block_until_ready(c(spread_probs))
+            tr = time.perf_counter() - t0
+            spread_per_traj[b] = tr / b
+            print(
+                f"{b:6d} {tc:10.1f} {tr:9.3f} {1e3 * tr / b:9.2f} "
+                f"{int(s.converged.sum()):5d}/{b:<4d} {int(s.iterations.max()):7d}"
+                f"   spread over {ndev} devices"
+            )
 
     if args.ipopt > 0:
         k = args.ipopt
@@ -147,7 +178,12 @@ def main(argv: list[str]) -> int:
             s = jax.block_until_ready(batched(probs))
         largest = max(solved) if solved else 1
         per_traj = solved[largest][2] if solved else one
-        _compare_ipopt(probs, s, args.N, one, per_traj, largest)
+        med = _compare_ipopt(probs, s, args.N, one, per_traj, largest)
+        if largest in spread_per_traj:
+            print(
+                f"ratio IPOPT median / AL per traj, batch {largest:<5d}spread over {ndev} devices"
+                f" {med / spread_per_traj[largest]:8.1f}"
+            )
 
     if not args.no_reference:
         ref = trajopt.solve_reference(problem, args.N, method="SLSQP")

@@ -34,6 +34,7 @@ from brachx.trajopt.solver import (
     traced_limits,
     with_limits,
 )
+from brachx.utils.devices import spread
 
 
 def stack_problems(problems: list[Problem]) -> Problem:
@@ -64,9 +65,8 @@ def _line_guesses(num_nodes: int, velocity: bool) -> Callable[[Problem], tuple]:
 
 def _run(options: SolverOptions, problems: Problem, x: jax.Array, u: jax.Array) -> Solution:
     dtype = problems.x0.dtype
-    return batch_program(options)(
-        problems, jnp.asarray(x, dtype), jnp.asarray(u, dtype), *traced_limits(options, dtype)
-    )
+    batch = spread((problems, jnp.asarray(x, dtype), jnp.asarray(u, dtype)), x.shape[0])
+    return batch_program(options)(*batch, *traced_limits(options, dtype))
 
 
 def batch_solver(options: SolverOptions) -> Callable[[Problem], Solution]:
