@@ -96,6 +96,23 @@ def _compare_ipopt(
     return med
 
 
+def _timed_row(batched, probs: trajopt.Problem, b: int, note: str = ""):
+    """Compile ``batched`` for ``probs`` (batch ``b``), run it once to warm up and once timed,
+    and print the table row; returns (solutions, seconds of the timed run)."""
+    t0 = time.perf_counter()
+    c = batched.lower(probs).compile()
+    tc = time.perf_counter() - t0
+    jax.block_until_ready(c(probs))  # warm-up
+    t0 = time.perf_counter()
+    s = jax.block_until_ready(c(probs))
+    tr = time.perf_counter() - t0
+    print(
+        f"{b:6d} {tc:10.1f} {tr:9.3f} {1e3 * tr / b:9.2f} "
+        f"{int(s.converged.sum()):5d}/{b:<4d} {int(s.iterations.max()):7d}{note}"
+    )
+    return s, tr
+
+
 def main(argv: list[str]) -> int:
     ap = argparse.ArgumentParser(prog="python -m brachx.bench trajopt")
     ap.add_argument("--N", type=int, default=trajopt.DEFAULT_NUM_NODES)
@@ -141,33 +158,11 @@ def main(argv: list[str]) -> int:
     spread_per_traj = {}  # batch size -> s per trajectory, spread over the devices
     for b in args.batches:
         probs = _batch(problem, b)
-        t0 = time.perf_counter()
-        c = batched.lower(probs).compile()
-        tc = time.perf_counter() - t0
-        jax.block_until_ready(c(probs))  # warm-up
-        t0 = time.perf_counter()
-        s = jax.block_until_ready(c(probs))
-        tr = time.perf_counter() - t0
+        s, tr = _timed_row(batched, probs, b)
         solved[b] = (probs, s, tr / b)
-        print(
-            f"{b:6d} {tc:10.1f} {tr:9.3f} {1e3 * tr / b:9.2f} "
-            f"{int(s.converged.sum()):5d}/{b:<4d} {int(s.iterations.max()):7d}"
-        )
         if ndev > 1 and b % ndev == 0:  # the same batch spread over the devices
-            spread_probs = spread(probs, b)
-            t0 = time.perf_counter()
-            c = batched.lower(spread_probs).compile()
-            tc = time.perf_counter() - t0
-            jax.block_until_ready(c(spread_probs))
-            t0 = time.perf_counter()
-            s = jax.block_until_ready(c(spread_probs))
-            tr = time.perf_counter() - t0
+            tr = _timed_row(batched, spread(probs, b), b, f"   spread over {ndev} devices")[1]
             spread_per_traj[b] = tr / b
-            print(
-                f"{b:6d} {tc:10.1f} {tr:9.3f} {1e3 * tr / b:9.2f} "
-                f"{int(s.converged.sum()):5d}/{b:<4d} {int(s.iterations.max()):7d}"
-                f"   spread over {ndev} devices"
-            )
 
     if args.ipopt > 0:
         k = args.ipopt
