@@ -378,7 +378,6 @@ def solve(
         slope = jnp.sum(grad_mw * dw) - jnp.sum((c + (lam - y) / rho) * dy)
         ok &= slope < 0
         # Backtracking line search on M, one trial step length at a time.
-        alphas = 0.5 ** jnp.arange(options.line_search_steps, dtype=dtype)
         m0 = _merit(s.w, f_w, y, problem, lam, nu, rho)
 
         def trial(alpha):
@@ -392,6 +391,7 @@ def solve(
         )
         if options.verbose:
             objective_now = jnp.sum(s.w[:, 4] ** 2) * problem.horizon / (n - 1)
+            alphas = 0.5 ** jnp.arange(options.line_search_steps, dtype=dtype)
             print_iteration(
                 s.iterations,
                 (update, rho, viol, kkt, inner, m0),
