@@ -1,11 +1,12 @@
 """The structured Newton system of the augmented Lagrangian: gradient, block-tridiagonal
-Hessian and its O(N) block-Cholesky solve.
+Hessian and its O(N) solve by block cyclic reduction.
 
 The Hessian of ``L_A`` is block tridiagonal in the node blocks ``w_k = (x_k, u_k)``
 (5 x 5 blocks): the defect ``k`` couples nodes ``k`` and ``k + 1`` only, and the curvature
 of the constraints is ``-dt/2 Hess(mu_k . f)(w_k)`` with ``mu_k = lam~_{k-1} + lam~_k`` at
-each node.  The Newton system is therefore factorised by a block Cholesky recursion in a
-``lax.scan`` over the nodes (O(N) work), which also detects indefiniteness.  Shapes: nodes
+each node.  The Newton system is therefore factorised by block cyclic reduction (a block
+Cholesky factorisation in odd-even order, log2 N vectorised levels, O(N) work), which also
+detects indefiniteness.  Shapes: nodes
 w (N, 5), defect Jacobians (N-1, 4, 5), Hessian blocks (N, 5, 5) and (N-1, 5, 5).
 """
 
@@ -239,7 +240,21 @@ def _backward_subst(chol: jax.Array, rhs: jax.Array) -> jax.Array:
 def block_tridiag_solve(
     diag: jax.Array, upper: jax.Array, rhs: jax.Array, damping: jax.Array
 ) -> tuple[jax.Array, jax.Array]:
-    """Solve (H + damping I) s = rhs for a symmetric block-tridiagonal H.
+    """Solve (H + damping I) s = rhs for a symmetric block-tridiagonal H by block cyclic
+    reduction.
+
+    Each level eliminates the odd-numbered nodes of the system at once: with the Cholesky
+    factor ``C_i`` of the block ``D_i``, ``V_i = C_i^{-1} H[i, i -/+ 1]`` and
+    ``y_i = C_i^{-1} r_i``, the even nodes keep a block-tridiagonal system with
+    ``D_k - V^T V`` on the diagonal, ``-V_{k+1}^{L T} V_{k+1}^R`` coupling ``k`` and
+    ``k + 2`` and ``r_k - V^T y`` (the last node of a system of even length has no right
+    neighbour).  After ceil(log2 N) levels one block is left; the odd nodes follow level
+    by level, ``s_i = C_i^{-T} (y_i - V_i^L s_{i-1} - V_i^R s_{i+1})``.  This is the block
+    Cholesky factorisation of H in the odd-even (nested dissection) order, so the pivots
+    are positive definite exactly when H + damping I is.  Each level is a few vectorised
+    operations over its nodes instead of one sequential step per node: a solve is
+    ``2 ceil(log2 N)`` dependent stages (12 for N = 41) instead of ``2 N``, for about twice
+    the arithmetic of the sequential recursion.
 
     Args:
       diag: (N, b, b) diagonal blocks; upper: (N-1, b, b) blocks H[k, k+1];
@@ -251,33 +266,40 @@ def block_tridiag_solve(
     """
     nb = diag.shape[-1]
     eye = jnp.eye(nb, dtype=diag.dtype)
-    lower_prev = jnp.concatenate([jnp.zeros_like(upper[:1]), upper])  # H[k-1, k]
-    upper_ext = jnp.concatenate([upper, jnp.zeros_like(upper[:1])])  # H[k, k+1]
-
-    def forward(carry, inputs):
-        chol_prev, y_prev = carry
-        d, c_prev, r = inputs
-        # Schur complement S_k = D_k - C^T S_{k-1}^{-1} C with C = H[k-1, k].
-        v = _forward_subst(chol_prev, c_prev)
-        yv = _forward_subst(chol_prev, y_prev)
-        s = d + damping * eye - mat_t_mat(v, v)
-        chol = _cholesky_small(0.5 * (s + s.T))
-        y = r - mat_t_vec(v, yv)
-        return (chol, y), (chol, y)
-
-    init = (eye, jnp.zeros((nb,), diag.dtype))
-    _, (chols, ys) = jax.lax.scan(forward, init, (diag, lower_prev, rhs))
-    ok = jnp.all(jnp.isfinite(chols))
-
-    def backward(s_next, inputs):
-        chol, y, c_next = inputs
-        s = _backward_subst(chol, _forward_subst(chol, y - mat_vec(c_next, s_next)))
-        return s, s
-
-    _, steps = jax.lax.scan(
-        backward, jnp.zeros((nb,), diag.dtype), (chols, ys, upper_ext), reverse=True
-    )
-    return steps, ok
+    chol_all = jax.vmap(_cholesky_small)
+    fwd_all = jax.vmap(_forward_subst)
+    bwd_all = jax.vmap(_backward_subst)
+    d, u, r = diag + damping * eye, upper, rhs
+    levels = []
+    ok = jnp.ones((), bool)
+    while d.shape[0] > 1:
+        n = d.shape[0]
+        n_odd, n_even = n // 2, (n + 1) // 2
+        odd = d[1::2]
+        chol = chol_all(0.5 * (odd + jnp.swapaxes(odd, -1, -2)))
+        ok = ok & jnp.all(jnp.isfinite(chol))
+        right = u[1::2]  # H[i, i+1]; the last node of an even-length system has none
+        right = jnp.concatenate([right, jnp.zeros((n_odd - right.shape[0], nb, nb), d.dtype)])
+        # One substitution for C_i^{-1} [H[i, i-1] | H[i, i+1] | r_i].
+        both = jnp.concatenate([jnp.swapaxes(u[0::2], -1, -2), right, r[1::2, :, None]], -1)
+        solved = fwd_all(chol, both)
+        v_left, v_right, y = solved[..., :nb], solved[..., nb : 2 * nb], solved[..., 2 * nb]
+        d = d[0::2].at[:n_odd].add(-mat_t_mat(v_left, v_left))
+        d = d.at[1:].add(-mat_t_mat(v_right[: n_even - 1], v_right[: n_even - 1]))
+        r = r[0::2].at[:n_odd].add(-mat_t_vec(v_left, y))
+        r = r.at[1:].add(-mat_t_vec(v_right[: n_even - 1], y[: n_even - 1]))
+        u = -mat_t_mat(v_left[: n_even - 1], v_right[: n_even - 1])
+        levels.append((n, chol, v_left, v_right, y))
+    chol = _cholesky_small(0.5 * (d[0] + d[0].T))
+    ok = ok & jnp.all(jnp.isfinite(chol))
+    s = _backward_subst(chol, _forward_subst(chol, r[0]))[None]
+    for n, chol, v_left, v_right, y in reversed(levels):
+        n_odd = n // 2
+        s_next = jnp.concatenate([s[1:], jnp.zeros((n_odd + 1 - s.shape[0], nb), s.dtype)])
+        s_odd = bwd_all(chol, y - mat_vec(v_left, s[:n_odd]) - mat_vec(v_right, s_next))
+        both = jnp.stack([s[:n_odd], s_odd], axis=1).reshape(-1, nb)
+        s = jnp.concatenate([both, s[n_odd:]])
+    return s, ok
 
 
 def damped_newton_step(

@@ -12,8 +12,9 @@ is solved by Levenberg-Marquardt-damped Newton steps with the exact
 node blocks ``w_k = (x_k, u_k)`` (5 x 5 blocks): the defect ``k`` couples nodes
 ``k`` and ``k + 1`` only, and the curvature of the constraints is
 ``-dt/2 Hess(mu_k . f)(w_k)`` with ``mu_k = lam~_{k-1} + lam~_k`` at each node.
-The Newton system is therefore factorised by a block Cholesky recursion in a
-``lax.scan`` over the nodes (O(N) work), which also detects indefiniteness;
+The Newton system is therefore factorised by block cyclic reduction
+(:func:`brachx.trajopt.newton.block_tridiag_solve`, O(N) work), which also detects
+indefiniteness;
 a failed factorisation or a step that does not lower ``L_A`` raises the
 damping and is rejected.  When the inner gradient is small enough (or after
 ``max_inner`` steps) the multipliers are updated (``lam += rho c``,

@@ -92,6 +92,33 @@ def test_nlp_gradients_match_finite_differences():
         np.testing.assert_allclose(jac, fd, rtol=1e-6, atol=1e-6, err_msg=name)
 
 
+@pytest.mark.parametrize("n", [1, 2, 3, 4, 6, 9, 41])
+def test_cyclic_reduction_solves_block_tridiagonal_systems_of_every_length(n):
+    """Odd and even lengths at every level of the reduction (41 -> 21 -> 11 -> 6 -> 3 -> 2
+    -> 1 for the paper's N), 5 x 5 blocks as in the swing NLP and 3 x 3 ones: the solve
+    equals the dense one, and ``ok`` says exactly whether the shifted matrix is PD."""
+    rng = np.random.default_rng(n)
+    for b in (5, 3):
+        a = rng.normal(size=(n, b, b))
+        diag = a @ np.swapaxes(a, 1, 2) + 0.05 * np.eye(b)
+        upper = 0.6 * rng.normal(size=(n - 1, b, b))
+        rhs = rng.normal(size=(n, b))
+        dense = np.zeros((n * b, n * b))
+        for k in range(n):
+            dense[k * b : (k + 1) * b, k * b : (k + 1) * b] = diag[k]
+        for k in range(n - 1):
+            dense[k * b : (k + 1) * b, (k + 1) * b : (k + 2) * b] = upper[k]
+            dense[(k + 1) * b : (k + 2) * b, k * b : (k + 1) * b] = upper[k].T
+        lowest = np.linalg.eigvalsh(dense).min()
+        solve = jax.jit(newton.block_tridiag_solve)
+        for shift in (-lowest - 0.1, -lowest + 0.1, abs(lowest) + 1.0):
+            step, ok = solve(diag, upper, rhs, shift)
+            assert bool(ok) == (lowest + shift > 0), (b, shift, lowest)
+            if lowest + shift > 0:
+                ref = np.linalg.solve(dense + shift * np.eye(n * b), rhs.ravel())
+                np.testing.assert_allclose(np.asarray(step).ravel(), ref, rtol=1e-8, atol=1e-9)
+
+
 @pytest.mark.parametrize("departure", [False, True], ids=["approach", "both wedges"])
 def test_structured_gradient_hessian_and_solve_match_dense(departure):
     # Servo robot with the release floor and the approach wedge over most nodes, or the
