@@ -2,7 +2,7 @@
 
 ``python -m brachx.bench trajopt [--N 41] [--batches 1 64 1024] [--ipopt 64] [--no-reference]``
 
-Prints compile time, one solve after compilation, the amortised time per
+Prints compile time, one solve after compilation (median of 20), the amortised time per
 trajectory at each batch size (nominal robot, initial angles perturbed by
 +-10 deg, seeded) on one device and, where JAX sees several
 (``XLA_FLAGS=--xla_force_host_platform_device_count=2`` on a 2-core CPU), the same batch
@@ -30,6 +30,7 @@ import numpy as np
 from brachx import trajopt
 from brachx.utils.devices import HOST_DEVICES_FLAG, spread
 
+ONE_SOLVE_REPEATS = 20  # timed single solves; the median is reported [-]
 SAME_OBJECTIVE = 1e-6  # relative |J_IPOPT - J_AL| / |J_AL| counted as the same optimum [-]
 
 
@@ -145,11 +146,17 @@ def main(argv: list[str]) -> int:
     t0 = time.perf_counter()
     compiled = single.lower(problem).compile()
     print(f"compile (single problem)        {time.perf_counter() - t0:8.2f} s")
-    jax.block_until_ready(compiled(problem))
-    t0 = time.perf_counter()
     sol = jax.block_until_ready(compiled(problem))
-    one = time.perf_counter() - t0
-    print(f"one solve after compile         {one:8.3f} s   ({trajopt.report(sol)})")
+    times = []
+    for _ in range(ONE_SOLVE_REPEATS):  # one sample is noise of tens of percent here
+        t0 = time.perf_counter()
+        jax.block_until_ready(compiled(problem))
+        times.append(time.perf_counter() - t0)
+    one = float(np.median(times))
+    print(
+        f"one solve after compile         {one:8.4f} s   (median of {ONE_SOLVE_REPEATS},"
+        f" min {min(times):.4f} s; {trajopt.report(sol)})"
+    )
 
     batched = jax.jit(jax.vmap(lambda p: trajopt.solve(p, options)))
     cols = ("batch", "compile s", "run s", "ms/traj", "converged", "max it")
