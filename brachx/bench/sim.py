@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import time
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
@@ -61,13 +62,14 @@ def c_steps_per_second(m: mujoco.MjModel, qpos: np.ndarray, ctrl: np.ndarray, st
     return steps / best
 
 
-def mjx_steps_per_second(
+def mjx_program(
     m: mujoco.MjModel, qpos: np.ndarray, ctrl: np.ndarray, batch: int, steps: int
-) -> tuple[float, float, bool]:
-    """MJX throughput [env-steps/s], compile time [s], and whether all states stayed finite."""
+) -> tuple[Callable, tuple[jax.Array]]:
+    """(jitted ``vmap(scan(mjx.step))`` over ``batch`` environments for ``steps`` steps, its
+    argument): each environment starts at ``qpos`` with tiny offsets (so that the batch is not
+    one state repeated) and holds ``ctrl``; the program returns whether it stayed finite."""
     mx = mjx.put_model(m)
     d0 = make_data(mx, np.asarray(qpos, np.float32))
-    # Tiny per-environment offsets so that the batch is not one state repeated.
     noise = 1e-3 * jax.random.normal(jax.random.PRNGKey(0), (batch, m.nq))
     qpos_b = d0.qpos[None] + noise.at[:, : min(3, m.nq)].set(0.0)
     ctrl_j = jnp.asarray(ctrl, jnp.float32)
@@ -81,13 +83,20 @@ def mjx_steps_per_second(
         d, _ = jax.lax.scan(body, d, None, length=steps)
         return jnp.all(jnp.isfinite(d.qpos))
 
-    run = jax.jit(jax.vmap(one))
+    return jax.jit(jax.vmap(one)), (qpos_b,)
+
+
+def mjx_steps_per_second(
+    m: mujoco.MjModel, qpos: np.ndarray, ctrl: np.ndarray, batch: int, steps: int
+) -> tuple[float, float, bool]:
+    """MJX throughput [env-steps/s], compile time [s], and whether all states stayed finite."""
+    run, args = mjx_program(m, qpos, ctrl, batch, steps)
     t0 = time.perf_counter()
-    compiled = run.lower(qpos_b).compile()
+    compiled = run.lower(*args).compile()
     compile_s = time.perf_counter() - t0
-    jax.block_until_ready(compiled(qpos_b))  # warm-up
+    jax.block_until_ready(compiled(*args))  # warm-up
     t0 = time.perf_counter()
-    ok = compiled(qpos_b)
+    ok = compiled(*args)
     jax.block_until_ready(ok)
     return batch * steps / (time.perf_counter() - t0), compile_s, bool(np.all(ok))
 
