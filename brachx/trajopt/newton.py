@@ -195,19 +195,22 @@ def path_hessian(w: jax.Array, problem: Problem, nu: jax.Array, rho: jax.Array) 
 def _cholesky_small(a: jax.Array) -> jax.Array:
     """Lower Cholesky factor of a small SPD matrix (b, b), unrolled over its entries.
 
-    Same result as ``jnp.linalg.cholesky`` (NaN or inf entries when ``a`` is not
-    positive definite), but made of scalar elementwise operations only, so that
-    under ``vmap`` it runs as wide vector arithmetic over the batch instead of
-    one LAPACK call per 5 x 5 block.
+    Same result as ``jnp.linalg.cholesky`` up to rounding (NaN or inf entries when ``a`` is
+    not positive definite), but made of scalar elementwise operations only, so that under
+    ``vmap`` it runs as wide vector arithmetic over the batch instead of one LAPACK call per
+    5 x 5 block.  Each column is scaled by the reciprocal of its pivot: XLA copies cheap
+    products into the operations that use them, where it keeps every quotient as an
+    operation of its own.
     """
     n = a.shape[-1]
     el = [[None] * n for _ in range(n)]
     for j in range(n):
         s = a[j, j] - sum((el[j][k] * el[j][k] for k in range(j)), jnp.zeros((), a.dtype))
         el[j][j] = jnp.sqrt(s)
+        inv = 1.0 / el[j][j]
         for i in range(j + 1, n):
             t = a[i, j] - sum((el[i][k] * el[j][k] for k in range(j)), jnp.zeros((), a.dtype))
-            el[i][j] = t / el[j][j]
+            el[i][j] = t * inv
     zero = jnp.zeros((), a.dtype)
     return jnp.stack(
         [jnp.stack([el[i][j] if j <= i else zero for j in range(n)]) for i in range(n)]
@@ -216,24 +219,26 @@ def _cholesky_small(a: jax.Array) -> jax.Array:
 
 def _forward_subst(chol: jax.Array, rhs: jax.Array) -> jax.Array:
     """Solve L y = rhs for lower-triangular L (b, b); rhs (b,) or (b, m); unrolled."""
+    inv = 1.0 / jnp.diagonal(chol)
     rows = []
     for i in range(chol.shape[-1]):
         acc = rhs[i]
         for k in range(i):
             acc = acc - chol[i, k] * rows[k]
-        rows.append(acc / chol[i, i])
+        rows.append(acc * inv[i])
     return jnp.stack(rows)
 
 
 def _backward_subst(chol: jax.Array, rhs: jax.Array) -> jax.Array:
     """Solve L^T x = rhs for lower-triangular L (b, b); rhs (b,); unrolled."""
     n = chol.shape[-1]
+    inv = 1.0 / jnp.diagonal(chol)
     rows: list = [None] * n
     for i in reversed(range(n)):
         acc = rhs[i]
         for k in range(i + 1, n):
             acc = acc - chol[k, i] * rows[k]
-        rows[i] = acc / chol[i, i]
+        rows[i] = acc * inv[i]
     return jnp.stack(rows)
 
 
@@ -284,10 +289,20 @@ def block_tridiag_solve(
         both = jnp.concatenate([jnp.swapaxes(u[0::2], -1, -2), right, r[1::2, :, None]], -1)
         solved = fwd_all(chol, both)
         v_left, v_right, y = solved[..., :nb], solved[..., nb : 2 * nb], solved[..., 2 * nb]
-        d = d[0::2].at[:n_odd].add(-mat_t_mat(v_left, v_left))
-        d = d.at[1:].add(-mat_t_mat(v_right[: n_even - 1], v_right[: n_even - 1]))
-        r = r[0::2].at[:n_odd].add(-mat_t_vec(v_left, y))
-        r = r.at[1:].add(-mat_t_vec(v_right[: n_even - 1], y[: n_even - 1]))
+        # Even node j loses the terms of its odd neighbours j - 1/2 (right) and j + 1/2
+        # (left); padding instead of scatter-adds lets XLA fuse the updates into one.
+        tail, head = [(0, n_even - n_odd)], [(1, 0)]
+        right_in = v_right[: n_even - 1]
+        d = (
+            d[0::2]
+            - jnp.pad(mat_t_mat(v_left, v_left), tail + [(0, 0)] * 2)
+            - jnp.pad(mat_t_mat(right_in, right_in), head + [(0, 0)] * 2)
+        )
+        r = (
+            r[0::2]
+            - jnp.pad(mat_t_vec(v_left, y), tail + [(0, 0)])
+            - jnp.pad(mat_t_vec(right_in, y[: n_even - 1]), head + [(0, 0)])
+        )
         u = -mat_t_mat(v_left[: n_even - 1], v_right[: n_even - 1])
         levels.append((n, chol, v_left, v_right, y))
     chol = _cholesky_small(0.5 * (d[0] + d[0].T))
