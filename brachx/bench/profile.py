@@ -125,7 +125,7 @@ def _sim_program(batch: int, steps: int):
     from brachx.bench import sim
     from brachx.robot.config import default_robot
 
-    m, qpos, ctrl = sim._workload("full", default_robot())
+    m, qpos, ctrl = sim.workload("full", default_robot())
     return sim.mjx_program(m, qpos, ctrl, batch, steps)
 
 

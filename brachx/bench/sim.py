@@ -29,7 +29,7 @@ from brachx.robot.config import RobotConfig, default_robot
 from brachx.robot.sim import make_data
 
 
-def _workload(name: str, cfg: RobotConfig) -> tuple[mujoco.MjModel, np.ndarray, np.ndarray]:
+def workload(name: str, cfg: RobotConfig) -> tuple[mujoco.MjModel, np.ndarray, np.ndarray]:
     """(model, qpos0, constant ctrl) of benchmark ``name``."""
     if name == "full":
         m = mjcf.build_full_model(cfg)
@@ -136,7 +136,7 @@ def main(argv: list[str]) -> int:
     print("| model | nq | simulator | batch | steps | compile [s] | steps/s | MJX/C |")
     print("|---|---|---|---|---|---|---|---|")
     for name in args.models.split(","):
-        m, qpos, ctrl = _workload(name, cfg)
+        m, qpos, ctrl = workload(name, cfg)
         c_rate = c_steps_per_second(m, qpos, ctrl, 4000)
         print(f"| {name} | {m.nq} | MuJoCo C | 1 | 4000 | - | {c_rate:,.0f} | 1 |", flush=True)
         for b in batches:
