@@ -3,7 +3,7 @@
 ``python -m brachx.bench trajopt [--N 41] [--batches 1 64 1024] [--ipopt 64] [--no-reference]``
 
 Prints compile time, one solve after compilation (median of 20), the amortised time per
-trajectory at each batch size (nominal robot, initial angles perturbed by
+trajectory (median of 3 runs) at each batch size (nominal robot, initial angles perturbed by
 +-10 deg, seeded) on one device and, where JAX sees several
 (``XLA_FLAGS=--xla_force_host_platform_device_count=2`` on a 2-core CPU), the same batch
 spread over all of them (:func:`brachx.utils.devices.spread`), then, in the same run:
@@ -31,6 +31,7 @@ from brachx import trajopt
 from brachx.utils.devices import HOST_DEVICES_FLAG, spread
 
 ONE_SOLVE_REPEATS = 20  # timed single solves; the median is reported [-]
+BATCH_REPEATS = 3  # timed runs of each batch row; the median is reported [-]
 SAME_OBJECTIVE = 1e-6  # relative |J_IPOPT - J_AL| / |J_AL| counted as the same optimum [-]
 
 
@@ -98,15 +99,19 @@ def _compare_ipopt(
 
 
 def _timed_row(batched, probs: trajopt.Problem, b: int, note: str = ""):
-    """Compile ``batched`` for ``probs`` (batch ``b``), run it once to warm up and once timed,
-    and print the table row; returns (solutions, seconds of the timed run)."""
+    """Compile ``batched`` for ``probs`` (batch ``b``), run it once to warm up and
+    :data:`BATCH_REPEATS` times timed, and print the table row; returns (solutions, median
+    seconds of the timed runs)."""
     t0 = time.perf_counter()
     c = batched.lower(probs).compile()
     tc = time.perf_counter() - t0
-    jax.block_until_ready(c(probs))  # warm-up
-    t0 = time.perf_counter()
-    s = jax.block_until_ready(c(probs))
-    tr = time.perf_counter() - t0
+    s = jax.block_until_ready(c(probs))  # warm-up
+    times = []
+    for _ in range(BATCH_REPEATS):
+        t0 = time.perf_counter()
+        jax.block_until_ready(c(probs))
+        times.append(time.perf_counter() - t0)
+    tr = float(np.median(times))
     print(
         f"{b:6d} {tc:10.1f} {tr:9.3f} {1e3 * tr / b:9.2f} "
         f"{int(s.converged.sum()):5d}/{b:<4d} {int(s.iterations.max()):7d}{note}"
