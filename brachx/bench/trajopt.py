@@ -98,6 +98,18 @@ def _compare_ipopt(
     return med
 
 
+def _timed(compiled, args, repeats: int) -> tuple[trajopt.Solution, float, float]:
+    """(solutions, median and minimum seconds) of ``repeats`` timed calls of ``compiled(args)``
+    after one warm-up call; one sample is noise of tens of percent on this CPU."""
+    sol = jax.block_until_ready(compiled(args))  # warm-up
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(compiled(args))
+        times.append(time.perf_counter() - t0)
+    return sol, float(np.median(times)), min(times)
+
+
 def _timed_row(batched, probs: trajopt.Problem, b: int, note: str = ""):
     """Compile ``batched`` for ``probs`` (batch ``b``), run it once to warm up and
     :data:`BATCH_REPEATS` times timed, and print the table row; returns (solutions, median
@@ -105,13 +117,7 @@ def _timed_row(batched, probs: trajopt.Problem, b: int, note: str = ""):
     t0 = time.perf_counter()
     c = batched.lower(probs).compile()
     tc = time.perf_counter() - t0
-    s = jax.block_until_ready(c(probs))  # warm-up
-    times = []
-    for _ in range(BATCH_REPEATS):
-        t0 = time.perf_counter()
-        jax.block_until_ready(c(probs))
-        times.append(time.perf_counter() - t0)
-    tr = float(np.median(times))
+    s, tr, _ = _timed(c, probs, BATCH_REPEATS)
     print(
         f"{b:6d} {tc:10.1f} {tr:9.3f} {1e3 * tr / b:9.2f} "
         f"{int(s.converged.sum()):5d}/{b:<4d} {int(s.iterations.max()):7d}{note}"
@@ -151,16 +157,10 @@ def main(argv: list[str]) -> int:
     t0 = time.perf_counter()
     compiled = single.lower(problem).compile()
     print(f"compile (single problem)        {time.perf_counter() - t0:8.2f} s")
-    sol = jax.block_until_ready(compiled(problem))
-    times = []
-    for _ in range(ONE_SOLVE_REPEATS):  # one sample is noise of tens of percent here
-        t0 = time.perf_counter()
-        jax.block_until_ready(compiled(problem))
-        times.append(time.perf_counter() - t0)
-    one = float(np.median(times))
+    sol, one, fastest = _timed(compiled, problem, ONE_SOLVE_REPEATS)
     print(
         f"one solve after compile         {one:8.4f} s   (median of {ONE_SOLVE_REPEATS},"
-        f" min {min(times):.4f} s; {trajopt.report(sol)})"
+        f" min {fastest:.4f} s; {trajopt.report(sol)})"
     )
 
     batched = jax.jit(jax.vmap(lambda p: trajopt.solve(p, options)))

@@ -16,6 +16,7 @@ from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from brachx.robot import acrobot
 from brachx.trajopt.problem import (
@@ -240,6 +241,21 @@ def _backward_subst(chol: jax.Array, rhs: jax.Array) -> jax.Array:
             acc = acc - chol[k, i] * rows[k]
         rows[i] = acc * inv[i]
     return jnp.stack(rows)
+
+
+def dense_matrix(diag: jax.Array, upper: jax.Array) -> np.ndarray:
+    """(N b, N b) dense symmetric matrix of the blocks ``diag`` (N, b, b) and ``upper``
+    (N-1, b, b), ``upper[k]`` = H[k, k+1]: the reference for checks of the structured
+    solve (numpy, small N only)."""
+    diag, upper = np.asarray(diag), np.asarray(upper)
+    n, b = diag.shape[0], diag.shape[-1]
+    dense = np.zeros((n * b, n * b), diag.dtype)
+    for k in range(n):
+        dense[k * b : (k + 1) * b, k * b : (k + 1) * b] = diag[k]
+    for k in range(n - 1):
+        dense[k * b : (k + 1) * b, (k + 1) * b : (k + 2) * b] = upper[k]
+        dense[(k + 1) * b : (k + 2) * b, k * b : (k + 1) * b] = upper[k].T
+    return dense
 
 
 def block_tridiag_solve(

@@ -14,7 +14,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from brachx.robot import flight
-from brachx.trajopt import chain, ricochet
+from brachx.trajopt import chain, newton, ricochet
 from brachx.utils.errors import InputError
 
 pytestmark = pytest.mark.usefixtures("float64_module")
@@ -75,13 +75,7 @@ def test_newton_system_equals_autodiff_of_the_lagrangian(cfg):
         return diag, upper, ref, chain._gradient(e, y, nu), grad_ref, chain._flat(e), cg(w.ravel())
 
     diag, upper, ref, grad, grad_ref, (c, g), (c2, g2) = both(w)
-    n, b = w.shape
-    full = np.zeros((n * b, n * b))
-    for k in range(n):
-        full[k * b : (k + 1) * b, k * b : (k + 1) * b] = diag[k]
-    for k in range(n - 1):
-        full[k * b : (k + 1) * b, (k + 1) * b : (k + 2) * b] = upper[k]
-        full[(k + 1) * b : (k + 2) * b, k * b : (k + 1) * b] = upper[k].T
+    full = newton.dense_matrix(diag, upper)
     np.testing.assert_allclose(full, ref, atol=1e-9 * float(jnp.abs(ref).max()))
     np.testing.assert_allclose(grad, grad_ref, atol=1e-10)
     # the evaluation's c and g are the values' (one layout for both)

@@ -103,12 +103,7 @@ def test_cyclic_reduction_solves_block_tridiagonal_systems_of_every_length(n):
         diag = a @ np.swapaxes(a, 1, 2) + 0.05 * np.eye(b)
         upper = 0.6 * rng.normal(size=(n - 1, b, b))
         rhs = rng.normal(size=(n, b))
-        dense = np.zeros((n * b, n * b))
-        for k in range(n):
-            dense[k * b : (k + 1) * b, k * b : (k + 1) * b] = diag[k]
-        for k in range(n - 1):
-            dense[k * b : (k + 1) * b, (k + 1) * b : (k + 2) * b] = upper[k]
-            dense[(k + 1) * b : (k + 2) * b, k * b : (k + 1) * b] = upper[k].T
+        dense = newton.dense_matrix(diag, upper)
         lowest = np.linalg.eigvalsh(dense).min()
         solve = jax.jit(newton.block_tridiag_solve)
         for shift in (-lowest - 0.1, -lowest + 0.1, abs(lowest) + 1.0):
@@ -160,12 +155,7 @@ def test_structured_gradient_hessian_and_solve_match_dense(departure):
         )
         assert on[2 * n + 1 : 2 * n + 3].any()  # a departure term in the Hessian
     np.testing.assert_allclose(grad, grad_ref, rtol=1e-11, atol=1e-10)
-    dense = np.zeros((5 * n, 5 * n))
-    for k in range(n):
-        dense[5 * k : 5 * k + 5, 5 * k : 5 * k + 5] = diag[k]
-    for k in range(n - 1):
-        dense[5 * k : 5 * k + 5, 5 * k + 5 : 5 * k + 10] = upper[k]
-        dense[5 * k + 5 : 5 * k + 10, 5 * k : 5 * k + 5] = upper[k].T
+    dense = newton.dense_matrix(diag, upper)
     exact = np.asarray(exact).reshape(5 * n, 5 * n)
     np.testing.assert_allclose(dense, exact, rtol=1e-9, atol=1e-8 * np.abs(exact).max())
     shift = 2.0 * np.abs(np.linalg.eigvalsh(dense)).max()
